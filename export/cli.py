@@ -1,0 +1,77 @@
+"""``export-onnx model.pt [-o model.onnx] [--int8]``: the checkpoint as a runnable ONNX model, checked."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import CheckpointError, ExportError
+
+TOLERANCE = 1e-5
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    checkpoint: str
+    output: str | None = None
+    int8: bool = False
+    calibration: str | None = None
+    calibration_frames: int = 32
+    check: bool = True
+
+
+def parse_args(argv=None) -> ExportConfig:
+    p = argparse.ArgumentParser(prog="export-onnx", description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint", help="checkpoint written by sonar-train (.pt)")
+    p.add_argument("-o", "--output", help="ONNX file (default: the checkpoint's name with .onnx)")
+    p.add_argument("--int8", action="store_true", help="also write a static int8 (QDQ) model, NAME.int8.onnx")
+    p.add_argument("--calibration", help="folder of PNG frames for int8 calibration (default: synthetic)")
+    p.add_argument("--calibration-frames", type=int, default=32)
+    p.add_argument("--no-check", dest="check", action="store_false", help="skip the exactness checks")
+    return ExportConfig(**vars(p.parse_args(argv)))
+
+
+def run(cfg: ExportConfig) -> int:
+    from .checkpoint import load_checkpoint
+    from .onnx_export import build_net, check_export, export_onnx, metadata
+
+    model, _mcfg, windows, blob = load_checkpoint(cfg.checkpoint)
+    out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
+    net = build_net(model, windows, blob["normalization"])
+    export_onnx(net, windows, metadata(blob, windows), out)
+    print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {blob['model_id']})")
+    if cfg.check:
+        checks = check_export(model, net, windows, blob["normalization"], out)
+        for line in checks.lines():
+            print(line)
+        if checks.head_vs_fc > TOLERANCE or checks.ort_vs_torch > TOLERANCE:
+            raise ExportError(f"exactness check failed (tolerance {TOLERANCE})")
+    if cfg.int8:
+        from .quantize import calibration_frames, compare, quantize
+
+        frames = calibration_frames(cfg.calibration, cfg.calibration_frames)
+        q = quantize(out, out.with_name(out.stem + ".int8.onnx"), frames)
+        r = compare(out, q, frames)
+        print(f"wrote {q} ({q.stat().st_size / 1024:.1f} KiB)")
+        print(f"int8 vs fp32 on {r['frames']} calibration frames: objectness mean abs err {r['mean_abs_err']:.4f}, "
+              f"max {r['max_abs_err']:.4f}; one thread: fp32 {r['fp32_ms']:.1f} ms, int8 {r['int8_ms']:.1f} ms "
+              f"per {frames[0].shape[1]}x{frames[0].shape[0]} frame")  # fmt: skip
+    return 0
+
+
+def main(argv=None) -> int:
+    cfg = parse_args(argv)
+    try:
+        return run(cfg)
+    except CheckpointError as exc:
+        print(f"export-onnx: {exc}", file=sys.stderr)
+        return 2
+    except (ExportError, ValueError, OSError) as exc:
+        print(f"export-onnx: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

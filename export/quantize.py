@@ -1,0 +1,87 @@
+"""Static int8 quantisation (onnxruntime, QDQ, calibrated on real or synthetic frames)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def calibration_frames(folder: str | None, count: int = 32) -> list[np.ndarray]:
+    """Up to ``count`` PNG frames from ``folder`` (sorted by name), else synthetic frames."""
+    if folder:
+        from ..runtime.png import read_png
+
+        files = sorted(Path(folder).glob("*.png"))[:count]
+        if not files:
+            raise ValueError(f"{folder}: no PNG frames for calibration")
+        return [read_png(f).astype(np.float32) for f in files]
+    from ..runtime.synth import synth_frame
+
+    return [synth_frame(10_000 + i).image.astype(np.float32) for i in range(count)]
+
+
+def quantize(fp32_path: Path, int8_path: Path, frames: list[np.ndarray]) -> Path:
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter(frames)
+
+        def get_next(self):
+            f = next(self.it, None)
+            return None if f is None else {"frame": f[None, None]}  # (1, 1, H, W)
+
+    pre = int8_path.with_name(int8_path.stem + ".pre.onnx")
+    try:
+        quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
+        quantize_static(
+            str(pre), str(int8_path), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
+            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+        )  # fmt: skip
+    finally:
+        pre.unlink(missing_ok=True)
+    _copy_metadata(fp32_path, int8_path)
+    return int8_path
+
+
+def _copy_metadata(src: Path, dst: Path) -> None:
+    import onnx
+
+    a, b = onnx.load(str(src)), onnx.load(str(dst))
+    del b.metadata_props[:]
+    for p in a.metadata_props:
+        value = p.value + "-int8" if p.key == "model_id" else p.value
+        b.metadata_props.add(key=p.key, value=value)
+    dst.write_bytes(b.SerializeToString())
+
+
+def compare(fp32_path: Path, int8_path: Path, frames: list[np.ndarray], repeats: int = 10) -> dict:
+    """Per-frame time on one thread of both models and the int8 objectness error on ``frames``."""
+    import onnxruntime as ort
+
+    def session(p):
+        o = ort.SessionOptions()
+        o.intra_op_num_threads = 1
+        o.inter_op_num_threads = 1
+        return ort.InferenceSession(str(p), o, providers=["CPUExecutionProvider"])
+
+    s32, s8 = session(fp32_path), session(int8_path)
+    errs = []
+    for f in frames:
+        x = {"frame": f[None, None]}
+        errs += [np.abs(a - b).ravel() for a, b in zip(s32.run(None, x), s8.run(None, x)) if a.size]
+    err = np.concatenate(errs)
+    x = {"frame": frames[0][None, None]}
+
+    def timed(s):
+        s.run(None, x)
+        t = time.perf_counter()
+        for _ in range(repeats):
+            s.run(None, x)
+        return (time.perf_counter() - t) / repeats * 1000
+
+    return {"fp32_ms": timed(s32), "int8_ms": timed(s8), "mean_abs_err": float(err.mean()),
+            "max_abs_err": float(err.max()), "frames": len(frames)}  # fmt: skip

@@ -1,0 +1,158 @@
+"""Wire format v1, key expressions and Zenoh client of sonar-proposals (spec: PROTOCOL.md).
+
+Importing this package loads only numpy and the standard library: the Zenoh client classes
+(:mod:`.client`) are imported on first use of one of their names.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from . import keys
+from .errors import DecodeError, EncodeError, ProtocolError
+from .keys import (
+    DEFAULT_PREFIX,
+    frame_key,
+    frames_wildcard,
+    proposals_key,
+    proposals_wildcard,
+    service_id_from_key,
+    sonar_id_from_key,
+    status_key,
+    status_wildcard,
+    validate_id,
+    validate_prefix,
+)
+from .messages import (
+    FLAG_GEOMETRY,
+    FLAG_RANGE_BEARING,
+    HEADER_SIZE,
+    MAGIC,
+    MAX_HEIGHT,
+    MAX_MESSAGE_BYTES,
+    MAX_PIXELS,
+    MAX_PROPOSALS,
+    MAX_STRING,
+    MAX_WIDTH,
+    VERSION,
+    FanGeometry,
+    Frame,
+    MessageType,
+    PixelType,
+    ProposalSet,
+    Status,
+)
+from .wire import (
+    Message,
+    decode_any,
+    decode_frame,
+    decode_proposal_set,
+    decode_status,
+    encode_frame,
+    encode_message,
+    encode_proposal_set,
+    encode_status,
+)
+
+if TYPE_CHECKING:
+    from . import client
+    from .client import (
+        FramePublisher,
+        FrameSubscriber,
+        ProposalPublisher,
+        ProposalSubscriber,
+        StatusPublisher,
+        StatusSubscriber,
+        add_zenoh_arguments,
+        config_from_args,
+        make_config,
+        open_session,
+        session_from_args,
+    )
+
+_CLIENT_NAMES = frozenset(
+    {
+        "FramePublisher",
+        "FrameSubscriber",
+        "ProposalPublisher",
+        "ProposalSubscriber",
+        "StatusPublisher",
+        "StatusSubscriber",
+        "add_zenoh_arguments",
+        "config_from_args",
+        "make_config",
+        "open_session",
+        "session_from_args",
+    }
+)
+
+
+def __getattr__(name: str) -> Any:
+    """Import :mod:`.client` (and so zenoh) only when one of its names is first used."""
+    if name == "client" or name in _CLIENT_NAMES:
+        module = importlib.import_module(".client", __name__)
+        return module if name == "client" else getattr(module, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | _CLIENT_NAMES | {"client"})
+
+
+__all__ = [
+    "DEFAULT_PREFIX",
+    "FLAG_GEOMETRY",
+    "FLAG_RANGE_BEARING",
+    "HEADER_SIZE",
+    "MAGIC",
+    "MAX_HEIGHT",
+    "MAX_MESSAGE_BYTES",
+    "MAX_PIXELS",
+    "MAX_PROPOSALS",
+    "MAX_STRING",
+    "MAX_WIDTH",
+    "VERSION",
+    "DecodeError",
+    "EncodeError",
+    "FanGeometry",
+    "Frame",
+    "Message",
+    "MessageType",
+    "PixelType",
+    "ProposalSet",
+    "ProtocolError",
+    "Status",
+    "decode_any",
+    "decode_frame",
+    "decode_proposal_set",
+    "decode_status",
+    "encode_frame",
+    "encode_message",
+    "encode_proposal_set",
+    "encode_status",
+    "frame_key",
+    "frames_wildcard",
+    "keys",
+    "proposals_key",
+    "proposals_wildcard",
+    "service_id_from_key",
+    "sonar_id_from_key",
+    "status_key",
+    "status_wildcard",
+    "validate_id",
+    "validate_prefix",
+    # lazily imported from .client (zenoh):
+    "client",
+    "FramePublisher",
+    "FrameSubscriber",
+    "ProposalPublisher",
+    "ProposalSubscriber",
+    "StatusPublisher",
+    "StatusSubscriber",
+    "add_zenoh_arguments",
+    "config_from_args",
+    "make_config",
+    "open_session",
+    "session_from_args",
+]

@@ -1,0 +1,374 @@
+"""Zenoh client of sonar-proposals: session set-up, typed publishers and subscribers (zenoh-python 1.x).
+
+The session flags mirror Zenoh's own examples (``-m``, ``-e``, ``-l``, ``-c``, ``--cfg``,
+``--no-multicast-scouting``), plus ``--zenoh ENDPOINT``, shorthand for ``--connect ENDPOINT``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+import zenoh
+
+from .keys import (
+    DEFAULT_PREFIX,
+    frame_key,
+    frames_wildcard,
+    proposals_key,
+    proposals_wildcard,
+    service_id_from_key,
+    sonar_id_from_key,
+    status_key,
+    status_wildcard,
+)
+from .messages import FanGeometry, Frame, ProposalSet, Status
+from .wire import decode_frame, decode_proposal_set, decode_status, encode_frame, encode_message
+
+logger = logging.getLogger(__name__)
+T = TypeVar("T", Frame, ProposalSet, Status)
+_MODES = ("peer", "client", "router")
+# message kind -> (decoder, id-from-key function, attribute holding that id in the payload)
+_KINDS: dict[str, tuple[Callable[[bytes], Any], Callable[[str, str], str], str]] = {
+    "frame": (decode_frame, sonar_id_from_key, "sonar_id"),
+    "proposals": (decode_proposal_set, sonar_id_from_key, "sonar_id"),
+    "status": (decode_status, service_id_from_key, "service_id"),
+}
+
+
+def _as_list(value: str | Iterable[str] | None) -> list[str]:
+    if value is None:
+        return []
+    return [value] if isinstance(value, str) else list(value)
+
+
+def make_config(
+    mode: str | None = None,
+    connect: str | Iterable[str] = (),
+    listen: str | Iterable[str] = (),
+    config_file: str | None = None,
+    cfg: str | Iterable[str] = (),
+    no_multicast_scouting: bool = False,
+) -> zenoh.Config:
+    """Build a ``zenoh.Config`` the way Zenoh's examples do from their command-line flags.
+
+    The file (if any) is loaded first; then ``mode``, ``connect/endpoints``, ``listen/endpoints``
+    and ``scouting/multicast/enabled`` are set; each ``cfg`` entry ``"KEY:VALUE"`` (VALUE is JSON5,
+    e.g. ``transport/unicast/max_links:2``) is inserted last, so it wins.
+    """
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    if mode is not None:
+        if mode not in _MODES:
+            raise ValueError(f"zenoh mode must be one of {_MODES}, got {mode!r}")
+        conf.insert_json5("mode", json.dumps(mode))
+    if connect := _as_list(connect):
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen := _as_list(listen):
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if no_multicast_scouting:
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(False))
+    for item in _as_list(cfg):
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ValueError(f"--cfg expects KEY:VALUE (VALUE in JSON5), got {item!r}")
+        conf.insert_json5(key, value)
+    return conf
+
+
+def open_session(
+    mode: str | None = None,
+    connect: str | Iterable[str] = (),
+    listen: str | Iterable[str] = (),
+    config_file: str | None = None,
+    cfg: str | Iterable[str] = (),
+    no_multicast_scouting: bool = False,
+) -> zenoh.Session:
+    """Open a Zenoh session configured as :func:`make_config` describes. Close it with ``.close()``."""
+    return zenoh.open(make_config(mode, connect, listen, config_file, cfg, no_multicast_scouting))
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
+    """Add the Zenoh session flags to ``parser`` (in an argument group, which is returned)."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("-m", "--mode", choices=_MODES, help="the Zenoh session mode (default: peer)")
+    g.add_argument(
+        "-e", "--connect", metavar="ENDPOINT", action="append", help="endpoint to connect to (repeatable)"
+    )
+    g.add_argument("--zenoh", dest="connect", metavar="ENDPOINT", action="append", help="same as --connect")
+    g.add_argument(
+        "-l", "--listen", metavar="ENDPOINT", action="append", help="endpoint to listen on (repeatable)"
+    )
+    g.add_argument("-c", "--config", metavar="FILE", help="a Zenoh configuration file (JSON5)")
+    g.add_argument("--cfg", metavar="KEY:VALUE", action="append", help="set a config KEY to a JSON5 VALUE")
+    g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
+    return g
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    """``zenoh.Config`` from a namespace parsed with :func:`add_zenoh_arguments` (missing flags = defaults)."""
+    return make_config(
+        getattr(args, "mode", None),
+        getattr(args, "connect", None) or (),
+        getattr(args, "listen", None) or (),
+        getattr(args, "config", None),
+        getattr(args, "cfg", None) or (),
+        bool(getattr(args, "no_multicast_scouting", False)),
+    )
+
+
+def session_from_args(args: argparse.Namespace) -> zenoh.Session:
+    """Open a Zenoh session from a namespace parsed with :func:`add_zenoh_arguments`."""
+    return zenoh.open(config_from_args(args))
+
+
+def _undeclare(entity: Any) -> None:
+    """Undeclare a Zenoh entity; an entity already undeclared (or whose session closed) is fine."""
+    try:
+        entity.undeclare()
+    except zenoh.ZError as exc:
+        logger.debug("undeclare: %s", exc)
+
+
+class _Closing:
+    def close(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def __enter__(self) -> Any:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class FramePublisher(_Closing):
+    """Publishes the frames of one sonar on ``{prefix}/{sonar_id}/frame``.
+
+    ``publisher_options`` go to ``session.declare_publisher`` (e.g. ``congestion_control``).
+    """
+
+    def __init__(
+        self, session: zenoh.Session, sonar_id: str, prefix: str = DEFAULT_PREFIX, **publisher_options: Any
+    ):
+        self.sonar_id = sonar_id
+        self.key = frame_key(sonar_id, prefix)
+        self._next_seq = 0
+        self._publisher = session.declare_publisher(self.key, **publisher_options)
+
+    def publish(
+        self,
+        image: np.ndarray,
+        seq: int | None = None,
+        stamp_ns: int | None = None,
+        geometry: FanGeometry | None = None,
+    ) -> Frame:
+        """Encode and publish ``image``; ``seq`` defaults to one more than the last, ``stamp_ns`` to now.
+
+        Returns the Frame sent. Raises ``EncodeError`` (nothing is sent) if the frame is invalid.
+        """
+        seq = self._next_seq if seq is None else seq
+        frame = Frame(seq, time.time_ns() if stamp_ns is None else stamp_ns, self.sonar_id, image, geometry)
+        self._publisher.put(encode_frame(frame))
+        self._next_seq = int(seq) + 1
+        return frame
+
+    def close(self) -> None:
+        """Undeclare the publisher (idempotent; a no-op if the session is already closed)."""
+        _undeclare(self._publisher)
+
+
+class _KeyedPublisher(_Closing):
+    def __init__(self, session: zenoh.Session, key_of: Callable[[Any], str], options: dict[str, Any]):
+        self._session, self._key_of, self._options = session, key_of, options
+        self._publishers: dict[str, zenoh.Publisher] = {}
+
+    def publish(self, msg: Any) -> None:
+        data = encode_message(msg)
+        key = self._key_of(msg)
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._publishers[key] = self._session.declare_publisher(key, **self._options)
+        pub.put(data)
+
+    def close(self) -> None:
+        for pub in self._publishers.values():
+            _undeclare(pub)
+        self._publishers.clear()
+
+
+class ProposalPublisher(_KeyedPublisher):
+    """Publishes ProposalSets on ``{prefix}/{pset.sonar_id}/proposals`` (one Zenoh publisher per sonar)."""
+
+    def __init__(self, session: zenoh.Session, prefix: str = DEFAULT_PREFIX, **publisher_options: Any):
+        super().__init__(session, lambda m: proposals_key(m.sonar_id, prefix), publisher_options)
+
+    def publish(self, msg: ProposalSet) -> None:
+        """Encode and publish ``msg``; raises ``EncodeError`` (nothing sent) if it is invalid."""
+        if not isinstance(msg, ProposalSet):
+            raise TypeError(f"expected a ProposalSet, got {type(msg).__name__}")
+        super().publish(msg)
+
+
+class StatusPublisher(_KeyedPublisher):
+    """Publishes Status messages on ``{prefix}/service/{status.service_id}/status``."""
+
+    def __init__(self, session: zenoh.Session, prefix: str = DEFAULT_PREFIX, **publisher_options: Any):
+        super().__init__(session, lambda m: status_key(m.service_id, prefix), publisher_options)
+
+    def publish(self, msg: Status) -> None:
+        """Encode and publish ``msg``; raises ``EncodeError`` (nothing sent) if it is invalid."""
+        if not isinstance(msg, Status):
+            raise TypeError(f"expected a Status, got {type(msg).__name__}")
+        super().publish(msg)
+
+
+class _Subscriber(_Closing, Generic[T]):
+    """Decodes samples; delivers to a callback or to a bounded queue. Never raises from Zenoh's thread."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        prefix: str,
+        kind: str,
+        callback: Callable[[T], Any] | None,
+        latest_only: bool,
+        queue_size: int,
+    ):
+        if queue_size < 1:
+            raise ValueError(f"queue_size must be >= 1, got {queue_size}")
+        self.key_expr, self._prefix = key_expr, prefix
+        self._decode, self._id_of_key, self._id_attr = _KINDS[kind]
+        self._callback = callback
+        self._queue: deque[T] = deque()
+        self._maxlen = 1 if latest_only else queue_size
+        self._cond = threading.Condition()
+        self._closed = False
+        self.received = 0  #: messages decoded and accepted
+        self.dropped = 0  #: undelivered messages discarded because the queue was full
+        self.errors = 0  #: malformed messages (decode failure or key/payload id mismatch)
+        self.callback_errors = 0  #: exceptions raised by the user callback
+        self.last_error: str | None = None
+        self._sub = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            msg = self._decode(sample.payload.to_bytes())
+            key_id, msg_id = self._id_of_key(key, self._prefix), getattr(msg, self._id_attr)
+            if key_id != msg_id:
+                raise ValueError(f"id {msg_id!r} in the payload does not match the key's {key_id!r}")
+        except Exception as exc:  # noqa: BLE001 - a bad message must never kill the subscriber
+            with self._cond:
+                self.errors += 1
+                self.last_error = f"{key}: {exc}"
+                n = self.errors
+            if n <= 10 or n % 1000 == 0:
+                logger.warning("malformed message #%d on %s: %s", n, key, exc)
+            return
+        with self._cond:
+            self.received += 1
+            if self._callback is None:
+                if len(self._queue) >= self._maxlen:
+                    self._queue.popleft()
+                    self.dropped += 1
+                self._queue.append(msg)
+                self._cond.notify()
+                return
+        try:
+            self._callback(msg)
+        except Exception:  # noqa: BLE001
+            self.callback_errors += 1
+            logger.exception("subscriber callback failed on %s", key)
+
+    def get(self, timeout: float | None = None) -> T | None:
+        """Next undelivered message, waiting up to ``timeout`` s (None: until one arrives or close()).
+
+        Returns None on timeout, or once closed and drained. Only for subscribers without callback.
+        """
+        if self._callback is not None:
+            raise RuntimeError("get() is not available on a subscriber with a callback")
+        with self._cond:
+            self._cond.wait_for(lambda: self._queue or self._closed, timeout)
+            return self._queue.popleft() if self._queue else None
+
+    def __iter__(self) -> Iterator[T]:
+        return self
+
+    def __next__(self) -> T:
+        msg = self.get()
+        if msg is None:
+            raise StopIteration
+        return msg
+
+    def close(self) -> None:
+        """Undeclare the Zenoh subscriber and wake blocked ``get()`` calls (idempotent)."""
+        with self._cond:
+            if self._closed:
+                return
+            self._closed = True
+            self._cond.notify_all()
+        _undeclare(self._sub)
+
+
+class FrameSubscriber(_Subscriber[Frame]):
+    """Frames of one sonar, or of every sonar with ``sonar_id="*"`` (see :class:`ProposalSubscriber`)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        sonar_id: str = "*",
+        prefix: str = DEFAULT_PREFIX,
+        callback: Callable[[Frame], Any] | None = None,
+        latest_only: bool = False,
+        queue_size: int = 8,
+    ):
+        key = frames_wildcard(prefix) if sonar_id == "*" else frame_key(sonar_id, prefix)
+        super().__init__(session, key, prefix, "frame", callback, latest_only, queue_size)
+
+
+class ProposalSubscriber(_Subscriber[ProposalSet]):
+    """ProposalSets of one sonar, or of every sonar with ``sonar_id="*"``.
+
+    With ``callback`` each decoded set is passed to it (on a Zenoh callback thread). Without, the
+    subscriber is an iterator and has ``get(timeout)``; undelivered sets wait in a queue of
+    ``queue_size`` (1 with ``latest_only``, keeping only the newest); when it is full the oldest is
+    discarded and ``dropped`` counts it. Malformed payloads (or a payload sonar_id that differs from
+    the key's) are logged and counted in ``errors`` / ``last_error``, never raised.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        sonar_id: str = "*",
+        prefix: str = DEFAULT_PREFIX,
+        callback: Callable[[ProposalSet], Any] | None = None,
+        latest_only: bool = False,
+        queue_size: int = 64,
+    ):
+        key = proposals_wildcard(prefix, sonar_id)
+        super().__init__(session, key, prefix, "proposals", callback, latest_only, queue_size)
+
+
+class StatusSubscriber(_Subscriber[Status]):
+    """Status of one service, or of every service with ``service_id="*"`` (see :class:`ProposalSubscriber`)."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        service_id: str = "*",
+        prefix: str = DEFAULT_PREFIX,
+        callback: Callable[[Status], Any] | None = None,
+        latest_only: bool = False,
+        queue_size: int = 64,
+    ):
+        key = status_wildcard(prefix, service_id)
+        super().__init__(session, key, prefix, "status", callback, latest_only, queue_size)

@@ -1,0 +1,17 @@
+"""Exceptions raised by the sonar-proposals wire protocol."""
+
+from __future__ import annotations
+
+__all__ = ["ProtocolError", "DecodeError", "EncodeError"]
+
+
+class ProtocolError(Exception):
+    """Base class of every error raised by :mod:`sonar_proposals.protocol`."""
+
+
+class DecodeError(ProtocolError):
+    """A buffer is not a valid wire-format v1 message (the message names the problem)."""
+
+
+class EncodeError(ProtocolError, ValueError):
+    """A message cannot be encoded: wrong dtype or shape, a value out of range, an id too long, ..."""

@@ -1,0 +1,88 @@
+"""Load an exported objectness model: the ONNX file alone tells the runtime everything it needs."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import ModelError
+from .windows import WindowConfig
+
+METADATA_FORMAT = "sonar-proposals-onnx"
+METADATA_VERSION = 1
+BUNDLED_MODEL = Path(__file__).with_name("models") / "tiny.onnx"
+ENV_MODEL = "SONAR_MODEL"
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    path: Path
+    model_id: str
+    windows: WindowConfig
+    input_name: str
+    output_names: tuple[str, ...]
+    metadata: dict
+
+    @property
+    def training(self) -> dict:
+        return json.loads(self.metadata.get("training", "{}"))
+
+
+def default_model_path() -> Path:
+    env = os.environ.get(ENV_MODEL)
+    return Path(env) if env else BUNDLED_MODEL
+
+
+def parse_metadata(path: Path, meta: dict) -> tuple[str, WindowConfig, tuple[str, ...]]:
+    if meta.get("sonar_proposals.format") != METADATA_FORMAT:
+        raise ModelError(f"{path}: not a sonar-proposals model (no {METADATA_FORMAT!r} metadata)")
+    version = meta.get("sonar_proposals.version", "")
+    if version != str(METADATA_VERSION):
+        raise ModelError(f"{path}: model format version {version!r}, this runtime reads {METADATA_VERSION}")
+    try:
+        windows = WindowConfig.from_json(meta["window_config"])
+        outputs = tuple(json.loads(meta["outputs"]))
+        model_id = meta["model_id"]
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ModelError(f"{path}: incomplete model metadata ({exc})") from None
+    if len(outputs) != len(windows.scales):
+        raise ModelError(f"{path}: {len(outputs)} outputs for {len(windows.scales)} pyramid levels")
+    return model_id, windows, outputs
+
+
+def open_session(path: str | os.PathLike | None = None, threads: int = 1):
+    """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
+    import onnxruntime as ort
+
+    p = Path(path) if path else default_model_path()
+    if not p.is_file():
+        raise ModelError(f"{p}: model file not found")
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.log_severity_level = 3
+    try:
+        sess = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises several private exception types
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelError(f"{p}: cannot load model ({msg[:200]})") from None
+    meta = dict(sess.get_modelmeta().custom_metadata_map)
+    model_id, windows, outputs = parse_metadata(p, meta)
+    inputs = sess.get_inputs()
+    have = tuple(o.name for o in sess.get_outputs())
+    if len(inputs) != 1 or have != outputs:
+        raise ModelError(
+            f"{p}: graph inputs/outputs {[i.name for i in inputs]}/{list(have)} do not match metadata"
+        )
+    info = ModelInfo(p, model_id, windows, inputs[0].name, outputs, meta)
+    return sess, info
+
+
+def read_metadata(path: str | os.PathLike) -> ModelInfo:
+    """Model info without keeping a session (reads the file through onnxruntime)."""
+    return open_session(path)[1]

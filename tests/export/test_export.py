@@ -1,0 +1,111 @@
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from sonar_proposals.export.cli import main  # noqa: E402
+from sonar_proposals.export.model import ModelConfig, build_model  # noqa: E402
+from sonar_proposals.export.onnx_export import build_net, check_export, export_onnx, metadata  # noqa: E402
+from sonar_proposals.runtime.engine import Engine  # noqa: E402
+from sonar_proposals.runtime.model import BUNDLED_MODEL, read_metadata  # noqa: E402
+from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
+
+WIN = WindowConfig.grid(sizes=(24, 40), aspects=(0.5, 1.0, 2.0))
+CONFIGS = {
+    "tiny": ModelConfig(arch="tiny", num_outputs=WIN.num_shapes, channels=(8, 8, 8, 6)),
+    "lenet": ModelConfig(arch="lenet", num_outputs=WIN.num_shapes, channels=(8, 8), fc_hidden=16),
+}
+
+
+def _checkpoint(tmp_path, arch):
+    torch.manual_seed(0)
+    model = build_model(CONFIGS[arch])
+    with torch.no_grad():  # larger weights than the default init, so differences would show
+        for p in model.parameters():
+            p.mul_(3.0 if arch == "tiny" else 1.5)
+    path = tmp_path / f"{arch}.pt"
+    save_checkpoint(path, model, CONFIGS[arch], WIN, {"mean": 40.0, "std": 25.0}, {"source": "test"},
+                    {"val_loss": 0.1}, f"test-{arch}")  # fmt: skip
+    return path
+
+
+@pytest.mark.parametrize("arch", ["tiny", "lenet"])
+def test_rewrite_is_exact(tmp_path, arch):
+    model, _, windows, blob = load_checkpoint(_checkpoint(tmp_path, arch))
+    net = build_net(model, windows, blob["normalization"])
+    onnx_path = export_onnx(net, windows, metadata(blob, windows), tmp_path / "m.onnx")
+    checks = check_export(model, net, windows, blob["normalization"], onnx_path)
+    assert checks.head_vs_fc <= 1e-5
+    assert checks.ort_vs_torch <= 1e-5
+    assert checks.cells_compared > 100 and 0 <= checks.cells_mean <= checks.cells_max < 1
+    assert not list(tmp_path.glob("*.data"))  # self-contained
+
+
+def test_metadata_carries_what_the_runtime_needs(tmp_path):
+    ckpt = _checkpoint(tmp_path, "tiny")
+    assert main([str(ckpt), "-o", str(tmp_path / "t.onnx"), "--no-check"]) == 0
+    info = read_metadata(tmp_path / "t.onnx")
+    assert info.model_id == "test-tiny" and info.windows == WIN
+    assert json.loads(info.metadata["normalization"])["mean"] == 40.0
+    assert info.training == {"source": "test"}
+    props = Engine(tmp_path / "t.onnx").propose(np.full((240, 200), 30, np.uint8))
+    assert len(props) > 0
+
+
+def test_cli_prints_the_three_checks(tmp_path, capsys):
+    assert main([str(_checkpoint(tmp_path, "tiny")), "-o", str(tmp_path / "c.onnx")]) == 0
+    out = capsys.readouterr().out
+    assert "(a) conv head vs FC model" in out and "(b) onnxruntime vs torch" in out and "(c)" in out
+
+
+def test_int8_variant(tmp_path, capsys):
+    ckpt = _checkpoint(tmp_path, "tiny")
+    assert (
+        main([str(ckpt), "-o", str(tmp_path / "q.onnx"), "--no-check", "--int8", "--calibration-frames", "3"])
+        == 0
+    )
+    assert (tmp_path / "q.int8.onnx").is_file()
+    assert "int8 vs fp32" in capsys.readouterr().out
+    assert read_metadata(tmp_path / "q.int8.onnx").model_id == "test-tiny-int8"
+
+
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        (None, "no such checkpoint file"),
+        (b"", "not a readable checkpoint"),
+        (b"\x00garbage" * 10, "not a readable checkpoint"),
+        ("truncated", "not a readable checkpoint"),
+        ("foreign", "not a sonar-proposals checkpoint"),
+    ],
+)
+def test_bad_checkpoints_exit_2_with_one_line(tmp_path, capsys, content, match):
+    path = tmp_path / "bad.pt"
+    if content == "truncated":
+        good = _checkpoint(tmp_path, "tiny").read_bytes()
+        path.write_bytes(good[: len(good) // 2])
+    elif content == "foreign":
+        torch.save({"state_dict": {}, "hello": 1}, path)
+    elif content is not None:
+        path.write_bytes(content)
+    assert main([str(path), "-o", str(tmp_path / "x.onnx")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and match in err
+
+
+def test_bundled_checkpoint_reproduces_bundled_model(tmp_path):
+    from importlib.resources import files
+
+    ckpt = files("sonar_proposals.trainer") / "models" / "tiny.pt"
+    if not ckpt.is_file():
+        pytest.skip("no bundled checkpoint")
+    assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check"]) == 0
+    a, b = Engine(BUNDLED_MODEL), Engine(tmp_path / "re.onnx")
+    assert a.model.metadata == b.model.metadata
+    frame = np.random.default_rng(0).integers(0, 256, (480, 320)).astype(np.uint8)
+    for x, y in zip(a.maps(frame), b.maps(frame)):
+        np.testing.assert_allclose(x, y, atol=1e-6)

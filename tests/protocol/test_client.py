@@ -1,0 +1,244 @@
+"""Key expressions, session flags, and the Zenoh client over real sessions on 127.0.0.1."""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+import pytest
+from sonar_proposals.protocol import (
+    FanGeometry,
+    ProposalSet,
+    Status,
+    decode_frame,
+    frame_key,
+    frames_wildcard,
+    keys,
+    proposals_key,
+    proposals_wildcard,
+    service_id_from_key,
+    sonar_id_from_key,
+    status_key,
+    status_wildcard,
+)
+
+# ----------------------------------------------------------------------------- keys (no zenoh)
+
+
+def test_key_scheme():
+    assert frame_key("fls1") == "sonar/fls1/frame"
+    assert proposals_key("fls1", prefix="lab/tank") == "lab/tank/fls1/proposals"
+    assert status_key("svc-1") == "sonar/service/svc-1/status"
+    assert frames_wildcard() == "sonar/*/frame" and frames_wildcard("a/b") == "a/b/*/frame"
+    assert proposals_wildcard() == "sonar/*/proposals" and proposals_wildcard("p", "x") == "p/x/proposals"
+    assert status_wildcard() == "sonar/service/*/status"
+    assert sonar_id_from_key("sonar/fls1/frame") == "fls1"
+    assert sonar_id_from_key("lab/tank/fls1/proposals", prefix="lab/tank") == "fls1"
+    assert service_id_from_key("sonar/service/svc-1/status") == "svc-1"
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "a*", "$x", "a?", "a#b", "@svc", "a b", "tab\t", "x" * 256])
+def test_invalid_ids(bad):
+    with pytest.raises(ValueError, match="invalid sonar id"):
+        frame_key(bad)
+    with pytest.raises(ValueError, match="invalid service id"):
+        status_key(bad)
+
+
+@pytest.mark.parametrize(
+    "key,prefix",
+    [
+        ("other/fls1/frame", "sonar"),
+        ("sonar/fls1/status", "sonar"),
+        ("sonar/a/b/frame", "sonar"),
+        ("sonar/*/frame", "sonar"),
+    ],
+)
+def test_sonar_id_from_bad_key(key, prefix):
+    with pytest.raises(ValueError):
+        sonar_id_from_key(key, prefix)
+
+
+@pytest.mark.parametrize("prefix", ["", "/sonar", "sonar/", "a//b", "so*nar", "a/@b"])
+def test_invalid_prefix(prefix):
+    with pytest.raises(ValueError, match="invalid key prefix"):
+        frame_key("fls1", prefix=prefix)
+    with pytest.raises(ValueError):
+        keys.service_id_from_key("x/service/a/status", prefix)
+
+
+def test_add_zenoh_arguments_parses_example_flags():
+    from sonar_proposals.protocol import add_zenoh_arguments, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    args = parser.parse_args(
+        ["-m", "client", "-e", "tcp/10.0.0.1:7447", "--zenoh", "tcp/10.0.0.2:7447", "-l", "tcp/127.0.0.1:0"]
+        + ["--cfg", "transport/unicast/max_links:2", "--no-multicast-scouting"]
+    )
+    assert args.connect == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"] and args.no_multicast_scouting
+    conf = config_from_args(args)
+    assert "client" in conf.get_json("mode") and "10.0.0.2" in conf.get_json("connect/endpoints")
+    assert conf.get_json("transport/unicast/max_links") == "2"
+    assert conf.get_json("scouting/multicast/enabled") == "false"
+    with pytest.raises(ValueError, match="KEY:VALUE"):
+        config_from_args(argparse.Namespace(cfg=["no-colon"]))
+
+
+# ----------------------------------------------------------------------------- real zenoh sessions
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def sessions() -> Iterator[tuple]:
+    from sonar_proposals.protocol import open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    a = open_session(mode="peer", listen=[endpoint], no_multicast_scouting=True)
+    b = None
+    try:
+        b = open_session(mode="peer", connect=[endpoint], no_multicast_scouting=True)
+        yield a, b
+    finally:
+        if b is not None:
+            b.close()
+        a.close()
+
+
+def wait_until(
+    cond: Callable[[], object], timeout: float = 5.0, poke: Callable[[], object] | None = None
+) -> None:
+    """Poll ``cond``; call ``poke`` (e.g. publish again) each round until declarations have propagated."""
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, "timed out"
+        if poke is not None:
+            poke()
+        time.sleep(0.05)
+
+
+def pset(seq: int, sonar_id: str = "fls1") -> ProposalSet:
+    boxes = np.array([[0, 0, 10, 10], [5, 5, 6, 9]], np.float32)
+    return ProposalSet(seq, 1000 + seq, sonar_id, "model-a", 12, boxes, np.array([0.9, 0.2], np.float32))
+
+
+@pytest.mark.zenoh
+def test_frame_publisher_to_raw_subscriber(sessions):
+    from sonar_proposals.protocol import FramePublisher
+
+    a, b = sessions
+    got: list[tuple[str, bytes]] = []
+    sub = b.declare_subscriber(
+        frames_wildcard(), lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
+    )
+    image = np.arange(20, dtype=np.float32).reshape(4, 5)
+    image[0, 0] = np.nan
+    geom = FanGeometry(2.5, 4.0, 0.1, 0.0)
+    with FramePublisher(a, "fls1") as pub:
+        wait_until(lambda: got, poke=lambda: pub.publish(image, geometry=geom))
+        sent = pub.publish(image, seq=100, stamp_ns=123, geometry=geom)
+        wait_until(lambda: any(decode_frame(p).seq == 100 for _, p in got))
+        assert pub.publish(image).seq == 101
+    key, payload = next((k, p) for k, p in got if decode_frame(p).seq == 100)
+    assert key == "sonar/fls1/frame" and sonar_id_from_key(key) == "fls1"
+    assert decode_frame(payload) == sent and sent.stamp_ns == 123
+    seqs = [decode_frame(p).seq for _, p in got]
+    assert seqs == sorted(seqs)  # auto seq counts up from 0 (early sets may precede the route)
+    sub.undeclare()
+
+
+@pytest.mark.zenoh
+def test_proposal_subscriber_callback_and_iterator(sessions):
+    from sonar_proposals.protocol import ProposalPublisher, ProposalSubscriber
+
+    a, b = sessions
+    received: list[ProposalSet] = []
+    done = threading.Event()
+
+    def on_set(msg: ProposalSet) -> None:
+        received.append(msg)
+        if msg.seq == 7:
+            done.set()
+
+    cb_sub = ProposalSubscriber(b, callback=on_set)
+    it_sub = ProposalSubscriber(b, sonar_id="fls2", queue_size=16)
+    raw = a.declare_publisher(proposals_key("fls1"))
+    try:
+        wait_until(lambda: received, poke=lambda: raw.put(pset(0).encode()))
+        raw.put(pset(7).encode())
+        assert done.wait(5.0)
+        assert received[-1] == pset(7) and cb_sub.errors == 0
+        with pytest.raises(RuntimeError):
+            cb_sub.get(0.1)
+        with ProposalPublisher(a) as pub:  # fls2: only the iterator subscriber wants it
+            wait_until(lambda: it_sub.received, poke=lambda: pub.publish(pset(0, "fls2")))
+            while it_sub.get(timeout=0.2) is not None:
+                pass
+            for seq in (1, 2, 3):
+                pub.publish(pset(seq, "fls2"))
+            got = [it_sub.get(timeout=5.0) for _ in range(3)]
+            assert [m.seq for m in got if m is not None] == [1, 2, 3] and it_sub.dropped == 0
+            pub.publish(pset(4, "fls2"))
+            assert next(iter(it_sub)).seq == 4
+        wait_until(lambda: {m.sonar_id for m in received} == {"fls1", "fls2"})  # the callback sub is "*"
+    finally:
+        raw.undeclare()
+        cb_sub.close()
+        it_sub.close()
+    assert it_sub.get(timeout=0.1) is None and list(it_sub) == []  # closed and drained
+
+
+@pytest.mark.zenoh
+def test_latest_only_keeps_newest(sessions):
+    from sonar_proposals.protocol import ProposalSubscriber
+
+    a, b = sessions
+    raw = a.declare_publisher(proposals_key("fls1"))
+    with ProposalSubscriber(b, "fls1", latest_only=True) as sub:
+        wait_until(lambda: sub.received, poke=lambda: raw.put(pset(0).encode()))
+        time.sleep(0.2)  # let in-flight warm-up sets land
+        while sub.get(timeout=0.1) is not None:
+            pass
+        before_received, before_dropped = sub.received, sub.dropped
+        for seq in range(1, 21):
+            raw.put(pset(seq).encode())
+        wait_until(lambda: sub.received - before_received >= 20)
+        time.sleep(0.2)  # set 20 is the last one sent: once everything has landed it is the one kept
+        newest = sub.get(timeout=1.0)
+        assert newest is not None and newest.seq == 20
+        assert sub.get(timeout=0.1) is None
+        assert sub.dropped - before_dropped >= 19
+    raw.undeclare()
+
+
+@pytest.mark.zenoh
+def test_malformed_payloads_are_counted_not_fatal(sessions, caplog):
+    from sonar_proposals.protocol import StatusPublisher, StatusSubscriber
+
+    a, b = sessions
+    status = Status("svc-1", "model-a", 3.5, 10, 8, 1, 1, "boom", 1.5, 2.5, float("nan"), 99)
+    raw = a.declare_publisher(status_key("svc-1"))
+    with StatusSubscriber(b) as sub, StatusPublisher(a) as pub:
+        wait_until(lambda: sub.received, poke=lambda: pub.publish(status))
+        start = sub.errors
+        raw.put(b"garbage")
+        raw.put(pset(1).encode())  # a valid message of the wrong type
+        raw.put(Status("svc-2", "m", 0.0, 0, 0, 0, 0).encode())  # payload id differs from the key's
+        wait_until(lambda: sub.errors - start >= 3)
+        assert "bad magic" in sub.last_error or "does not match" in sub.last_error
+        n = sub.received
+        pub.publish(status)
+        wait_until(lambda: sub.received > n)
+        msg = sub.get(timeout=1.0)
+        assert msg == status
+    raw.undeclare()
+    assert "malformed message" in caplog.text

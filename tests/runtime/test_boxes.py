@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+from sonar_proposals.runtime.boxes import box_iou, nms, xywh_to_xyxy, xyxy_to_xywh
+
+
+def reference_nms(boxes, scores, thr):
+    """Loop-based greedy NMS, written independently of the vectorised one."""
+    order = sorted(range(len(scores)), key=lambda i: (-scores[i], i))
+    keep = []
+    for i in order:
+        ok = True
+        for j in keep:
+            b, c = boxes[i], boxes[j]
+            iw = max(0.0, min(b[2], c[2]) - max(b[0], c[0]))
+            ih = max(0.0, min(b[3], c[3]) - max(b[1], c[1]))
+            inter = iw * ih
+            union = (b[2] - b[0]) * (b[3] - b[1]) + (c[2] - c[0]) * (c[3] - c[1]) - inter
+            if union > 0 and inter / union > thr:
+                ok = False
+                break
+        if ok:
+            keep.append(i)
+    return keep
+
+
+def test_iou_hand_computed():
+    a = np.array([[0, 0, 10, 10]], np.float32)
+    b = np.array([[5, 0, 15, 10], [0, 0, 10, 10], [20, 20, 30, 30], [0, 0, 5, 5]], np.float32)
+    # overlap 50 / union 150; identical; disjoint; contained 25 / 100
+    np.testing.assert_allclose(box_iou(a, b), [[1 / 3, 1.0, 0.0, 0.25]], rtol=1e-6)
+    assert box_iou(a, b).dtype == np.float32 and box_iou(b, a).shape == (4, 1)
+
+
+def test_iou_touching_and_degenerate():
+    a = np.array([[0, 0, 10, 10], [3, 3, 3, 3]], np.float32)
+    b = np.array([[10, 0, 20, 10]], np.float32)
+    np.testing.assert_array_equal(box_iou(a, b), [[0.0], [0.0]])
+
+
+def test_empty_in_empty_out():
+    assert box_iou(np.zeros((0, 4)), np.zeros((3, 4))).shape == (0, 3)
+    assert box_iou(np.zeros((2, 4)), []).shape == (2, 0)
+    k = nms(np.zeros((0, 4)), np.zeros(0), 0.5)
+    assert k.dtype == np.int64 and k.shape == (0,)
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("thr", [0.0, 0.3, 0.5, 0.8, 1.0])
+def test_nms_matches_reference(seed, thr):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 120))
+    xy = rng.uniform(0, 100, (n, 2))
+    wh = rng.uniform(1, 40, (n, 2))
+    boxes = np.concatenate([xy, xy + wh], 1).astype(np.float32)
+    scores = rng.choice(np.linspace(0, 1, 15), n).astype(np.float32)  # ties on purpose
+    got = nms(boxes, scores, thr)
+    assert got.dtype == np.int64
+    assert got.tolist() == reference_nms(boxes.tolist(), scores.tolist(), thr)
+    assert np.all(np.diff(scores[got]) <= 0)
+    lim = nms(boxes, scores, thr, max_output=3)
+    assert lim.tolist() == got[:3].tolist()
+
+
+def test_nms_rejects_bad_input():
+    with pytest.raises(ValueError, match="2 boxes but 3 scores"):
+        nms(np.zeros((2, 4)), np.zeros(3), 0.5)
+    with pytest.raises(ValueError, match=r"must be in \[0, 1\]"):
+        nms(np.zeros((2, 4)), np.zeros(2), 1.5)
+    with pytest.raises(ValueError, match=r"shape \(N, 4\)"):
+        box_iou(np.zeros((2, 3)), np.zeros((1, 4)))
+
+
+def test_xywh_round_trip():
+    b = np.array([[1, 2, 11, 22]], np.float32)
+    np.testing.assert_array_equal(xyxy_to_xywh(b), [[1, 2, 10, 20]])
+    np.testing.assert_array_equal(xywh_to_xyxy(xyxy_to_xywh(b)), b)

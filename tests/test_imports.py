@@ -1,0 +1,45 @@
+"""The vehicle install: importing the runtime and protocol must load neither torch nor cv2."""
+
+import json
+import subprocess
+import sys
+
+CODE = """
+import json, sys
+import importlib, pkgutil
+import sonar_proposals.protocol as P, sonar_proposals.runtime as R
+mods = []
+for pkg in (P, R):
+    for m in pkgutil.iter_modules(pkg.__path__):
+        mods.append(importlib.import_module(pkg.__name__ + "." + m.name).__name__)
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.synth import synth_frame
+Engine().propose(synth_frame(0).image)  # a whole frame through the bundled model
+heavy = sorted(m for m in ("torch", "cv2", "matplotlib", "tqdm", "onnx") if m in sys.modules)
+top = sorted({m.split(".")[0] for m in sys.modules if not m.startswith("_")})
+print(json.dumps({"heavy": heavy, "top": top, "mods": mods}))
+"""
+
+
+def test_runtime_and_protocol_import_no_heavy_packages():
+    out = subprocess.run([sys.executable, "-c", CODE], capture_output=True, text=True, timeout=60, check=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["heavy"] == [], f"runtime/protocol imported {res['heavy']}"
+    assert "numpy" in res["top"] and "onnxruntime" in res["top"]
+    assert (
+        "sonar_proposals.runtime.engine" in res["mods"] and "sonar_proposals.protocol.client" in res["mods"]
+    )
+
+
+def test_one_import_root():
+    """No generic top-level packages: everything lives under sonar_proposals."""
+    import importlib.util
+
+    for name in ("runtime", "protocol", "export", "trainer"):
+        spec = importlib.util.find_spec(f"sonar_proposals.{name}")
+        assert spec is not None
+    out = subprocess.run(
+        [sys.executable, "-c", "import importlib.util as u; print([n for n in ('runtime','protocol','trainer','export') if u.find_spec(n)])"],
+        capture_output=True, text=True, timeout=60, check=True, cwd="/",
+    )  # fmt: skip
+    assert out.stdout.strip() == "[]"

@@ -1,0 +1,67 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+from sonar_proposals.runtime.png import write_png
+from sonar_proposals.runtime.synth import synth_frame
+from sonar_proposals.trainer.evaluate import main
+
+pytest.importorskip("matplotlib")
+
+
+@pytest.fixture()
+def synth_data(tmp_path):
+    root = tmp_path / "data"
+    for d in ("images", "boxes", "splits"):
+        (root / d).mkdir(parents=True)
+    names = []
+    for i in range(3):
+        f = synth_frame(100 + i)
+        name = f"s{i}"
+        names.append(name)
+        write_png(root / "images" / f"{name}.png", f.image)
+        objs = "".join(
+            f"<object><name>{'Can' if k % 2 else 'Wall'}</name><bndbox><x>{b[0]:.0f}</x><y>{b[1]:.0f}</y>"
+            f"<w>{b[2] - b[0]:.0f}</w><h>{b[3] - b[1]:.0f}</h></bndbox></object>"
+            for k, b in enumerate(f.boxes)
+        )
+        (root / "boxes" / f"{name}.xml").write_text(f"<annotation>{objs}</annotation>")
+    (root / "splits" / "val.txt").write_text("\n".join(names) + "\n")
+    return root
+
+
+def test_eval_writes_csv_plot_and_table(synth_data, tmp_path, capsys):
+    out = tmp_path / "ev"
+    assert main(["--data", str(synth_data), "--out", str(out), "--kmax", "200"]) == 0
+    rows = list(csv.DictReader(open(out / "recall_k_FCN.csv")))
+    ks = [int(r["k"]) for r in rows]
+    rec = [float(r["meanRecall"]) for r in rows]
+    assert ks[0] == 1 and ks[-1] == 200 and all(np.diff(rec) >= 0)  # recall never falls with k
+    thr = list(csv.DictReader(open(out / "recall_threshold_FCN.csv")))
+    assert set(thr[0]) == {"threshold", "meanRecall", "meanNumProposals"}
+    counts = [float(r["meanNumProposals"]) for r in thr]
+    assert all(np.diff(counts) <= 0)  # higher threshold, fewer proposals
+    assert (out / "recall_vs_k.png").stat().st_size > 1000
+    table = (out / "table1.md").read_text()
+    assert "| FCN |" in table and "@10" in table
+    classes = {r["class"] for r in csv.DictReader(open(out / "per_class.csv"))}
+    assert classes <= {"Can", "Wall"} and classes
+
+
+def test_eval_of_detections_matches_hand_made(synth_data, tmp_path):
+    """A sonar-detect file with the ground truth itself as the first proposal gives recall 1 at k=1."""
+    import xml.etree.ElementTree as ET
+
+    det = tmp_path / "gt.jsonl"
+    with open(det, "w") as fh:
+        for i in range(3):
+            r = ET.parse(synth_data / "boxes" / f"s{i}.xml").getroot()
+            props = [[float(o.findtext(f"bndbox/{t}")) for t in "xywh"] + [0.9] for o in r.findall("object")]
+            fh.write(json.dumps({"image": f"s{i}", "width": 320, "height": 480, "proposals": props}) + "\n")
+    out = tmp_path / "ev2"
+    assert (
+        main(["--data", str(synth_data), "--detections", f"GT={det}", "--out", str(out), "--kmax", "10"]) == 0
+    )
+    rows = list(csv.DictReader(open(out / "recall_k_GT.csv")))
+    assert float(rows[-1]["meanRecall"]) == 1.0

@@ -1,0 +1,7 @@
+"""Errors raised by the trainer (data reading)."""
+
+from ..export.errors import CheckpointError  # noqa: F401  (re-exported: the trainer reads checkpoints too)
+
+
+class DataError(ValueError):
+    """Training or evaluation data is missing or malformed; the message names the file."""

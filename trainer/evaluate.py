@@ -1,0 +1,190 @@
+"""``sonar-eval``: recall against proposals per frame and against the threshold, per class, on a split.
+
+Methods: exported ONNX models (``--model LABEL=PATH``; the bundled FCN by default), baselines
+(``--baseline template|edgeboxes|ss-fast|ss-quality``) and ``sonar-detect`` output files
+(``--detections LABEL=FILE``). Writes CSV files, PNG plots and a Markdown table like the paper's Table I.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..runtime.boxes import nms, xywh_to_xyxy
+from .errors import DataError
+from .metrics import first_hit, hit_scores
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    data: str | None = None
+    split: str = "val"
+    models: tuple[str, ...] = ()  # LABEL=PATH.onnx
+    baselines: tuple[str, ...] = ()
+    detections: tuple[str, ...] = ()  # LABEL=FILE.jsonl
+    iou: float = 0.5
+    nms: float = 0.8
+    kmax: int = 1000
+    pre_nms: int = 20000
+    max_frames: int = 0
+    threads: int = 1
+    out: str = "eval"
+    classes: tuple[str, ...] = ()  # restrict ground truth to these classes (e.g. held-out ones)
+
+
+@dataclass
+class MethodResult:
+    name: str
+    ranks: list = field(default_factory=list)  # per frame (G,) first-hit ranks
+    hits: list = field(default_factory=list)  # per frame (G,) best hitting score
+    scores: list = field(default_factory=list)  # per frame (P,) kept scores
+    seconds: list = field(default_factory=list)
+
+
+def _split_label(spec: str, default: str) -> tuple[str, str]:
+    return tuple(spec.split("=", 1)) if "=" in spec else (default, spec)  # type: ignore[return-value]
+
+
+class _ModelMethod:
+    def __init__(self, path: str | None, cfg: EvalConfig):
+        from ..runtime.engine import Engine
+
+        self.engine = Engine(path or None, threads=cfg.threads)
+        self.cfg = cfg
+
+    def __call__(self, image):
+        boxes, scores = self.engine.scored_windows(image)
+        n = min(self.cfg.pre_nms, scores.shape[0])
+        idx = np.argpartition(-scores, n - 1)[:n] if n < scores.shape[0] else np.arange(scores.shape[0])
+        keep = nms(boxes[idx], scores[idx], self.cfg.nms, max_output=self.cfg.kmax)
+        return boxes[idx][keep], scores[idx][keep]
+
+
+class _BaselineMethod:
+    def __init__(self, name: str, train, cfg: EvalConfig):
+        from .baselines import make_baseline
+
+        self.method = make_baseline(name, train_samples=train)
+        self.window_scorer = name == "template"  # scores every window: same NMS as the CNN
+        self.cfg = cfg
+
+    def __call__(self, image):
+        boxes, scores = self.method.propose(image)
+        if self.window_scorer:
+            keep = nms(boxes, scores, self.cfg.nms, max_output=self.cfg.kmax)
+            return boxes[keep], scores[keep]
+        return boxes[: self.cfg.kmax], scores[: self.cfg.kmax]
+
+
+def _read_detections(path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            props = np.asarray(rec.get("proposals", []), np.float32).reshape(-1, 5)
+        except (ValueError, TypeError) as exc:
+            raise DataError(f"{path}:{n}: not a sonar-detect line ({exc})") from None
+        out[rec["image"]] = (xywh_to_xyxy(props[:, :4]), props[:, 4])
+    return out
+
+
+def evaluate(cfg: EvalConfig) -> dict[str, MethodResult]:
+    from tqdm import tqdm
+
+    from .data import load_split, resolve_root
+
+    root = resolve_root(cfg.data)
+    samples = load_split(root, cfg.split, progress=True)
+    if cfg.max_frames:
+        samples = samples[: cfg.max_frames]
+    methods = {}
+    for spec in cfg.models or ("FCN=",):
+        label, path = _split_label(spec, Path(spec).stem)
+        methods[label] = _ModelMethod(path, cfg)
+    if cfg.baselines:
+        train = load_split(root, "train")
+        for name in cfg.baselines:
+            methods[name] = _BaselineMethod(name, train, cfg)
+    for spec in cfg.detections:
+        label, path = _split_label(spec, Path(spec).stem)
+        dets = _read_detections(path)
+        methods[label] = ("detections", dets)
+    results = {}
+    for label, method in methods.items():
+        res = MethodResult(label)
+        for s in tqdm(samples, desc=label, leave=False, disable=None):
+            gt = s.boxes if not cfg.classes else s.boxes[[lab in cfg.classes for lab in s.labels]]
+            t = time.perf_counter()
+            if isinstance(method, tuple):
+                if s.name not in method[1]:
+                    raise DataError(f"detections for {label} lack image {s.name}")
+                boxes, scores = method[1][s.name]
+            else:
+                boxes, scores = method(s.image)
+            res.seconds.append(time.perf_counter() - t)
+            res.ranks.append(first_hit(gt, boxes, cfg.iou))
+            res.hits.append(hit_scores(gt, boxes, scores, cfg.iou))
+            res.scores.append(np.asarray(scores, np.float64))
+        results[label] = res
+    return results, samples
+
+
+def parse_args(argv=None) -> EvalConfig:
+    p = argparse.ArgumentParser(prog="sonar-eval", description=__doc__.splitlines()[0])
+    d = EvalConfig()
+    p.add_argument("--data", help="watertank data folder (default: $SONAR_DATA or ../shared/data/watertank)")
+    p.add_argument("--split", default=d.split)
+    p.add_argument(
+        "--model",
+        dest="models",
+        action="append",
+        default=[],
+        help="LABEL=PATH.onnx (repeatable; default: FCN = the bundled model)",
+    )
+    p.add_argument(
+        "--baseline",
+        dest="baselines",
+        action="append",
+        default=[],
+        choices=("template", "edgeboxes", "ss-fast", "ss-quality"),
+    )
+    p.add_argument("--detections", action="append", default=[], help="LABEL=FILE.jsonl from sonar-detect")
+    p.add_argument("--iou", type=float, default=d.iou)
+    p.add_argument("--nms", type=float, default=d.nms, help="NMS IoU for window scorers (paper: 0.8)")
+    p.add_argument("--kmax", type=int, default=d.kmax)
+    p.add_argument("--pre-nms", type=int, default=d.pre_nms)
+    p.add_argument("--max-frames", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
+    p.add_argument("--out", default=d.out, help="output folder for CSV, PNG and table1.md")
+    a = vars(p.parse_args(argv))
+    for k in ("models", "baselines", "detections"):
+        a[k] = tuple(a[k])
+    return EvalConfig(**a)
+
+
+def main(argv=None) -> int:
+    cfg = parse_args(argv)
+    from ..runtime.errors import ModelError
+    from .report import write_report
+
+    try:
+        results, samples = evaluate(cfg)
+    except (DataError, ModelError, ValueError) as exc:
+        print(f"sonar-eval: {exc}", file=sys.stderr)
+        return 2
+    table = write_report(results, samples, cfg)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

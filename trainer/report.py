@@ -1,0 +1,108 @@
+"""Write sonar-eval's results: CSV files, PNG plots and a Markdown table like the paper's Table I."""
+
+from __future__ import annotations
+
+import csv
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .metrics import log_ks, proposals_needed, recall_at_k, threshold_curve
+
+REPORT_KS = (10, 50, 100, 300, 1000)
+
+
+def _thresholds(res) -> np.ndarray:
+    alls = np.concatenate(res.scores) if res.scores else np.zeros(0)
+    if alls.size == 0:
+        return np.zeros(0)
+    return np.unique(np.quantile(alls, np.linspace(0, 1, 60)))
+
+
+def write_report(results: dict, samples, cfg) -> str:
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    labels = [lab for s in samples for lab, keep in zip(s.labels, _mask(s, cfg)) if keep]
+    ks = log_ks(cfg.kmax)
+    rows, summary = [], []
+    per_class = defaultdict(dict)
+    curves = {}
+    for name, res in results.items():
+        ranks = np.concatenate(res.ranks) if res.ranks else np.zeros(0, np.int64)
+        rec = recall_at_k(ranks, ks)
+        curves[name] = rec
+        with open(out / f"recall_k_{_slug(name)}.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["k", "meanRecall"])
+            w.writerows([int(k), f"{r:.5f}"] for k, r in zip(ks, rec))
+        rows += [[name, int(k), f"{r:.5f}"] for k, r in zip(ks, rec)]
+        thr = _thresholds(res)
+        hits = np.concatenate(res.hits) if res.hits else np.zeros(0)
+        t_rec, t_cnt = threshold_curve(hits, res.scores, thr)
+        with open(out / f"recall_threshold_{_slug(name)}.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["threshold", "meanRecall", "meanNumProposals"])
+            w.writerows([f"{t:.6g}", f"{r:.5f}", f"{c:.2f}"] for t, r, c in zip(thr, t_rec, t_cnt))
+        for cls in sorted(set(labels)):
+            idx = np.array([lab == cls for lab in labels])
+            per_class[name][cls] = recall_at_k(ranks[idx], REPORT_KS)
+        at = recall_at_k(ranks, REPORT_KS)
+        summary.append((name, np.nanmax(rec), proposals_needed(ks, rec), float(np.mean(res.seconds)), at))
+    with open(out / "recall_k.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "k", "meanRecall"])
+        w.writerows(rows)
+    with open(out / "per_class.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "class"] + [f"recall@{k}" for k in REPORT_KS])
+        for name, d in per_class.items():
+            for cls, r in d.items():
+                w.writerow([name, cls] + [f"{x:.4f}" for x in r])
+    _plot(curves, ks, out / "recall_vs_k.png", cfg)
+    n_boxes = len(labels)
+    lines = [
+        f"Split `{cfg.split}`: {len(samples)} frames, {n_boxes} boxes, recall at IoU >= {cfg.iou}, "
+        f"NMS {cfg.nms} for window scorers, up to {cfg.kmax} proposals per frame.",
+        "",
+        "| method | best recall | proposals needed | s / frame (1 thread) | "
+        + " | ".join(f"@{k}" for k in REPORT_KS)
+        + " |",
+        "|---|---|---|---|" + "---|" * len(REPORT_KS),
+    ]
+    for name, best, need, secs, at in summary:
+        lines.append(
+            f"| {name} | {best:.3f} | {need} | {secs:.3f} | " + " | ".join(f"{x:.3f}" for x in at) + " |"
+        )
+    table = "\n".join(lines) + "\n"
+    (out / "table1.md").write_text(table)
+    return table
+
+
+def _mask(sample, cfg):
+    return [not cfg.classes or lab in cfg.classes for lab in sample.labels]
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+def _plot(curves: dict, ks: np.ndarray, path: Path, cfg) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    for name, rec in curves.items():
+        ax.plot(ks, rec, label=name, lw=1.6)
+    ax.set_xscale("log")
+    ax.set_xlabel("proposals per frame")
+    ax.set_ylabel(f"recall (IoU >= {cfg.iou})")
+    ax.set_ylim(0, 1.0)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"Recall vs proposals, split {cfg.split}")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,307 @@
+"""``sonar-train``: learn objectness from labelled frames (the paper's patch method, MSE, Adam).
+
+Each epoch re-samples cells from every training frame (positives by the paper's rules, fresh random
+negatives), crops them from the padded pyramid and fits the network to their target objectness.
+Early stopping on the validation loss; ``last.pt`` allows resuming, ``best.pt`` is the result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CheckpointError, DataError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data: str | None = None  # watertank folder (default: $SONAR_DATA or ../shared/data/watertank)
+    train_split: str = "train"
+    val_split: str = "val"
+    synthetic: int = 0  # >0: train on this many synthetic frames instead (val: a quarter as many)
+    arch: str = "tiny"
+    channels: tuple[int, ...] | None = None  # override the architecture's widths
+    windows: str = "grid21"  # preset, JSON file or model carrying a window configuration
+    input: str = "frames"  # "frames": backbone over whole levels, loss at sampled cells; "crops": 96x96 crops
+    frames_per_step: int = 1
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 0.001  # the paper used 0.01; here Adam at 0.01 collapses to a constant output
+    patience: int = 3
+    num_negatives: int = 10
+    max_positives: int = 64
+    flip: bool = True
+    gain: float = 0.2
+    exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
+    max_frames: int = 0  # >0: use only the first N training frames (quick runs)
+    seed: int = 0
+    threads: int = 1
+    out: str = "runs/tiny"
+    resume: bool = False
+    model_id: str = ""
+
+
+def parse_args(argv=None) -> TrainConfig:
+    p = argparse.ArgumentParser(prog="sonar-train", description=__doc__.splitlines()[0])
+    d = TrainConfig()
+    p.add_argument("--data", default=d.data, help="watertank data folder")
+    p.add_argument("--train-split", default=d.train_split)
+    p.add_argument("--val-split", default=d.val_split)
+    p.add_argument("--synthetic", type=int, default=d.synthetic, help="train on N synthetic frames")
+    p.add_argument("--arch", choices=("tiny", "lenet"), default=d.arch)
+    p.add_argument("--channels", type=lambda s: tuple(int(x) for x in s.split(",")), default=d.channels)
+    p.add_argument("--windows", default=d.windows, help="window preset, .json, .pt or .onnx")
+    p.add_argument(
+        "--input",
+        choices=("frames", "crops"),
+        default=d.input,
+        help="frames: run the backbone over whole pyramid levels and train the sampled cells "
+        "(fast, the runtime's computation); crops: the paper's 96x96 crops",
+    )
+    p.add_argument("--frames-per-step", type=int, default=d.frames_per_step)
+    p.add_argument("--epochs", type=int, default=d.epochs)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--patience", type=int, default=d.patience)
+    p.add_argument("--num-negatives", type=int, default=d.num_negatives)
+    p.add_argument("--max-positives", type=int, default=d.max_positives)
+    p.add_argument("--no-flip", dest="flip", action="store_false")
+    p.add_argument("--gain", type=float, default=d.gain, help="log-gain augmentation range")
+    p.add_argument("--exclude-classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
+    p.add_argument("--max-frames", type=int, default=d.max_frames)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--out", default=d.out, help="output folder (best.pt, last.pt, history.csv)")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--model-id", default=d.model_id)
+    return TrainConfig(**vars(p.parse_args(argv)))
+
+
+def _frames(cfg: TrainConfig):
+    """Training and validation frames as lists of (image, boxes), and a description of the data."""
+    if cfg.synthetic > 0:
+        from ..runtime.synth import synth_frame
+
+        tr = [synth_frame(cfg.seed * 100_003 + i) for i in range(cfg.synthetic)]
+        va = [synth_frame(10**9 + cfg.seed * 100_003 + i) for i in range(max(cfg.synthetic // 4, 2))]
+        desc = {"source": "synthetic", "train_frames": len(tr), "val_frames": len(va)}
+        return [(f.image, f.boxes) for f in tr], [(f.image, f.boxes) for f in va], desc
+    from .data import load_split, resolve_root
+
+    root = resolve_root(cfg.data)
+    train = load_split(root, cfg.train_split, progress=True)
+    if cfg.max_frames:
+        train = train[: cfg.max_frames]
+    val = load_split(root, cfg.val_split, progress=True)
+    drop = set(cfg.exclude_classes)
+    tr = []
+    for s in train:
+        keep = np.array([lab not in drop for lab in s.labels], bool)
+        tr.append((s.image, s.boxes[keep] if keep.size else s.boxes))
+    desc = {
+        "source": "watertank", "root": root.name, "train_split": cfg.train_split, "val_split": cfg.val_split,
+        "train_frames": len(tr), "train_boxes": int(sum(b.shape[0] for _, b in tr)),
+        "val_frames": len(val), "excluded_classes": sorted(drop),
+    }  # fmt: skip
+    return tr, [(s.image, s.boxes) for s in val], desc
+
+
+def train(cfg: TrainConfig) -> dict:
+    import torch
+    from tqdm import tqdm
+
+    from ..export.checkpoint import read_checkpoint, save_checkpoint
+    from ..export.model import ModelConfig, build_model, cell_logits, count_parameters, default_config
+    from ..runtime.windows import padded_levels
+    from .patches import augment, build_patches
+    from .targets import sample_cells
+    from .windowsets import resolve_windows
+
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    wcfg = resolve_windows(cfg.windows)
+    mcfg = default_config(cfg.arch, wcfg.num_shapes)
+    if cfg.channels:
+        mcfg = dataclasses.replace(mcfg, channels=tuple(cfg.channels))
+    mcfg = ModelConfig.from_dict(mcfg.to_dict())
+    train_frames, val_frames, desc = _frames(cfg)
+    pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
+    norm = {"mean": float(pix.mean()), "std": float(pix.std() + 1e-6)}
+    vrng = np.random.default_rng(12345)
+    if cfg.input == "crops":
+        val = build_patches(val_frames, wcfg, vrng, cfg.num_negatives, cfg.max_positives)
+        n_val = len(val)
+    else:
+        val = [(im, sample_cells(b, im.shape[0], im.shape[1], wcfg, vrng, cfg.num_negatives, cfg.max_positives))
+               for im, b in val_frames]  # fmt: skip
+        n_val = sum(len(c.level) for _, c in val)
+    model = build_model(mcfg)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
+    start, best, best_epoch, bad, history = 0, float("inf"), -1, 0, []
+    last = out / "last.pt"
+    if cfg.resume and last.is_file():
+        blob = read_checkpoint(last)
+        model.load_state_dict(blob["state_dict"])
+        opt.load_state_dict(blob["optimizer"])
+        st = blob["train_state"]
+        start, best, best_epoch, bad, history = (
+            st["epoch"],
+            st["best"],
+            st["best_epoch"],
+            st["bad"],
+            st["history"],
+        )
+        rng.bit_generator.state = st["rng"]
+        torch.set_rng_state(blob["torch_rng"])
+        print(f"resumed from {last} at epoch {start}", file=sys.stderr)
+
+    def batches(ps, shuffle):
+        idx = rng.permutation(len(ps)) if shuffle else np.arange(len(ps))
+        for i in range(0, len(idx), cfg.batch_size):
+            j = np.sort(idx[i : i + cfg.batch_size])
+            x = torch.from_numpy(ps.patches[j].astype(np.float32)).unsqueeze(1)  # (B, 1, S, S)
+            yield (x - norm["mean"]) / norm["std"], torch.from_numpy(ps.targets[j])
+
+    def frame_sse(image, cells):
+        """Sum of squared errors of one frame's cells, the backbone run once per level."""
+        levels = padded_levels(image, wcfg)
+        sse = torch.zeros(())
+        for lv in np.unique(cells.level):
+            sel = cells.level == lv
+            x = torch.from_numpy((levels[lv] - norm["mean"]) / norm["std"])[None, None]  # (1, 1, Hp, Wp)
+            rows, cols = torch.from_numpy(cells.row[sel]), torch.from_numpy(cells.col[sel])
+            pred = torch.sigmoid(cell_logits(model, x, rows, cols))  # (M, K)
+            sse = sse + ((pred - torch.from_numpy(cells.target[sel])) ** 2).sum()
+        return sse
+
+    def evaluate(val) -> float:
+        model.eval()
+        tot, n = 0.0, 0
+        with torch.no_grad():
+            if cfg.input == "crops":
+                for x, y in batches(val, False):
+                    tot += float(((model(x) - y) ** 2).sum())
+                    n += y.numel()
+            else:
+                for im, cells in val:
+                    tot += float(frame_sse(im, cells))
+                    n += cells.target.size
+        return tot / max(n, 1)
+
+    def epoch_frames(bar) -> tuple[float, int]:
+        model.train()
+        run, seen = 0.0, 0
+        opt.zero_grad(set_to_none=True)
+        for k, i in enumerate(rng.permutation(len(train_frames))):
+            img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
+            cells = sample_cells(
+                boxes, img.shape[0], img.shape[1], wcfg, rng, cfg.num_negatives, cfg.max_positives
+            )
+            if len(cells.level) == 0:
+                continue
+            sse = frame_sse(img, cells)
+            (sse / cells.target.size / cfg.frames_per_step).backward()
+            if (k + 1) % cfg.frames_per_step == 0:
+                opt.step()
+                opt.zero_grad(set_to_none=True)
+            run += float(sse.detach())
+            seen += cells.target.size
+            bar.update(1)
+            bar.set_postfix(loss=f"{run / seen:.4f}")
+        opt.step()
+        return run, seen
+
+    params = count_parameters(model)
+    print(f"{mcfg.arch}: {params} parameters, {wcfg.num_shapes} window shapes, "
+          f"{len(train_frames)} train / {len(val_frames)} val frames, {n_val} val cells", file=sys.stderr)  # fmt: skip
+    initial = evaluate(val) if start == 0 else float("nan")
+    if start == 0:
+        print(f"epoch 0: val {initial:.5f} (untrained)", file=sys.stderr)
+    for epoch in range(start, cfg.epochs):
+        t0 = time.perf_counter()
+        if cfg.input == "frames":
+            with tqdm(total=len(train_frames), desc=f"epoch {epoch + 1}", leave=False, disable=None) as bar:
+                run, seen = epoch_frames(bar)
+            n_cells = seen // wcfg.num_shapes
+        else:
+            with tqdm(
+                total=len(train_frames), desc=f"epoch {epoch + 1} sample", leave=False, disable=None
+            ) as bar:
+                ps = build_patches(train_frames, wcfg, rng, cfg.num_negatives, cfg.max_positives,
+                                   cfg.flip, cfg.gain, bar)  # fmt: skip
+            model.train()
+            run, seen, n_cells = 0.0, 0, len(ps)
+            bar = tqdm(
+                batches(ps, True),
+                total=-(-len(ps) // cfg.batch_size),
+                desc=f"epoch {epoch + 1}",
+                leave=False,
+                disable=None,
+            )
+            for x, y in bar:
+                loss = torch.mean((model(x) - y) ** 2)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                run += float(loss.detach()) * y.numel()
+                seen += y.numel()
+                bar.set_postfix(loss=f"{run / seen:.4f}")
+        val_loss = evaluate(val)
+        secs = time.perf_counter() - t0
+        history.append({"epoch": epoch + 1, "train_loss": run / max(seen, 1), "val_loss": val_loss,
+                        "cells": n_cells, "seconds": secs})  # fmt: skip
+        print(f"epoch {epoch + 1}: train {run / max(seen, 1):.5f} val {val_loss:.5f} "
+              f"({n_cells} cells, {secs:.0f} s)", file=sys.stderr)  # fmt: skip
+        metrics = {"val_loss": min(best, val_loss), "best_epoch": best_epoch, "history": history,
+                   "parameters": params}  # fmt: skip
+        common = dict(model_cfg=mcfg, window_cfg=wcfg, normalization=norm,
+                      training={**desc, "config": dataclasses.asdict(cfg)}, model_id=model_id)  # fmt: skip
+        if val_loss < best:
+            best, best_epoch, bad = val_loss, epoch + 1, 0
+            metrics["best_epoch"] = best_epoch
+            save_checkpoint(out / "best.pt", model, metrics=metrics, **common)
+        else:
+            bad += 1
+        state = {"epoch": epoch + 1, "best": best, "best_epoch": best_epoch, "bad": bad,
+                 "history": history, "rng": rng.bit_generator.state}  # fmt: skip
+        save_checkpoint(last, model, metrics=metrics, **common,
+                        extra={"optimizer": opt.state_dict(), "train_state": state, "torch_rng": torch.get_rng_state()})  # fmt: skip
+        _write_history(out / "history.csv", history)
+        if bad >= cfg.patience:
+            print(f"early stop: no val improvement for {cfg.patience} epochs", file=sys.stderr)
+            break
+    return {"initial_val_loss": initial, "best_val_loss": best, "best_epoch": best_epoch, "epochs": len(history), "history": history,
+            "checkpoint": str(out / "best.pt")}  # fmt: skip
+
+
+def _write_history(path: Path, history: list[dict]) -> None:
+    cols = ["epoch", "train_loss", "val_loss", "cells", "seconds"]
+    lines = [",".join(cols)] + [",".join(f"{h[c]:.6g}" if isinstance(h[c], float) else str(h[c]) for c in cols)
+                                for h in history]  # fmt: skip
+    path.write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None) -> int:
+    cfg = parse_args(argv)
+    try:
+        result = train(cfg)
+    except (DataError, CheckpointError, ValueError) as exc:
+        print(f"sonar-train: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({k: v for k, v in result.items() if k != "history"}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
