@@ -19,7 +19,11 @@ class ExportConfig:
     int8: bool = False
     calibration: str | None = None
     calibration_frames: int = 32
+    calibration_list: str | None = None
     check: bool = True
+    default_top_k: int | None = None
+    default_nms: float | None = None
+    default_pre_nms: int | None = None
 
 
 def parse_args(argv=None) -> ExportConfig:
@@ -29,7 +33,13 @@ def parse_args(argv=None) -> ExportConfig:
     p.add_argument("--int8", action="store_true", help="also write a static int8 (QDQ) model, NAME.int8.onnx")
     p.add_argument("--calibration", help="folder of PNG frames for int8 calibration (default: synthetic)")
     p.add_argument("--calibration-frames", type=int, default=32)
+    p.add_argument("--calibration-list", help="file of frame names to calibrate on (e.g. splits/train.txt)")
     p.add_argument("--no-check", dest="check", action="store_false", help="skip the exactness checks")
+    p.add_argument("--default-top-k", type=int, help="recommended proposals per frame, stored in the model")
+    p.add_argument("--default-nms", type=float, help="recommended NMS IoU, stored in the model")
+    p.add_argument(
+        "--default-pre-nms", type=int, help="recommended candidates entering NMS, stored in the model"
+    )
     return ExportConfig(**vars(p.parse_args(argv)))
 
 
@@ -40,7 +50,9 @@ def run(cfg: ExportConfig) -> int:
     model, _mcfg, windows, blob = load_checkpoint(cfg.checkpoint)
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
     net = build_net(model, windows, blob["normalization"])
-    export_onnx(net, windows, metadata(blob, windows), out)
+    pairs = (("top_k", cfg.default_top_k), ("nms_iou", cfg.default_nms), ("pre_nms", cfg.default_pre_nms))
+    defaults = {k: v for k, v in pairs if v is not None}
+    export_onnx(net, windows, metadata(blob, windows, defaults), out)
     print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {blob['model_id']})")
     if cfg.check:
         checks = check_export(model, net, windows, blob["normalization"], out)
@@ -51,7 +63,7 @@ def run(cfg: ExportConfig) -> int:
     if cfg.int8:
         from .quantize import calibration_frames, compare, quantize
 
-        frames = calibration_frames(cfg.calibration, cfg.calibration_frames)
+        frames = calibration_frames(cfg.calibration, cfg.calibration_frames, cfg.calibration_list)
         q = quantize(out, out.with_name(out.stem + ".int8.onnx"), frames)
         r = compare(out, q, frames)
         print(f"wrote {q} ({q.stat().st_size / 1024:.1f} KiB)")

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import io
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from ..runtime.model import METADATA_FORMAT, METADATA_VERSION
+from ..runtime.model import DELTA_SCALE, METADATA_FORMAT, METADATA_VERSION
 from ..runtime.synth import SynthConfig, synth_frame
 from ..runtime.windows import WindowConfig, padded_levels
-from .fcn import FullyConvolutional, ProposalNet, output_names
+from .fcn import FullyConvolutional, ProposalNet, delta_names, output_names
 
 OPSET = 17
 CHECK_SIZES = ((480, 320), (211, 257), (193, 200), (600, 800))  # each level must fit one window
@@ -23,10 +24,19 @@ def build_net(model, windows: WindowConfig, normalization: dict) -> ProposalNet:
     return ProposalNet(model, windows, normalization["mean"], normalization["std"]).eval()
 
 
-def metadata(blob: dict, windows: WindowConfig) -> dict[str, str]:
-    """Everything the runtime needs, as ONNX string metadata (the runtime duplicates none of it)."""
+def metadata(blob: dict, windows: WindowConfig, defaults: dict | None = None) -> dict[str, str]:
+    """Everything the runtime needs, as ONNX string metadata (the runtime duplicates none of it).
+    ``defaults``: recommended proposal settings (top_k, nms_iou) the runtime uses unless told otherwise."""
     metrics = {k: v for k, v in blob.get("metrics", {}).items() if k != "history"}
+    extra = {}
+    if blob["model_config"].get("box_deltas"):
+        extra["box_deltas"] = json.dumps(
+            {"outputs": delta_names(windows), "encoding": "center-log", "scale": list(DELTA_SCALE),
+             "layout": "channel j*K + k: delta j (dx, dy, dw, dh) of window shape k"}
+        )  # fmt: skip
     return {
+        **extra,
+        "defaults": json.dumps(defaults or {}),
         "sonar_proposals.format": METADATA_FORMAT,
         "sonar_proposals.version": str(METADATA_VERSION),
         "model_id": str(blob["model_id"]),
@@ -56,10 +66,12 @@ def export_onnx(net: ProposalNet, windows: WindowConfig, meta: dict[str, str], p
 
     path = Path(path)
     dummy = torch.zeros(1, 1, 480, 320)
+    names = output_names(windows) + (delta_names(windows) if net.has_deltas else [])
     buf = io.BytesIO()
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and constant-folding notes
         torch.onnx.export(
-            net, (dummy,), buf, input_names=["frame"], output_names=output_names(windows),
+            net, (dummy,), buf, input_names=["frame"], output_names=names,
             dynamic_axes={"frame": {2: "height", 3: "width"}}, opset_version=OPSET, dynamo=False,
         )  # fmt: skip
     proto = onnx.load_from_string(buf.getvalue())
@@ -84,10 +96,12 @@ class Checks:
     cells_mean: float  # (c) mean |full-frame cell - patch model on its 96x96 crop|
     cells_max: float
     cells_compared: int
+    head_vs_fc_logits: float = 0.0  # (a) the same before the sigmoid
 
     def lines(self) -> list[str]:
         return [
-            f"(a) conv head vs FC model on 96x96 inputs: max abs diff {self.head_vs_fc:.3g}",
+            f"(a) conv head vs FC model on 96x96 inputs: max abs diff {self.head_vs_fc:.3g} "
+            f"(logits {self.head_vs_fc_logits:.3g})",
             f"(b) onnxruntime vs torch on frames {', '.join(f'{h}x{w}' for h, w in CHECK_SIZES)}: "
             f"max abs diff {self.ort_vs_torch:.3g}",
             f"(c) {self.cells_compared} full-frame cells vs patch model on their 96x96 crops: "
@@ -106,8 +120,14 @@ def check_export(model, net: ProposalNet, windows: WindowConfig, normalization: 
     fcn = FullyConvolutional(model).eval()
     s = model.cfg.input_size
     with torch.no_grad():
-        x = (torch.rand(16, 1, s, s, generator=gen) * 255 - mean) / std
-        a = float((fcn(x)[:, :, 0, 0] - model(x)).abs().max())  # (16, K, 1, 1) -> (16, K)
+        frame = synth_frame(seed + 1).image.astype(np.float32)
+        ys = torch.randint(0, frame.shape[0] - s, (16,), generator=gen).tolist()
+        xs = torch.randint(0, frame.shape[1] - s, (16,), generator=gen).tolist()
+        crops = np.stack([frame[y : y + s, x : x + s] for y, x in zip(ys, xs)])  # (16, s, s) real-looking
+        x = torch.cat([torch.from_numpy(crops)[:, None], torch.rand(8, 1, s, s, generator=gen) * 255])
+        x = (x - mean) / std  # (24, 1, s, s)
+        a = float((fcn(x)[:, :, 0, 0] - model(x)).abs().max())  # (24, K, 1, 1) -> (24, K)
+        a_logit = float((fcn.head(fcn.features(x))[:, :, 0, 0] - model.logits(x)).abs().max())
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         sess = ort.InferenceSession(str(onnx_path), opts, providers=["CPUExecutionProvider"])
@@ -137,4 +157,4 @@ def check_export(model, net: ProposalNet, windows: WindowConfig, normalization: 
             diffs.append(d.ravel())
         allc = np.concatenate(diffs)
         n_cells = int(allc.size // model.cfg.num_outputs)
-    return Checks(a, b, float(allc.mean()), float(allc.max()), n_cells)
+    return Checks(a, b, float(allc.mean()), float(allc.max()), n_cells, a_logit)

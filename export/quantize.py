@@ -8,12 +8,17 @@ from pathlib import Path
 import numpy as np
 
 
-def calibration_frames(folder: str | None, count: int = 32) -> list[np.ndarray]:
-    """Up to ``count`` PNG frames from ``folder`` (sorted by name), else synthetic frames."""
+def calibration_frames(folder: str | None, count: int = 32, names: str | None = None) -> list[np.ndarray]:
+    """Up to ``count`` PNG frames from ``folder`` (those listed in the ``names`` file, else all, sorted
+    by name), else synthetic frames. Calibrate on training frames, never on the evaluation split."""
     if folder:
         from ..runtime.png import read_png
 
-        files = sorted(Path(folder).glob("*.png"))[:count]
+        if names:
+            stems = [n.strip() for n in Path(names).read_text().split() if n.strip()]
+            files = [Path(folder) / f"{n}.png" for n in stems][:count]
+        else:
+            files = sorted(Path(folder).glob("*.png"))[:count]
         if not files:
             raise ValueError(f"{folder}: no PNG frames for calibration")
         return [read_png(f).astype(np.float32) for f in files]

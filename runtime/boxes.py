@@ -40,12 +40,17 @@ def box_iou(a, b) -> np.ndarray:
     return iou.astype(np.float32)
 
 
-def nms(boxes, scores, iou: float, max_output: int | None = None) -> np.ndarray:
+def nms(boxes, scores, iou: float, max_output: int | None = None, block: int = 128) -> np.ndarray:
     """Greedy non-maximum suppression.
 
     Returns int64 indices of the kept boxes, sorted by decreasing score (ties: lower index first). A box
     is suppressed when its IoU with an already kept, higher-scoring box is strictly greater than ``iou``.
     ``max_output`` stops after that many boxes are kept (same result as truncating the full output).
+
+    Vectorised by blocks of ``block`` boxes in score order: a block is first cut by every box kept so
+    far, then greedy NMS inside the block is solved exactly by the Cluster-NMS fixed point (keep_j =
+    no kept i < j suppresses j; iterated from "all kept", it reaches the greedy answer), so the Python
+    work is per block, not per box, and stops as soon as ``max_output`` boxes are kept.
     """
     b = as_boxes(boxes)
     s = np.asarray(scores, dtype=np.float32).reshape(-1)
@@ -57,27 +62,40 @@ def nms(boxes, scores, iou: float, max_output: int | None = None) -> np.ndarray:
     if b.shape[0] == 0 or limit <= 0:
         return np.zeros(0, np.int64)
     order = np.argsort(-s, kind="stable")
-    x1, y1, x2, y2 = (np.ascontiguousarray(b[order, k]) for k in range(4))
-    area = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    alive = np.ones(order.shape[0], bool)
-    keep = []
-    i = 0
-    n = order.shape[0]
-    while i < n and len(keep) < limit:
-        keep.append(i)
-        rest = slice(i + 1, n)
-        iw = np.minimum(x2[i], x2[rest]) - np.maximum(x1[i], x1[rest])
-        ih = np.minimum(y2[i], y2[rest]) - np.maximum(y1[i], y1[rest])
-        inter = np.clip(iw, 0, None) * np.clip(ih, 0, None)
-        union = area[i] + area[rest] - inter
-        with np.errstate(divide="ignore", invalid="ignore"):
-            over = np.where(union > 0, inter / union, 0.0) > iou
-        alive[rest] &= ~over
-        nxt = np.flatnonzero(alive[i + 1 :])
-        if nxt.size == 0:
+    sb = b[order]
+    area = np.clip(sb[:, 2] - sb[:, 0], 0, None) * np.clip(sb[:, 3] - sb[:, 1], 0, None)
+    kept: list[np.ndarray] = []
+    kb, ka, n_kept = np.zeros((0, 4), np.float32), np.zeros(0, np.float32), 0
+    for start in range(0, sb.shape[0], block):
+        bb, ba = sb[start : start + block], area[start : start + block]
+        cand = np.arange(bb.shape[0])
+        if n_kept:
+            cand = cand[~(_iou_matrix(bb, ba, kb, ka) > iou).any(axis=1)]
+        if cand.size == 0:
+            continue
+        cb, ca = bb[cand], ba[cand]
+        over = np.triu(_iou_matrix(cb, ca, cb, ca) > iou, 1)  # (c, c): earlier row suppresses later col
+        keep = np.ones(cand.size, bool)
+        while True:
+            new = ~(over & keep[:, None]).any(axis=0)
+            if np.array_equal(new, keep):
+                break
+            keep = new
+        sel = cand[keep][: limit - n_kept]
+        kept.append(start + sel)
+        kb, ka, n_kept = np.concatenate([kb, bb[sel]]), np.concatenate([ka, ba[sel]]), n_kept + sel.size
+        if n_kept >= limit:
             break
-        i = i + 1 + int(nxt[0])
-    return order[np.asarray(keep, np.int64)].astype(np.int64)
+    return order[np.concatenate(kept)].astype(np.int64) if kept else np.zeros(0, np.int64)
+
+
+def _iou_matrix(a: np.ndarray, area_a: np.ndarray, b: np.ndarray, area_b: np.ndarray) -> np.ndarray:
+    iw = np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0])
+    ih = np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1])
+    inter = np.clip(iw, 0, None) * np.clip(ih, 0, None)
+    union = area_a[:, None] + area_b[None, :] - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(union > 0, inter / union, 0.0)
 
 
 def xyxy_to_xywh(boxes) -> np.ndarray:

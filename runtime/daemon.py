@@ -41,8 +41,10 @@ class Service:
         self.cfg, self.engine = cfg, engine
         self.service_id = cfg.effective_service_id
         self.model_id = clip_text(engine.model_id)
-        top_k = cfg.top_k if cfg.top_k is not None else (100 if cfg.threshold is None else MAX_PROPOSALS)
-        self.proposal_config = ProposalConfig(top_k, cfg.threshold, cfg.nms, cfg.pre_nms)
+        top_k = cfg.top_k if cfg.top_k is not None or cfg.threshold is None else MAX_PROPOSALS
+        self.proposal_config = engine.default_config(
+            top_k=top_k, threshold=cfg.threshold, nms_iou=cfg.nms, pre_nms=cfg.pre_nms
+        )
         self.stats = Stats()
         self.slots = LatestSlots()
         self.stop = threading.Event()
@@ -104,7 +106,8 @@ class Service:
     # ------------------------------------------------------------------ worker thread
 
     def worker(self, publisher) -> None:
-        while True:
+        limit = self.cfg.max_frames
+        while limit is None or self.stats.processed < limit:
             item = self.slots.take()
             if item is None:
                 return
@@ -112,9 +115,19 @@ class Service:
                 self._in_hand = True
             try:
                 self.process(item, publisher)
+            except Exception as exc:  # noqa: BLE001 - e.g. stdout closed under --demo; keep serving
+                log_event(logger, logging.ERROR, "error", "worker error", exc_info=True, error=repr(exc))
             finally:
                 with self._publish_lock:
                     self._in_hand = False
+
+    def _settle_rejected(self, message: str, exc_info: bool = False, **fields) -> None:
+        """Count the frame in hand as rejected, unless shutdown already counted it as dropped."""
+        with self._publish_lock:
+            if self._abandoned:
+                return
+            self._in_hand = False
+            self.reject(message, exc_info=exc_info, **fields)
 
     def process(self, item: PendingFrame, publisher) -> None:
         f = item.frame
@@ -124,34 +137,28 @@ class Service:
             props = self.engine.propose(f.image, self.proposal_config)
             boxes, scores = props.boxes[:MAX_PROPOSALS], props.scores[:MAX_PROPOSALS]
             rng, bearing = f.geometry.boxes_range_bearing(boxes) if f.geometry is not None else (None, None)
-            pset = ProposalSet(
-                f.seq,
-                f.stamp_ns,
-                f.sonar_id,
-                self.model_id,
-                time.monotonic_ns() - t0,
-                boxes,
-                scores,
-                rng,
-                bearing,
-            )
-            with self._publish_lock:
-                if self._abandoned:
-                    return
-                publisher.publish(pset)
-                latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
-                with self.stats.lock:
-                    self.stats.processed += 1
-                    self.stats.latencies.append(latency_ms)
-                    processed = self.stats.processed
+            ns = time.monotonic_ns() - t0
+            pset = ProposalSet(f.seq, f.stamp_ns, f.sonar_id, self.model_id, ns, boxes, scores, rng, bearing)
         except ImageError as exc:
-            self.reject(f"bad frame {f.sonar_id}#{f.seq}: {exc}", **fields)
-            return
+            return self._settle_rejected(f"bad frame {f.sonar_id}#{f.seq}: {exc}", **fields)
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the service
-            self.reject(f"error processing {f.sonar_id}#{f.seq}: {exc!r}", exc_info=True, **fields)
-            return
-        ms = pset.processing_ns / 1e6
-        n = len(scores)
+            msg = f"error processing {f.sonar_id}#{f.seq}: {exc!r}"
+            return self._settle_rejected(msg, exc_info=True, **fields)
+        with self._publish_lock:
+            if self._abandoned:  # shutdown gave up on this frame and counted it as dropped
+                return
+            self._in_hand = False
+            try:
+                publisher.publish(pset)
+            except Exception as exc:  # noqa: BLE001 - EncodeError (e.g. a NaN score) or a Zenoh error
+                msg = f"cannot publish proposals for {f.sonar_id}#{f.seq}: {exc!r}"
+                return self.reject(msg, exc_info=True, **fields)
+            latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
+            with self.stats.lock:
+                self.stats.processed += 1
+                self.stats.latencies.append(latency_ms)
+                processed = self.stats.processed
+        ms, n = ns / 1e6, len(scores)
         log_event(logger, logging.DEBUG, "proposals", "published proposals", n=n, ms=round(ms, 2), **fields)
         if self.cfg.demo:
             top = f"{float(scores[0]):.3f}" if n else "-"
@@ -206,6 +213,7 @@ def open_session(cfg: ServiceConfig, stop: threading.Event):
     """Open the Zenoh session; a client that cannot reach a router yet retries until stopped."""
     import zenoh
 
+    zenoh.try_init_log_from_env()  # Zenoh's own log (stderr, plain text) only if RUST_LOG is set
     conf_error = None
     attempt = 0
     while not stop.is_set():
@@ -237,7 +245,8 @@ def run(cfg: ServiceConfig, engine: Engine) -> int:
     try:
         try:
             session = open_session(cfg, svc.stop)
-        except ConnectionError:
+        except ConnectionError as exc:
+            log_event(logger, logging.INFO, "stop", "stopped before the Zenoh session opened", error=str(exc))
             return 0
         svc.session = session
         proposals, statuses = ProposalPublisher(session, cfg.prefix), StatusPublisher(session, cfg.prefix)

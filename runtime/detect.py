@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .engine import DEFAULT_NMS, DEFAULT_TOP_K, Engine, ProposalConfig
+from .engine import DEFAULT_NMS, DEFAULT_TOP_K, Engine
 from .errors import ImageError, ModelError
 from .png import read_png
 
@@ -27,9 +27,9 @@ class DetectConfig:
     images: str
     list: str | None = None
     model: str | None = None
-    top_k: int | None = DEFAULT_TOP_K
+    top_k: int | None = None  # None: the model's recommended value (else DEFAULT_TOP_K)
     threshold: float | None = None
-    nms: float = DEFAULT_NMS
+    nms: float | None = None  # None: the model's recommended value (else DEFAULT_NMS)
     out: str | None = None
     threads: int = 1
 
@@ -45,12 +45,13 @@ def parse_args(argv=None) -> DetectConfig:
         help=f"proposals per frame, ranked (default {DEFAULT_TOP_K} unless --threshold is given)",
     )
     p.add_argument("--threshold", type=float, help="keep windows with objectness >= T (no top-k limit)")
-    p.add_argument("--nms", type=float, default=DEFAULT_NMS, help="NMS IoU threshold")
+    p.add_argument(
+        "--nms", type=float, help=f"NMS IoU (default: the model's recommendation, else {DEFAULT_NMS})"
+    )
     p.add_argument("--out", help="output file (default: stdout)")
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args(argv)
-    top_k = a.top_k if a.top_k is not None or a.threshold is not None else DEFAULT_TOP_K
-    return DetectConfig(a.images, a.list, a.model, top_k, a.threshold, a.nms, a.out, a.threads)
+    return DetectConfig(a.images, a.list, a.model, a.top_k, a.threshold, a.nms, a.out, a.threads)
 
 
 def image_paths(folder: Path, list_file: str | None) -> list[Path]:
@@ -76,8 +77,8 @@ def run(cfg: DetectConfig) -> int:
         return 2
     try:
         paths = image_paths(folder, cfg.list)
-        pcfg = ProposalConfig(top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms)
         engine = Engine(cfg.model, threads=cfg.threads)
+        pcfg = engine.default_config(top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms)
     except (ModelError, ValueError, OSError) as exc:
         print(f"sonar-detect: {exc}", file=sys.stderr)
         return 2

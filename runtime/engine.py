@@ -2,7 +2,8 @@
 
 One ``Engine`` holds one onnxruntime session (CPUExecutionProvider, 1 intra-op thread by default) and
 caches the window table per frame size, so the per-frame work is: validate, one ``session.run``, a
-top-k or threshold selection over the flattened maps, then NMS over the survivors.
+top-k or threshold selection over the flattened maps, then NMS over the survivors. A model with box
+deltas (``ModelInfo.delta_names``) refines the selected windows before NMS (:func:`decode_deltas`).
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ class _SizeCache:
     windows: np.ndarray  # (N, 4) all windows of a (padded) frame, clipped to the real frame
     valid: np.ndarray | None  # (N,) bool: window overlaps the real frame (None: all)
     pad_to: tuple[int, int]
+    anchors: np.ndarray | None = None  # (4, N) unclipped windows as cx, cy, w, h (models with deltas)
+    frame: tuple[int, int] = (0, 0)  # (H, W) of the real frame: refined boxes are clipped to it
 
 
 def check_image(image) -> np.ndarray:
@@ -84,6 +87,15 @@ class Engine:
     def model(self) -> ModelInfo:
         return self.info
 
+    def default_config(self, **overrides) -> ProposalConfig:
+        """ProposalConfig from the model's recommended settings (its metadata), then ``overrides``
+        (None values are ignored, except ``threshold``, which switches to thresholding)."""
+        kw = dict(self.info.defaults)
+        kw.update({k: v for k, v in overrides.items() if v is not None})
+        if overrides.get("threshold") is not None and overrides.get("top_k") is None:
+            kw["top_k"] = None
+        return ProposalConfig(**kw)
+
     def min_size(self) -> tuple[int, int]:
         """Smallest frame (H, W) for which every pyramid level holds at least one window."""
         w = self.info.windows
@@ -101,13 +113,18 @@ class Engine:
                 np.clip(win[:, 0::2], 0, w, out=win[:, 0::2])
                 np.clip(win[:, 1::2], 0, h, out=win[:, 1::2])
                 valid = (win[:, 2] - win[:, 0] >= 1) & (win[:, 3] - win[:, 1] >= 1)
+            anchors = window_anchors(self.info.windows, ph, pw) if self.info.delta_names else None
+            if valid is not None:
+                win = np.ascontiguousarray(win[valid])
+                anchors = None if anchors is None else np.ascontiguousarray(anchors[:, valid])
             if len(self._cache) > 16:
                 self._cache.clear()
-            c = self._cache[(h, w)] = _SizeCache(win, valid, (ph, pw))
+            c = self._cache[(h, w)] = _SizeCache(win, valid, (ph, pw), anchors, (h, w))
         return c
 
-    def maps(self, image: np.ndarray) -> list[np.ndarray]:
-        """Objectness maps per pyramid level, each float32 (K, rows, cols)."""
+    def _run(self, image: np.ndarray):
+        """One session.run: the size cache, the per-level outputs (1, ., rows, cols) of objectness then
+        deltas."""
         img = check_image(image)
         h, w = img.shape
         c = self._size(h, w)
@@ -116,22 +133,48 @@ class Engine:
             canvas = np.zeros(c.pad_to, np.float32)
             canvas[:h, :w] = x
             x = canvas
-        outs = self.session.run(list(self.info.output_names), {self.info.input_name: x[None, None]})
-        return [o[0] for o in outs]  # (1, K, rows, cols) -> (K, rows, cols)
+        names = list(self.info.output_names) + list(self.info.delta_names)
+        return c, self.session.run(names, {self.info.input_name: x[None, None]})
+
+    def _flat(self, image: np.ndarray):
+        """(cache, scores (N,), deltas (4, N) or None) over the windows of ``cache.windows``."""
+        c, outs = self._run(image)
+        n = len(self.info.output_names)
+        scores = np.concatenate([o.reshape(-1) for o in outs[:n]])  # (N,) in all_windows order
+        deltas = None
+        if self.info.delta_names:  # (1, 4K, rows, cols), channel j*K + k -> (4, K*rows*cols)
+            deltas = _Deltas([o.reshape(4, -1) for o in outs[n:]])
+        if c.valid is not None:
+            scores = scores[c.valid]
+            deltas = None if deltas is None else _Deltas([deltas.take(None)[:, c.valid]])
+        return c, scores, deltas
+
+    def _boxes(self, c: _SizeCache, deltas: _Deltas | None, idx: np.ndarray | None) -> np.ndarray:
+        """Boxes of windows ``idx`` (None: all): the windows, or refined by the deltas."""
+        if deltas is None:
+            return c.windows if idx is None else c.windows[idx]
+        if idx is None:
+            return decode_deltas(c.anchors, deltas.take(None), self.info.delta_scale, c.frame, c.windows)
+        return decode_deltas(
+            c.anchors[:, idx], deltas.take(idx), self.info.delta_scale, c.frame, c.windows[idx]
+        )
+
+    def maps(self, image: np.ndarray) -> list[np.ndarray]:
+        """Objectness maps per pyramid level, each float32 (K, rows, cols)."""
+        _, outs = self._run(image)
+        return [o[0] for o in outs[: len(self.info.output_names)]]  # (1, K, rows, cols) -> (K, rows, cols)
 
     def scored_windows(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every window of the frame with its objectness: ((N, 4) boxes, (N,) scores)."""
-        maps = self.maps(image)
-        c = self._size(*image.shape)
-        scores = np.concatenate([m.reshape(-1) for m in maps])  # (N,) in all_windows order
-        if c.valid is not None:
-            return c.windows[c.valid], scores[c.valid]
-        return c.windows, scores
+        """Every window of the frame with its objectness: ((N, 4) boxes, (N,) scores); with box deltas
+        the boxes are the refined windows."""
+        c, scores, deltas = self._flat(image)
+        return self._boxes(c, deltas, None), scores
 
     def propose(self, image: np.ndarray, config: ProposalConfig | None = None) -> Proposals:
-        cfg = config or ProposalConfig()
-        boxes, scores = self.scored_windows(image)
-        return select(boxes, scores, cfg)
+        cfg = config or self.default_config()
+        c, scores, deltas = self._flat(image)
+        idx = candidates(scores, cfg)  # refine only the windows that enter NMS
+        return _suppress(self._boxes(c, deltas, idx), scores[idx], cfg)
 
     def objectness_map(self, image: np.ndarray) -> np.ndarray:
         """Per-pixel objectness for display: each level's best shape, upsampled bilinearly to the frame
@@ -149,16 +192,75 @@ class Engine:
         return out
 
 
-def select(boxes: np.ndarray, scores: np.ndarray, cfg: ProposalConfig) -> Proposals:
-    """Ranking (top k of the best ``pre_nms``) or thresholding (objectness >= T_o), then NMS."""
+def candidates(scores: np.ndarray, cfg: ProposalConfig) -> np.ndarray:
+    """Indices of the windows that enter NMS: the best ``pre_nms`` (ranking) or objectness >= T_o."""
     if cfg.threshold is not None:
-        idx = np.flatnonzero(scores >= cfg.threshold)
-    else:
-        n = min(cfg.pre_nms, scores.shape[0])
-        idx = np.argpartition(-scores, n - 1)[:n] if 0 < n < scores.shape[0] else np.arange(scores.shape[0])
-    b, s = boxes[idx], scores[idx]
+        return np.flatnonzero(scores >= cfg.threshold)
+    total = scores.shape[0]
+    n = min(cfg.pre_nms, total)
+    return np.argpartition(scores, total - n)[total - n :] if 0 < n < total else np.arange(total)
+
+
+def _suppress(b: np.ndarray, s: np.ndarray, cfg: ProposalConfig) -> Proposals:
     keep = nms(b, s, cfg.nms_iou, max_output=cfg.top_k)
     return Proposals(np.ascontiguousarray(b[keep]), np.ascontiguousarray(s[keep]))
+
+
+def select(boxes: np.ndarray, scores: np.ndarray, cfg: ProposalConfig) -> Proposals:
+    """Ranking (top k of the best ``pre_nms``) or thresholding (objectness >= T_o), then NMS."""
+    idx = candidates(scores, cfg)
+    return _suppress(boxes[idx], scores[idx], cfg)
+
+
+MAX_LOG_SCALE = 2.0  # a refined side is at most e^2 (7.4x) or at least e^-2 of its window's
+
+
+def window_anchors(windows, height: int, width: int) -> np.ndarray:
+    """Every window of a frame, unclipped, in all_windows order: float32 (4, N) rows cx, cy, w, h."""
+    parts = []
+    for level in range(len(windows.scales)):
+        rows, cols = windows.map_size(height, width, level)
+        if rows and cols:
+            parts.append(windows.level_windows(rows, cols, level).reshape(-1, 4))  # (K*rows*cols, 4)
+    b = np.concatenate(parts) if parts else np.zeros((0, 4), np.float32)
+    return np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2, b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]])
+
+
+def encode_deltas(anchors: np.ndarray, boxes: np.ndarray, scale=(0.1, 0.1, 0.2, 0.2)) -> np.ndarray:
+    """Inverse of :func:`decode_deltas` (without clipping): the network targets for ``boxes`` (M, 4)
+    xyxy relative to ``anchors`` (4, M) cx, cy, w, h: float32 (4, M)."""
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    bw, bh = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
+    bx, by = b[:, 0] + bw / 2, b[:, 1] + bh / 2
+    cx, cy, w, h = anchors
+    sc = np.asarray(scale, np.float32)[:, None]
+    d = np.stack([(bx - cx) / w, (by - cy) / h, np.log(bw / w), np.log(bh / h)])
+    return (d / sc).astype(np.float32)
+
+
+def decode_deltas(anchors: np.ndarray, deltas: np.ndarray, scale, frame: tuple[int, int],
+                  fallback: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """Refined boxes: float32 (M, 4) xyxy clipped to ``frame = (H, W)``, from ``anchors`` (4, M) cx, cy,
+    w, h and network ``deltas`` (4, M): ``cx' = cx + dx*sx*w``, ``w' = w * exp(dw*sw)`` (log-scale
+    clamped to +-MAX_LOG_SCALE), likewise y and h. A refined box that is empty after clipping is replaced
+    by its row of ``fallback`` (the clipped window) when given."""
+    cx, cy, w, h = anchors
+    sx, sy, sw, sh = (np.float32(v) for v in scale)
+    lim = np.float32(MAX_LOG_SCALE)
+    nx = cx + deltas[0] * sx * w
+    ny = cy + deltas[1] * sy * h
+    hw = w * np.exp(np.clip(deltas[2] * sw, -lim, lim)) / 2
+    hh = h * np.exp(np.clip(deltas[3] * sh, -lim, lim)) / 2
+    out = np.empty((cx.shape[0], 4), np.float32)
+    out[:, 0] = np.clip(nx - hw, 0, frame[1])
+    out[:, 1] = np.clip(ny - hh, 0, frame[0])
+    out[:, 2] = np.clip(nx + hw, 0, frame[1])
+    out[:, 3] = np.clip(ny + hh, 0, frame[0])
+    if fallback is not None:
+        bad = (out[:, 2] - out[:, 0] < 1) | (out[:, 3] - out[:, 1] < 1)
+        if bad.any():
+            out[bad] = fallback[bad]
+    return out
 
 
 def _bilinear(grid: np.ndarray, ys: np.ndarray, xs: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -173,3 +275,23 @@ def _bilinear(grid: np.ndarray, ys: np.ndarray, xs: np.ndarray, h: int, w: int) 
     top = grid[y0][:, x0] * (1 - wx) + grid[y0][:, x1] * wx  # (h, w)
     bot = grid[y1][:, x0] * (1 - wx) + grid[y1][:, x1] * wx
     return (top * (1 - wy) + bot * wy).astype(np.float32)
+
+
+class _Deltas:
+    """Per-level (4, n_l) delta arrays seen as one (4, N) array without copying all of it."""
+
+    def __init__(self, parts: list[np.ndarray]):
+        self.parts = parts
+        self.starts = np.cumsum([0] + [p.shape[1] for p in parts])
+
+    def take(self, idx: np.ndarray | None) -> np.ndarray:
+        """Columns ``idx`` (None: all) as float32 (4, len(idx))."""
+        if idx is None:
+            return self.parts[0] if len(self.parts) == 1 else np.concatenate(self.parts, axis=1)
+        out = np.empty((4, idx.shape[0]), np.float32)
+        level = np.searchsorted(self.starts, idx, side="right") - 1
+        for lv, part in enumerate(self.parts):
+            sel = np.flatnonzero(level == lv)
+            if sel.size:
+                out[:, sel] = part[:, idx[sel] - self.starts[lv]]
+        return out

@@ -14,6 +14,9 @@ METADATA_FORMAT = "sonar-proposals-onnx"
 METADATA_VERSION = 1
 BUNDLED_MODEL = Path(__file__).with_name("models") / "tiny.onnx"
 ENV_MODEL = "SONAR_MODEL"
+# Box deltas (optional ``box_deltas`` metadata): the network's outputs times these are
+# (dx / w, dy / h, log(w' / w), log(h' / h)) relative to the unclipped window (see engine.decode_deltas).
+DELTA_SCALE = (0.1, 0.1, 0.2, 0.2)
 
 
 @dataclass(frozen=True)
@@ -24,10 +27,21 @@ class ModelInfo:
     input_name: str
     output_names: tuple[str, ...]
     metadata: dict
+    delta_names: tuple[str, ...] = ()  # one per level when the model refines its windows, else empty
+    delta_scale: tuple[float, ...] = DELTA_SCALE
 
     @property
     def training(self) -> dict:
         return json.loads(self.metadata.get("training", "{}"))
+
+    @property
+    def defaults(self) -> dict:
+        """Recommended proposal settings stored at export (``top_k``, ``nms_iou``, ``pre_nms``); may be empty."""
+        try:
+            d = json.loads(self.metadata.get("defaults", "{}"))
+        except ValueError:
+            return {}
+        return {k: d[k] for k in ("top_k", "nms_iou", "pre_nms") if k in d}
 
 
 def default_model_path() -> Path:
@@ -52,6 +66,24 @@ def parse_metadata(path: Path, meta: dict) -> tuple[str, WindowConfig, tuple[str
     return model_id, windows, outputs
 
 
+def parse_deltas(path: Path, meta: dict, levels: int) -> tuple[tuple[str, ...], tuple[float, ...]]:
+    """The optional ``box_deltas`` metadata: (output names, scale); ``((), DELTA_SCALE)`` when absent."""
+    text = meta.get("box_deltas")
+    if not text:
+        return (), DELTA_SCALE
+    try:
+        d = json.loads(text)
+        names = tuple(str(n) for n in d["outputs"])
+        scale = tuple(float(x) for x in d.get("scale", DELTA_SCALE))
+        if d.get("encoding", "center-log") != "center-log" or len(scale) != 4:
+            raise ValueError(f"unsupported box delta encoding {d.get('encoding')!r}")
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ModelError(f"{path}: invalid box_deltas metadata ({exc})") from None
+    if len(names) != levels:
+        raise ModelError(f"{path}: {len(names)} delta outputs for {levels} pyramid levels")
+    return names, scale
+
+
 def open_session(path: str | os.PathLike | None = None, threads: int = 1):
     """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
     import onnxruntime as ort
@@ -73,13 +105,14 @@ def open_session(path: str | os.PathLike | None = None, threads: int = 1):
         raise ModelError(f"{p}: cannot load model ({msg[:200]})") from None
     meta = dict(sess.get_modelmeta().custom_metadata_map)
     model_id, windows, outputs = parse_metadata(p, meta)
+    deltas, scale = parse_deltas(p, meta, len(outputs))
     inputs = sess.get_inputs()
     have = tuple(o.name for o in sess.get_outputs())
-    if len(inputs) != 1 or have != outputs:
+    if len(inputs) != 1 or have != outputs + deltas:
         raise ModelError(
             f"{p}: graph inputs/outputs {[i.name for i in inputs]}/{list(have)} do not match metadata"
         )
-    info = ModelInfo(p, model_id, windows, inputs[0].name, outputs, meta)
+    info = ModelInfo(p, model_id, windows, inputs[0].name, outputs, meta, deltas, scale)
     return sess, info
 
 

@@ -68,6 +68,16 @@ def _rate(text: str) -> float:
     return v
 
 
+def _seq(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sonar-replay", description="Publish sonar frames over Zenoh.")
     src = p.add_mutually_exclusive_group(required=True)
@@ -86,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--prefix", type=prefix_arg, default=keys.DEFAULT_PREFIX, help="key prefix (default sonar)"
     )
     p.add_argument("--geometry", type=_geometry, metavar="AX,AY,MPP[,ORIENT]", help="fan geometry to send")
-    p.add_argument("--start-seq", type=int, default=0, metavar="SEQ", help="seq of the first frame")
+    p.add_argument("--start-seq", type=_seq, default=0, metavar="SEQ", help="seq of the first frame")
     p.add_argument(
         "--wait-subscriber",
         type=float,

@@ -43,7 +43,7 @@ class ServiceConfig:
     model: str | None = None
     top_k: int | None = None
     threshold: float | None = None
-    nms: float = 0.8
+    nms: float | None = None  # None: the model's recommended NMS IoU, else 0.8
     pre_nms: int = 6000
     threads: int = 1
     # keys
@@ -166,7 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
     e = p.add_argument_group("engine")
     e.add_argument("--model", metavar="PATH", help="ONNX model (default: $SONAR_MODEL or the bundled model)")
     e.add_argument(
-        "--top-k", type=_top_k, metavar="K", help="rank and keep the K best proposals (default 100)"
+        "--top-k",
+        type=_top_k,
+        metavar="K",
+        help="rank and keep the K best proposals (default: the model's recommendation, else 100)",
     )
     e.add_argument(
         "--threshold",
@@ -174,7 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="T",
         help="keep windows with objectness >= T instead of ranking (with --top-k: at most K of them)",
     )
-    e.add_argument("--nms", type=_unit_float, default=0.8, metavar="IOU", help="NMS IoU (default 0.8)")
+    e.add_argument(
+        "--nms",
+        type=_unit_float,
+        metavar="IOU",
+        help="NMS IoU (default: the model's recommendation, else 0.8)",
+    )
     e.add_argument("--pre-nms", type=_positive_int, default=6000, metavar="N", help="candidates entering NMS")
     e.add_argument(
         "--threads", type=_positive_int, default=1, metavar="N", help="onnxruntime threads (default 1)"
@@ -282,7 +290,10 @@ class TextFormatter(logging.Formatter):
         stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created)) + f".{int(record.msecs):03d}Z"
         parts = [stamp, record.levelname, getattr(record, "event", None) or record.name, record.getMessage()]
         extra = getattr(record, "fields", None) or {}
-        parts += [f"{k}={v}" for k, v in extra.items() if k != "error" and v is not None]
+        message = parts[-1]
+        parts += [
+            f"{k}={v}" for k, v in extra.items() if v is not None and not (k == "error" and str(v) in message)
+        ]
         line = " ".join(str(p) for p in parts)
         if record.exc_info:
             line += "\n" + self.formatException(record.exc_info)

@@ -106,7 +106,8 @@ def evaluate(cfg: EvalConfig) -> dict[str, MethodResult]:
     if cfg.max_frames:
         samples = samples[: cfg.max_frames]
     methods = {}
-    for spec in cfg.models or ("FCN=",):
+    default = () if (cfg.baselines or cfg.detections) else ("FCN=",)
+    for spec in cfg.models or default:
         label, path = _split_label(spec, Path(spec).stem)
         methods[label] = _ModelMethod(path, cfg)
     if cfg.baselines:

@@ -30,6 +30,11 @@ class TrainConfig:
     channels: tuple[int, ...] | None = None  # override the architecture's widths
     windows: str = "grid21"  # preset, JSON file or model carrying a window configuration
     input: str = "frames"  # "frames": backbone over whole levels, loss at sampled cells; "crops": 96x96 crops
+    # "dense": every window of every frame (trainer/dense.py; needs --arch fast)
+    hidden: int | None = None  # fast: the head's hidden size (default FAST_HIDDEN)
+    box_deltas: bool = True  # fast: learn 4 box deltas per window shape
+    pos_weight: float = 5.0  # dense: BCE weight of windows with IoU >= 0.5
+    reg_weight: float = 1.0  # dense: weight of the smooth-L1 box delta loss
     frames_per_step: int = 1
     epochs: int = 30
     batch_size: int = 64
@@ -55,15 +60,22 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--train-split", default=d.train_split)
     p.add_argument("--val-split", default=d.val_split)
     p.add_argument("--synthetic", type=int, default=d.synthetic, help="train on N synthetic frames")
-    p.add_argument("--arch", choices=("tiny", "lenet"), default=d.arch)
+    p.add_argument("--arch", choices=("tiny", "lenet", "fast"), default=d.arch)
+    p.add_argument("--hidden", type=int, default=d.hidden, help="fast: hidden size of the head")
+    p.add_argument("--no-box-deltas", dest="box_deltas", action="store_false", help="fast: objectness only")
+    p.add_argument(
+        "--pos-weight", type=float, default=d.pos_weight, help="dense: weight of IoU >= 0.5 windows"
+    )
+    p.add_argument("--reg-weight", type=float, default=d.reg_weight, help="dense: weight of the box loss")
     p.add_argument("--channels", type=lambda s: tuple(int(x) for x in s.split(",")), default=d.channels)
     p.add_argument("--windows", default=d.windows, help="window preset, .json, .pt or .onnx")
     p.add_argument(
         "--input",
-        choices=("frames", "crops"),
+        choices=("frames", "crops", "dense"),
         default=d.input,
         help="frames: run the backbone over whole pyramid levels and train the sampled cells "
-        "(fast, the runtime's computation); crops: the paper's 96x96 crops",
+        "(fast, the runtime's computation); crops: the paper's 96x96 crops; dense: every window of "
+        "every frame, BCE + box deltas (arch fast)",
     )
     p.add_argument("--frames-per-step", type=int, default=d.frames_per_step)
     p.add_argument("--epochs", type=int, default=d.epochs)
@@ -133,10 +145,21 @@ def train(cfg: TrainConfig) -> dict:
     mcfg = default_config(cfg.arch, wcfg.num_shapes)
     if cfg.channels:
         mcfg = dataclasses.replace(mcfg, channels=tuple(cfg.channels))
+    if cfg.arch == "fast":
+        mcfg = dataclasses.replace(mcfg, box_deltas=cfg.box_deltas, fc_hidden=cfg.hidden or mcfg.fc_hidden)
+    if (cfg.input == "dense") != (cfg.arch == "fast"):
+        raise ValueError("--input dense goes with --arch fast (and arch fast trains only densely)")
     mcfg = ModelConfig.from_dict(mcfg.to_dict())
     train_frames, val_frames, desc = _frames(cfg)
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
     norm = {"mean": float(pix.mean()), "std": float(pix.std() + 1e-6)}
+    if cfg.input == "dense":
+        from .dense import train_dense
+
+        model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
+        return train_dense(
+            cfg, build_model(mcfg), mcfg, wcfg, train_frames, val_frames, desc, norm, out, model_id
+        )
     vrng = np.random.default_rng(12345)
     if cfg.input == "crops":
         val = build_patches(val_frames, wcfg, vrng, cfg.num_negatives, cfg.max_positives)

@@ -109,3 +109,19 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path):
     frame = np.random.default_rng(0).integers(0, 256, (480, 320)).astype(np.uint8)
     for x, y in zip(a.maps(frame), b.maps(frame)):
         np.testing.assert_allclose(x, y, atol=1e-6)
+
+
+def test_recommended_defaults_travel_in_the_model(tmp_path):
+    ckpt = _checkpoint(tmp_path, "tiny")
+    out = tmp_path / "d.onnx"
+    assert (
+        main([str(ckpt), "-o", str(out), "--no-check", "--default-top-k", "20", "--default-nms", "0.5"]) == 0
+    )
+    engine = Engine(out)
+    assert engine.model.defaults == {"top_k": 20, "nms_iou": 0.5}
+    cfg = engine.default_config()
+    assert (cfg.top_k, cfg.nms_iou) == (20, 0.5)
+    assert len(engine.propose(np.full((240, 200), 30, np.uint8))) == 20
+    assert engine.default_config(nms_iou=0.3).nms_iou == 0.3
+    thr = engine.default_config(threshold=0.5)
+    assert thr.top_k is None and thr.threshold == 0.5

@@ -1,0 +1,381 @@
+"""sonar-proposald as a real process, with real Zenoh sessions over tcp on 127.0.0.1 (no mocks).
+
+Most tests share one stack (module scope): a Zenoh router process, the daemon in client mode, and
+this test process's own client session (subscribers, and a publisher for hand-made frames).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from sonar_proposals.protocol import (
+    FanGeometry,
+    Frame,
+    ProposalSet,
+    Status,
+    encode_frame,
+    frame_key,
+)
+from sonar_proposals.runtime.service_config import ServiceConfig, build_parser, zenoh_config
+from sonar_proposals.runtime.service_state import LatestSlots, PendingFrame
+
+SERVICE = "svc-test"
+DAEMON = "sonar_proposals.runtime.daemon"
+REPLAY = "sonar_proposals.runtime.replay"
+SIZE = (192, 240)  # width, height of the test frames: small, so the engine is quick
+
+
+# ----------------------------------------------------------------------------- no zenoh
+
+
+def test_config_maps_argparse_one_to_one():
+    argv = ["-m", "client", "-e", "tcp/127.0.0.1:1", "--zenoh", "tcp/127.0.0.1:2", "--cfg", "a:1"]
+    argv += ["--top-k", "7", "--nms", "0.5", "--threads", "2", "--prefix", "lab/x", "--sonar", "a"]
+    argv += ["--sonar", "b", "--service-id", "s1", "--status-period", "0.5", "--log-format", "json"]
+    argv += ["--log-level", "debug", "--demo", "--demo-rate", "2", "--max-frames", "3"]
+    ns = build_parser().parse_args(argv)
+    cfg = ServiceConfig.from_args(ns)
+    assert set(vars(ns)) == set(ServiceConfig.__dataclass_fields__)
+    assert cfg.connect == ("tcp/127.0.0.1:1", "tcp/127.0.0.1:2") and cfg.cfg == ("a:1",)
+    assert (cfg.top_k, cfg.threshold, cfg.nms, cfg.threads, cfg.prefix) == (7, None, 0.5, 2, "lab/x")
+    assert cfg.sonars == ("a", "b", "demo") and cfg.effective_service_id == "s1"
+    assert (cfg.log_format, cfg.log_level, cfg.demo_rate, cfg.max_frames) == ("json", "DEBUG", 2.0, 3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.top_k = 1  # type: ignore[misc]
+    default = ServiceConfig.from_args(build_parser().parse_args([]))
+    assert default.sonars == () and default.threads == 1 and default.status_period == 1.0
+    assert default.effective_service_id.startswith("proposald-")
+    conf = zenoh_config(mode="client", connect=["tcp/127.0.0.1:1"])
+    assert "period_max_ms" in conf.get_json("connect/retry")  # reconnection back-off set by default
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--top-k", "0"], ["--threshold", "2"], ["--prefix", "a*"], ["--sonar", "a/b"], ["--status-period", "0"]]
+    + [["--log-format", "xml"], ["--threads", "0"], ["--bogus"]],
+)
+def test_bad_flags_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        build_parser().parse_args(argv)
+    assert exc.value.code == 2
+
+
+def test_latest_slots_replace_and_order():
+    slots = LatestSlots(max_sonars=2)
+    item = lambda seq: PendingFrame(Frame(seq, 0, "a", np.zeros((2, 2), np.uint8)), "k", 0)  # noqa: E731
+    assert slots.put("a", item(1)) is None
+    assert slots.put("b", item(2)) is None
+    assert slots.put("a", item(3)) == "replaced"  # a's older frame is dropped, a keeps its turn
+    assert slots.put("c", item(4)) == "refused"  # bounded: at most 2 sonars pending
+    assert slots.take(0).frame.seq == 3 and slots.take(0).frame.seq == 2 and slots.take(0.01) is None
+    slots.put("a", item(5))
+    assert slots.close() == 1 and slots.take(0) is None and slots.put("a", item(6)) == "refused"
+
+
+class _StubEngine:
+    """Stands in for the Engine (not for Zenoh) to drive Service.process's error paths."""
+
+    model_id = "stub-model"
+
+    def __init__(self, outcome):
+        self.outcome = outcome
+
+    def default_config(self, **overrides):
+        from sonar_proposals.runtime.engine import ProposalConfig
+
+        return ProposalConfig(**{k: v for k, v in overrides.items() if v is not None})
+
+    def propose(self, image, config):
+        if isinstance(self.outcome, Exception):
+            raise self.outcome
+        return self.outcome
+
+
+class _ListPublisher(list):
+    publish = list.append
+
+
+def test_process_counts_rejections_and_publishes(caplog):
+    from sonar_proposals.runtime.daemon import Service
+    from sonar_proposals.runtime.engine import Proposals
+    from sonar_proposals.runtime.errors import ImageError
+
+    geom = FanGeometry(10.0, 50.0, 0.1)
+    item = PendingFrame(Frame(3, 99, "s1", np.zeros((20, 20), np.uint8), geom), "sonar/s1/frame", 0)
+    out = _ListPublisher()
+    for outcome in (RuntimeError("boom"), ImageError("frame contains NaN")):
+        svc = Service(ServiceConfig(service_id="t"), _StubEngine(outcome))
+        svc.process(item, out)
+        assert svc.stats.rejected == 1 and svc.stats.processed == 0 and not out
+        assert str(outcome) in svc.stats.last_error and "s1#3" in svc.stats.last_error
+    assert "Traceback" in caplog.text and "boom" in caplog.text  # the unexpected one is logged with traceback
+    boxes = np.array([[0, 0, 4, 4], [2, 2, 8, 6]], np.float32)
+    svc = Service(
+        ServiceConfig(service_id="t"), _StubEngine(Proposals(boxes, np.array([0.9, 0.5], np.float32)))
+    )
+    svc.process(item, out)
+    assert svc.stats.processed == 1 and len(out) == 1
+    p = out[0]
+    assert (p.seq, p.stamp_ns, p.sonar_id, p.model_id) == (3, 99, "s1", "stub-model")
+    np.testing.assert_allclose(p.range_m, geom.boxes_range_bearing(boxes)[0])
+
+
+# ----------------------------------------------------------------------------- the stack
+
+
+@dataclass
+class Stack:
+    spawn: object
+    port: int
+    endpoint: str
+    router: object
+    daemon: object
+    session: object
+    statuses: list
+    psets: list
+
+    def status(self) -> Status:
+        return self.statuses[-1]
+
+    def answers(self, sonar: str) -> dict[int, ProposalSet]:
+        return {p.seq: p for p in list(self.psets) if p.sonar_id == sonar}
+
+    def idle_status(self, timeout: float = 30.0) -> Status:
+        """A Status with every frame received accounted for, twice in a row (nothing in flight)."""
+
+        def idle():
+            s = self.statuses[-2:]
+            return (
+                len(s) == 2
+                and s[0].frames_in == s[1].frames_in == s[1].processed + s[1].dropped + s[1].rejected
+                and s[0].processed == s[1].processed
+                and s[1]
+            )
+
+        return self.spawn.wait_for(idle, timeout, "an idle Status")
+
+
+def _rss_kib(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+
+
+def _synth_geometry() -> tuple[np.ndarray, FanGeometry]:
+    from sonar_proposals.runtime.replay import synth_config
+    from sonar_proposals.runtime.synth import synth_frame
+
+    sf = synth_frame(123, synth_config(*SIZE))
+    return sf.image, FanGeometry(sf.apex_x, sf.apex_y, sf.metres_per_pixel)
+
+
+@pytest.fixture(scope="module")
+def stack(svc_module_spawn):
+    import zenoh
+    from sonar_proposals.protocol import ProposalSubscriber, StatusSubscriber
+
+    sp = svc_module_spawn
+    port = sp.free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = sp.router(port)
+    session = zenoh.open(zenoh_config(mode="client", connect=[endpoint], no_multicast_scouting=True))
+    statuses: list[Status] = []
+    psets: list[ProposalSet] = []
+    subs = [
+        StatusSubscriber(session, SERVICE, callback=statuses.append),
+        ProposalSubscriber(session, callback=psets.append),
+    ]
+    daemon = sp.python(
+        DAEMON, "-m", "client", "-e", endpoint, "--no-multicast-scouting", "--service-id", SERVICE,
+        "--status-period", "0.2", "--log-format", "json", name="daemon",
+    )  # fmt: skip
+    sp.wait_for(lambda: statuses or not daemon.alive(), 45, "the daemon's first Status")
+    assert daemon.alive(), daemon.err()
+    st = Stack(sp, port, endpoint, router, daemon, session, statuses, psets)
+    yield st
+    for s in subs:
+        s.close()
+    session.close()
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(60)
+def test_replay_process_frames_are_answered(stack):
+    from sonar_proposals.runtime.replay import synth_config
+    from sonar_proposals.runtime.synth import synth_frame
+
+    replay = stack.spawn.python(
+        REPLAY, "--synthetic", "6", "--size", f"{SIZE[0]}x{SIZE[1]}", "--rate", "4", "--sonar", "fls1",
+        "-m", "client", "-e", stack.endpoint, "--no-multicast-scouting", "--wait-subscriber", "20", name="replay",
+    )  # fmt: skip
+    assert replay.wait(50) == 0, replay.err()
+    assert "published 6 frames" in replay.out()
+    got = stack.spawn.wait_for(
+        lambda: 5 in stack.answers("fls1") and stack.answers("fls1"), 20, "seq 5 answered"
+    )
+    assert set(got) <= set(range(6)) and len(got) >= 4  # the last frame is always answered
+    sf = synth_frame(0, synth_config(*SIZE))
+    geom = FanGeometry(sf.apex_x, sf.apex_y, sf.metres_per_pixel)
+    for p in got.values():
+        n = len(p.scores)
+        assert 0 < n <= 100 and p.boxes.shape == (n, 4) and p.model_id == stack.status().model_id != ""
+        x1, y1, x2, y2 = p.boxes.T
+        assert (x1 <= x2).all() and (y1 <= y2).all() and (x1 >= 0).all() and (y1 >= 0).all()
+        assert (x2 <= SIZE[0]).all() and (y2 <= SIZE[1]).all()
+        assert (np.diff(p.scores) <= 1e-6).all() and ((p.scores >= 0) & (p.scores <= 1)).all()  # ranked
+        assert p.range_m is not None and p.bearing_deg is not None
+        rng, bearing = geom.boxes_range_bearing(p.boxes)
+        np.testing.assert_allclose(p.range_m, rng, rtol=1e-5)
+        np.testing.assert_allclose(p.bearing_deg, bearing, atol=1e-4)
+        assert p.processing_ns > 0 and abs(p.stamp_ns - time.time_ns()) < 120e9
+    st = stack.idle_status()  # the Status of a moment after the last set was published
+    assert st.processed >= len(got) and st.latency_p50_ms > 0 and st.uptime_s > 0
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(60)
+def test_malformed_frames_are_rejected_and_service_goes_on(stack):
+    key = frame_key("bad")
+    image, geom = _synth_geometry()
+    good = encode_frame(Frame(7, time.time_ns(), "bad", image, geom))
+    nan_image = image.astype(np.float32)
+    nan_image[10, 10] = np.nan
+    before = stack.idle_status().rejected
+    pub = stack.session.declare_publisher(key)
+    pub.put(b"garbage, not a frame")
+    pub.put(good[:-10])  # valid header, pixel byte count mismatch
+    pub.put(encode_frame(Frame(8, time.time_ns(), "other", image)))  # payload id differs from the key's
+    time.sleep(0.3)
+    pub.put(encode_frame(Frame(9, time.time_ns(), "bad", nan_image)))  # decodes; the engine refuses it
+    st = stack.spawn.wait_for(
+        lambda: stack.status().rejected >= before + 4 and stack.status(), 20, "4 more rejected frames"
+    )
+    assert "NaN" in st.last_error and stack.daemon.alive()
+    pub.put(encode_frame(Frame(10, time.time_ns(), "bad", image)))  # a good frame, without geometry
+    p = stack.spawn.wait_for(lambda: stack.answers("bad").get(10), 20, "the good frame after the bad ones")
+    assert p.range_m is None and p.bearing_deg is None and len(p.scores) > 0
+    pub.undeclare()
+    err = stack.daemon.err()
+    assert "sonar/bad/frame" in err and "pixel byte count mismatch" in err and '"event": "rejected"' in err
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(60)
+def test_flood_latest_frame_wins(stack):
+    import zenoh
+
+    image = np.random.default_rng(0).integers(0, 255, (480, 320), dtype=np.uint8)  # 150 KiB each
+    pub = stack.session.declare_publisher(
+        frame_key("flood"), congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    pub.put(encode_frame(Frame(0, time.time_ns(), "flood", image)))  # warm the engine on this size
+    stack.spawn.wait_for(lambda: 0 in stack.answers("flood"), 20, "the warm-up frame")
+    before = stack.idle_status()
+    rss0 = _rss_kib(stack.daemon.pid)
+    n = 1500
+    for seq in range(1, n + 1):
+        pub.put(encode_frame(Frame(seq, time.time_ns(), "flood", image)))
+    stack.spawn.wait_for(lambda: n in stack.answers("flood"), 30, "the last flood frame answered")
+    after = stack.idle_status()
+    rss1 = _rss_kib(stack.daemon.pid)
+    d = {f: getattr(after, f) - getattr(before, f) for f in ("frames_in", "processed", "dropped", "rejected")}
+    print(f"flood of {n}: {d}, RSS {rss0 / 1024:.1f} -> {rss1 / 1024:.1f} MiB")
+    assert d["frames_in"] == n and d["rejected"] == 0
+    assert d["dropped"] > 0 and d["processed"] >= 1 and d["processed"] + d["dropped"] == n
+    # Queued, the 1500 frames would hold 220 MiB. The allocator and Zenoh's buffers keep some memory after
+    # the first flood (40-75 MiB measured, flat over further floods), well below that.
+    assert rss1 - rss0 < 110 * 1024, "RSS grew by more than 110 MiB: frames are queuing"
+    pub.undeclare()
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(60)
+def test_router_restart_proposals_resume(stack):
+    image, geom = _synth_geometry()
+    pub = stack.session.declare_publisher(frame_key("link"))
+    seq = iter(range(10**6))
+    send = lambda: pub.put(encode_frame(Frame(next(seq), time.time_ns(), "link", image, geom)))  # noqa: E731
+    stack.spawn.wait_for(lambda: stack.answers("link"), 20, "proposals before the restart", poke=send)
+    stack.router.stop(signal.SIGKILL)
+    time.sleep(1.0)
+    lost_at = max(stack.answers("link"))
+    stack.router = stack.spawn.router(stack.port)
+    t_up = time.monotonic()
+    stack.spawn.wait_for(
+        lambda: max(stack.answers("link")) > lost_at + 1,
+        30,
+        "proposals after the restart",
+        poke=lambda: (send(), time.sleep(0.05)),
+    )
+    recovery = time.monotonic() - t_up
+    print(f"router restart: proposals resumed {recovery:.2f} s after the new router was up")
+    assert stack.daemon.alive() and recovery < 15
+    pub.undeclare()
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(60)
+def test_demo_then_sigterm_exits_0_with_a_final_status(svc_spawn):
+    import zenoh
+    from sonar_proposals.protocol import ProposalSubscriber, StatusSubscriber
+
+    endpoint = f"tcp/127.0.0.1:{svc_spawn.free_port()}"
+    daemon = svc_spawn.python(
+        DAEMON, "-l", endpoint, "--no-multicast-scouting", "--demo", "--demo-rate", "10",
+        "--service-id", "svc-demo", "--status-period", "30", name="demo-daemon",
+    )  # fmt: skip
+    svc_spawn.wait_for(lambda: "start" in daemon.err() or not daemon.alive(), 45, "the daemon to start")
+    session = zenoh.open(zenoh_config(mode="peer", connect=[endpoint], no_multicast_scouting=True))
+    statuses: list[Status] = []
+    psets: list[ProposalSet] = []
+    subs = [
+        StatusSubscriber(session, callback=statuses.append),
+        ProposalSubscriber(session, "demo", callback=psets.append),
+    ]
+    try:
+        svc_spawn.wait_for(lambda: len(psets) >= 2, 30, "demo proposals")
+        assert psets[-1].range_m is not None and len(psets[-1].scores) > 0
+        t_signal = time.time_ns()
+        t0 = time.monotonic()
+        daemon.popen.send_signal(signal.SIGTERM)
+        rc = daemon.wait(10)
+        elapsed = time.monotonic() - t0
+        print(f"SIGTERM -> exit {rc} in {elapsed:.2f} s")
+        assert rc == 0 and elapsed < 2.0, daemon.err()
+        final = svc_spawn.wait_for(
+            lambda: [s for s in statuses if s.stamp_ns >= t_signal], 5, "a final Status"
+        )[-1]
+        assert final.service_id == "svc-demo" and final.processed >= 2
+        assert final.frames_in == final.processed + final.dropped + final.rejected
+        assert "demo seq=" in daemon.out() and "proposals=" in daemon.out()
+    finally:
+        for s in subs:
+            s.close()
+        session.close()
+
+
+@pytest.mark.timeout(90)
+def test_unusable_model_exits_2_with_one_line(tmp_path):
+    corrupt = tmp_path / "corrupt.onnx"
+    corrupt.write_bytes(np.random.default_rng(0).bytes(4096))
+    runs = {
+        what: subprocess.Popen(
+            [sys.executable, "-m", DAEMON, "--model", str(path), "--no-multicast-scouting"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for what, path in (("missing", tmp_path / "missing.onnx"), ("corrupt", corrupt))
+    }
+    for what, proc in runs.items():
+        out, err = proc.communicate(timeout=80)
+        lines = err.strip().splitlines()
+        assert proc.returncode == 2, (what, err)
+        assert len(lines) == 1 and "error" in lines[0] and ".onnx" in lines[0], (what, err)
+        assert "Traceback" not in err and out == ""
