@@ -40,7 +40,7 @@ def box_iou(a, b) -> np.ndarray:
     return iou.astype(np.float32)
 
 
-def nms(boxes, scores, iou: float, max_output: int | None = None, block: int = 128) -> np.ndarray:
+def nms(boxes, scores, iou: float, max_output: int | None = None, block: int = 256) -> np.ndarray:
     """Greedy non-maximum suppression.
 
     Returns int64 indices of the kept boxes, sorted by decreasing score (ties: lower index first). A box

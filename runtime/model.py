@@ -46,7 +46,22 @@ class ModelInfo:
 
 def default_model_path() -> Path:
     env = os.environ.get(ENV_MODEL)
-    return Path(env) if env else BUNDLED_MODEL
+    return resolve_model_path(env) if env else BUNDLED_MODEL
+
+
+def bundled_models() -> dict[str, Path]:
+    """The models shipped in the package, by name (``tiny``: the default; ``fast``: the speed option)."""
+    return {p.stem: p for p in sorted(BUNDLED_MODEL.parent.glob("*.onnx"))}
+
+
+def resolve_model_path(path: str | os.PathLike | None) -> Path:
+    """A file path, or the name of a bundled model (e.g. ``fast``), or None for the default."""
+    if not path:
+        return default_model_path()
+    p = Path(path)
+    if not p.exists() and p.suffix == "" and str(path) in bundled_models():
+        return bundled_models()[str(path)]
+    return p
 
 
 def parse_metadata(path: Path, meta: dict) -> tuple[str, WindowConfig, tuple[str, ...]]:
@@ -88,7 +103,7 @@ def open_session(path: str | os.PathLike | None = None, threads: int = 1):
     """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
     import onnxruntime as ort
 
-    p = Path(path) if path else default_model_path()
+    p = resolve_model_path(path)
     if not p.is_file():
         raise ModelError(f"{p}: model file not found")
     if threads < 1:

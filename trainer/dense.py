@@ -77,14 +77,19 @@ def dense_targets(boxes: np.ndarray, height: int, width: int, cfg: WindowConfig,
 
 
 def frame_loss(model, levels: list[np.ndarray], targets: list[LevelTargets], norm: dict,
-               reg_weight: float = 1.0, beta: float = 1.0 / 9):  # fmt: skip
+               reg_weight: float = 1.0, beta: float = 1.0 / 9, hard_negatives: int = 0):  # fmt: skip
     """Loss of one frame: ``levels`` are the raw padded pyramid levels (runtime/windows.padded_levels).
-    Returns torch scalars (total, bce, smooth-L1) and the number of regression samples."""
+    Returns torch scalars (total, bce, smooth-L1) and the number of regression samples.
+
+    ``hard_negatives`` > 0 balances the objectness loss: the weighted mean BCE of windows with a
+    non-zero target, plus the mean BCE of the ``hard_negatives`` highest-loss zero-target windows of the
+    frame (online hard negative mining), plus 0.1 x the mean BCE of all zero-target windows."""
     import torch
     import torch.nn.functional as F
 
     bce_sum, w_sum = torch.zeros(()), 0.0
     reg_sum, n_reg = torch.zeros(()), 0
+    pos_terms, neg_terms = [], []
     for lvl, t in zip(levels, targets):
         if t.target.size == 0:
             continue
@@ -92,8 +97,13 @@ def frame_loss(model, levels: list[np.ndarray], targets: list[LevelTargets], nor
         logits, deltas = model.dense(x)  # (1, K, R, C), (1, 4K, R, C) or None
         w = torch.from_numpy(t.weight)
         bce = F.binary_cross_entropy_with_logits(logits[0], torch.from_numpy(t.target), reduction="none")
-        bce_sum = bce_sum + (bce * w).sum()
-        w_sum += float(t.weight.sum())
+        if hard_negatives:
+            pos = torch.from_numpy(t.target > 0)
+            pos_terms.append((bce[pos] * w[pos], w[pos]))
+            neg_terms.append(bce[~pos])
+        else:
+            bce_sum = bce_sum + (bce * w).sum()
+            w_sum += float(t.weight.sum())
         if deltas is not None and t.reg_mask.any():
             k = t.target.shape[0]
             d = deltas[0].reshape(4, k, *t.target.shape[1:])  # channel j*K + k -> (4, K, R, C)
@@ -101,7 +111,16 @@ def frame_loss(model, levels: list[np.ndarray], targets: list[LevelTargets], nor
             reg_sum = reg_sum + F.smooth_l1_loss(d[:, m], torch.from_numpy(t.reg_target[:, t.reg_mask]),
                                                  beta=beta, reduction="sum")  # fmt: skip
             n_reg += int(t.reg_mask.sum())
-    bce_mean = bce_sum / max(w_sum, 1.0)
+    if hard_negatives:
+        pw = torch.cat([p for p, _ in pos_terms]) if pos_terms else torch.zeros(0)
+        ws = torch.cat([q for _, q in pos_terms]) if pos_terms else torch.zeros(0)
+        neg = torch.cat(neg_terms) if neg_terms else torch.zeros(0)
+        bce_mean = pw.sum() / ws.sum().clamp(min=1.0)
+        if neg.numel():
+            hard = torch.topk(neg, min(hard_negatives, neg.numel())).values
+            bce_mean = bce_mean + hard.mean() + 0.1 * neg.mean()
+    else:
+        bce_mean = bce_sum / max(w_sum, 1.0)
     reg_mean = reg_sum / max(4 * n_reg, 1)
     return bce_mean + reg_weight * reg_mean, bce_mean, reg_mean, n_reg
 
@@ -129,6 +148,9 @@ def train_dense(cfg, model, mcfg, wcfg, train_frames, val_frames, desc, norm, ou
                                                 pct_start=0.15)  # fmt: skip
     start, best, best_epoch, history = 0, float("inf"), -1, []
     last = out / "last.pt"
+    if cfg.init and not (cfg.resume and last.is_file()):
+        model.load_state_dict(read_checkpoint(cfg.init)["state_dict"])  # warm start, fresh schedule
+        print(f"initialised from {cfg.init}", file=sys.stderr)
     if cfg.resume and last.is_file():
         blob = read_checkpoint(last)
         model.load_state_dict(blob["state_dict"])
@@ -154,7 +176,9 @@ def train_dense(cfg, model, mcfg, wcfg, train_frames, val_frames, desc, norm, ou
         tot = np.zeros(3)
         with torch.no_grad():
             for levels, t in val:
-                loss, bce, reg, _ = frame_loss(model, levels, t, norm, cfg.reg_weight)
+                loss, bce, reg, _ = frame_loss(
+                    model, levels, t, norm, cfg.reg_weight, hard_negatives=cfg.hard_negatives
+                )
                 tot += [float(loss), float(bce), float(reg)]
         return tuple(float(v) for v in tot / max(len(val), 1))  # plain floats: checkpoints load weights_only
 
@@ -173,7 +197,14 @@ def train_dense(cfg, model, mcfg, wcfg, train_frames, val_frames, desc, norm, ou
             for i in order[s : s + cfg.frames_per_step]:
                 img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
                 t = dense_targets(boxes, *img.shape, wcfg, **kw)
-                loss, bce, reg, _ = frame_loss(model, padded_levels(img, wcfg), t, norm, cfg.reg_weight)
+                loss, bce, reg, _ = frame_loss(
+                    model,
+                    padded_levels(img, wcfg),
+                    t,
+                    norm,
+                    cfg.reg_weight,
+                    hard_negatives=cfg.hard_negatives,
+                )
                 (loss / cfg.frames_per_step).backward()
                 run += [float(loss.detach()), float(bce.detach()), float(reg.detach())]
                 n += 1

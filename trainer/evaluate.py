@@ -173,6 +173,21 @@ def parse_args(argv=None) -> EvalConfig:
 
 
 def main(argv=None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv and argv[0] == "combine":
+        p = argparse.ArgumentParser(prog="sonar-eval combine", description="merge earlier sonar-eval outputs")
+        p.add_argument("dirs", nargs="+", help="output folders of earlier sonar-eval runs")
+        p.add_argument("--out", required=True)
+        a = p.parse_args(argv[1:])
+        from .report import combine
+
+        try:
+            print(combine(a.dirs, a.out))
+        except (OSError, KeyError, ValueError) as exc:
+            print(f"sonar-eval combine: {exc}", file=sys.stderr)
+            return 2
+        return 0
     cfg = parse_args(argv)
     from ..runtime.errors import ModelError
     from .report import write_report

@@ -106,3 +106,27 @@ def _plot(curves: dict, ks: np.ndarray, path: Path, cfg) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def combine(dirs: list[str], out: str, labels_prefix: bool = False) -> str:
+    """Merge earlier sonar-eval outputs: one recall-vs-k plot of every method and their tables."""
+    curves, ks, tables = {}, None, []
+    for d in dirs:
+        with open(Path(d) / "recall_k.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        for name in dict.fromkeys(r["method"] for r in rows):
+            sel = [r for r in rows if r["method"] == name]
+            ks = np.array([int(r["k"]) for r in sel])
+            key = name if name not in curves and not labels_prefix else f"{name} ({Path(d).name})"
+            curves[key] = np.array([float(r["meanRecall"]) for r in sel])
+        tables.append(f"From `{d}`:\n\n" + (Path(d) / "table1.md").read_text())
+    outp = Path(out)
+    outp.mkdir(parents=True, exist_ok=True)
+
+    class _Cfg:  # what _plot reads
+        iou, split = 0.5, "val"
+
+    _plot(curves, ks, outp / "recall_vs_k.png", _Cfg)
+    text = "\n".join(tables)
+    (outp / "tables.md").write_text(text)
+    return text

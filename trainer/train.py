@@ -35,6 +35,8 @@ class TrainConfig:
     box_deltas: bool = True  # fast: learn 4 box deltas per window shape
     pos_weight: float = 5.0  # dense: BCE weight of windows with IoU >= 0.5
     reg_weight: float = 1.0  # dense: weight of the smooth-L1 box delta loss
+    hard_negatives: int = 0  # dense: >0 balanced loss with this many hardest negatives per frame
+    init: str | None = None  # dense: start from this checkpoint's weights
     frames_per_step: int = 1
     epochs: int = 30
     batch_size: int = 64
@@ -67,6 +69,13 @@ def parse_args(argv=None) -> TrainConfig:
         "--pos-weight", type=float, default=d.pos_weight, help="dense: weight of IoU >= 0.5 windows"
     )
     p.add_argument("--reg-weight", type=float, default=d.reg_weight, help="dense: weight of the box loss")
+    p.add_argument(
+        "--hard-negatives",
+        type=int,
+        default=d.hard_negatives,
+        help="dense: balanced loss, N hardest negatives",
+    )
+    p.add_argument("--init", default=d.init, help="dense: initial weights from this checkpoint")
     p.add_argument("--channels", type=lambda s: tuple(int(x) for x in s.split(",")), default=d.channels)
     p.add_argument("--windows", default=d.windows, help="window preset, .json, .pt or .onnx")
     p.add_argument(
@@ -147,8 +156,10 @@ def train(cfg: TrainConfig) -> dict:
         mcfg = dataclasses.replace(mcfg, channels=tuple(cfg.channels))
     if cfg.arch == "fast":
         mcfg = dataclasses.replace(mcfg, box_deltas=cfg.box_deltas, fc_hidden=cfg.hidden or mcfg.fc_hidden)
-    if (cfg.input == "dense") != (cfg.arch == "fast"):
-        raise ValueError("--input dense goes with --arch fast (and arch fast trains only densely)")
+    if cfg.input == "dense" and cfg.arch != "fast":
+        raise ValueError("--input dense goes with --arch fast")
+    if cfg.arch == "fast" and cfg.input != "dense" and cfg.box_deltas:
+        raise ValueError("box deltas are trained only with --input dense (or pass --no-box-deltas)")
     mcfg = ModelConfig.from_dict(mcfg.to_dict())
     train_frames, val_frames, desc = _frames(cfg)
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)

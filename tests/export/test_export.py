@@ -97,14 +97,19 @@ def test_bad_checkpoints_exit_2_with_one_line(tmp_path, capsys, content, match):
     assert len(err.splitlines()) == 1 and match in err
 
 
-def test_bundled_checkpoint_reproduces_bundled_model(tmp_path):
+@pytest.mark.parametrize("name", ["tiny", "fast"])
+def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
+    """export-onnx on the shipped checkpoint gives the shipped ONNX model (same metadata, same maps)."""
     from importlib.resources import files
 
-    ckpt = files("sonar_proposals.trainer") / "models" / "tiny.pt"
-    if not ckpt.is_file():
-        pytest.skip("no bundled checkpoint")
-    assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check"]) == 0
-    a, b = Engine(BUNDLED_MODEL), Engine(tmp_path / "re.onnx")
+    ckpt = files("sonar_proposals.trainer") / "models" / f"{name}.pt"
+    bundled = BUNDLED_MODEL.with_name(f"{name}.onnx")
+    assert ckpt.is_file() and bundled.is_file()
+    defaults = read_metadata(bundled).defaults
+    names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms"}
+    flags = [f"{names[k]}={v}" for k, v in defaults.items()]
+    assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check", *flags]) == 0
+    a, b = Engine(bundled), Engine(tmp_path / "re.onnx")
     assert a.model.metadata == b.model.metadata
     frame = np.random.default_rng(0).integers(0, 256, (480, 320)).astype(np.uint8)
     for x, y in zip(a.maps(frame), b.maps(frame)):
