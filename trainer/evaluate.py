@@ -53,17 +53,15 @@ def _split_label(spec: str, default: str) -> tuple[str, str]:
 
 class _ModelMethod:
     def __init__(self, path: str | None, cfg: EvalConfig):
-        from ..runtime.engine import Engine
+        from ..runtime.engine import Engine, ProposalConfig
 
         self.engine = Engine(path or None, threads=cfg.threads)
-        self.cfg = cfg
+        # The engine's own ranking path: the best pre_nms windows, NMS, the first kmax kept.
+        self.proposal = ProposalConfig(top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
 
     def __call__(self, image):
-        boxes, scores = self.engine.scored_windows(image)
-        n = min(self.cfg.pre_nms, scores.shape[0])
-        idx = np.argpartition(-scores, n - 1)[:n] if n < scores.shape[0] else np.arange(scores.shape[0])
-        keep = nms(boxes[idx], scores[idx], self.cfg.nms, max_output=self.cfg.kmax)
-        return boxes[idx][keep], scores[idx][keep]
+        p = self.engine.propose(image, self.proposal)
+        return p.boxes, p.scores
 
 
 class _BaselineMethod:
