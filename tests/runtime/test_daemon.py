@@ -148,10 +148,12 @@ class Stack:
         return {p.seq: p for p in list(self.psets) if p.sonar_id == sonar}
 
     def idle_status(self, timeout: float = 30.0) -> Status:
-        """A Status with every frame received accounted for, twice in a row (nothing in flight)."""
+        """A Status with every frame received accounted for, twice in a row (nothing in flight), among the
+        ones published after this call (the last ones already received may predate the latest frames)."""
+        start = len(self.statuses)
 
         def idle():
-            s = self.statuses[-2:]
+            s = self.statuses[start:][-2:]
             return (
                 len(s) == 2
                 and s[0].frames_in == s[1].frames_in == s[1].processed + s[1].dropped + s[1].rejected
