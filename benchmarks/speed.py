@@ -61,14 +61,15 @@ def time_calls(fn, frames, repeats: int) -> np.ndarray:
     return best
 
 
-def bench_model(path: Path, frames, repeats: int) -> dict:
+def bench_model(path: Path, frames, repeats: int, **overrides) -> dict:
     engine = Engine(path, threads=1)
-    cfg = engine.default_config()
+    cfg = engine.default_config(**overrides)
     total = time_calls(lambda f: engine.propose(f, cfg), frames, repeats)
     net = time_calls(engine._run, frames, repeats)  # the onnxruntime part alone
     n = np.mean([len(engine.propose(f, cfg)) for f in frames[:3]])
+    kib = (path.stat().st_size + (engine.info.rescorer.stat().st_size if engine.rescorer else 0)) / 1024
     return {"ms": total.mean() * 1000, "median": np.median(total) * 1000, "net_ms": net.mean() * 1000,
-            "proposals": n, "cfg": cfg, "kib": path.stat().st_size / 1024}  # fmt: skip
+            "proposals": n, "cfg": cfg, "kib": kib}  # fmt: skip
 
 
 def main(argv=None) -> None:
@@ -79,6 +80,11 @@ def main(argv=None) -> None:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-edgeboxes", dest="edgeboxes", action="store_false")
+    ap.add_argument("--top-k", type=int, default=None, help="proposals per frame (default: the model's)")
+    ap.add_argument(
+        "--pre-nms", type=int, default=None, help="candidates entering NMS (default: the model's)"
+    )
+    ap.add_argument("--rescore", type=int, default=None, help="proposals re-ranked (default: the model's)")
     args = ap.parse_args(argv)
     pinned = pin_one_core()
     source, frames = load_frames(args.data, args.frames)
@@ -92,11 +98,13 @@ def main(argv=None) -> None:
     rows = [("fp32", fp32)] + ([("int8", int8)] if int8.is_file() else [])
     results = {}
     for label, path in rows:
-        r = results[label] = bench_model(path, frames, args.repeats)
+        r = results[label] = bench_model(path, frames, args.repeats, top_k=args.top_k, pre_nms=args.pre_nms,
+                                         rescore=args.rescore)  # fmt: skip
         c = r["cfg"]
         print(f"{label}: {path} ({r['kib']:.0f} KiB): {r['ms']:.1f} ms/frame (median {r['median']:.1f}), "
               f"{1000 / r['ms']:.1f} frames/s; network {r['net_ms']:.1f} ms, rest {r['ms'] - r['net_ms']:.1f} ms; "
-              f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms}, {r['proposals']:.0f} proposals")  # fmt: skip
+              f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms} rescore={c.rescore}, "
+              f"{r['proposals']:.0f} proposals (KiB: model + rescorer)")  # fmt: skip
     if args.edgeboxes:
         from sonar_proposals.trainer.baselines import make_baseline
 

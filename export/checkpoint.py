@@ -40,16 +40,21 @@ def save_checkpoint(path: str | Path, model, model_cfg: ModelConfig, window_cfg:
     tmp.replace(path)
 
 
-def read_checkpoint(path: str | Path) -> dict:
-    """Load and validate a checkpoint's contents; CheckpointError with a one-line reason otherwise."""
-    path = Path(path)
+def torch_load(path: Path, missing: str = "no such checkpoint file"):
+    """``torch.load`` (weights only) with every failure as a one-line CheckpointError."""
     if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
+        raise CheckpointError(f"{path}: {missing}")
     try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as exc:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise CheckpointError(f"{path}: not a readable checkpoint ({msg[:200]})") from None
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """Load and validate a checkpoint's contents; CheckpointError with a one-line reason otherwise."""
+    path = Path(path)
+    blob = torch_load(path)
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a sonar-proposals checkpoint")
     if blob.get("version") != VERSION:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,8 @@ class ExportConfig:
     default_top_k: int | None = None
     default_nms: float | None = None
     default_pre_nms: int | None = None
+    rescorer: str | None = None  # rescorer checkpoint (sonar-train-rescore): written as NAME.rescore.onnx
+    default_rescore: int | None = None
 
 
 def parse_args(argv=None) -> ExportConfig:
@@ -40,6 +43,12 @@ def parse_args(argv=None) -> ExportConfig:
     p.add_argument(
         "--default-pre-nms", type=int, help="recommended candidates entering NMS, stored in the model"
     )
+    p.add_argument(
+        "--rescorer", help="rescorer checkpoint (sonar-train-rescore), written as NAME.rescore.onnx"
+    )
+    p.add_argument(
+        "--default-rescore", type=int, help="recommended proposals to re-rank, stored in the model"
+    )
     return ExportConfig(**vars(p.parse_args(argv)))
 
 
@@ -50,9 +59,24 @@ def run(cfg: ExportConfig) -> int:
     model, _mcfg, windows, blob = load_checkpoint(cfg.checkpoint)
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
     net = build_net(model, windows, blob["normalization"])
-    pairs = (("top_k", cfg.default_top_k), ("nms_iou", cfg.default_nms), ("pre_nms", cfg.default_pre_nms))
+    pairs = (("top_k", cfg.default_top_k), ("nms_iou", cfg.default_nms), ("pre_nms", cfg.default_pre_nms),
+             ("rescore", cfg.default_rescore))  # fmt: skip
     defaults = {k: v for k, v in pairs if v is not None}
-    export_onnx(net, windows, metadata(blob, windows, defaults), out)
+    meta = metadata(blob, windows, defaults)
+    if cfg.rescorer:  # written first: a model never names a rescorer file that is not there
+        from .rescore import export_rescorer, load_rescorer
+
+        rnet, rblob = load_rescorer(cfg.rescorer)
+        rpath = out.with_name(out.stem + ".rescore.onnx")
+        err = export_rescorer(rblob, rnet, rpath)
+        print(f"wrote {rpath} ({rpath.stat().st_size / 1024:.1f} KiB, rescorer {rblob['model_id']}); "
+              f"onnxruntime vs torch: max abs diff {err:.3g}")  # fmt: skip
+        if err > TOLERANCE:
+            raise ExportError(f"rescorer exactness check failed (tolerance {TOLERANCE})")
+        meta["rescorer"] = json.dumps({"file": rpath.name, "model_id": str(rblob["model_id"])})
+    elif cfg.default_rescore:
+        raise ValueError("--default-rescore needs --rescorer")
+    export_onnx(net, windows, meta, out)
     print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {blob['model_id']})")
     if cfg.check:
         checks = check_export(model, net, windows, blob["normalization"], out)

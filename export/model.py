@@ -183,7 +183,14 @@ def cell_logits(model: nn.Module, x: torch.Tensor, rows: torch.Tensor, cols: tor
     """Logits of the cells ``(rows, cols)`` of a whole padded level ``x`` (1, 1, Hp, Wp): the backbone
     runs once over the level and the FC head reads each cell's 24x24 feature window, which is what
     the fully convolutional model computes at that cell. Returns (M, K)."""
-    z = model.features(x)[0]  # (C, Hp/4, Wp/4)
+    return feature_cell_logits(model, model.features(x), rows, cols)
+
+
+def feature_cell_logits(
+    model: nn.Module, z: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor
+) -> torch.Tensor:
+    """:func:`cell_logits` from a level's backbone feature map ``z`` (1, C, Hp/4, Wp/4). Returns (M, K)."""
+    z = z[0]  # (C, Hp/4, Wp/4)
     ar = torch.arange(model.cfg.feature_size)
     ri = (rows[:, None] + ar)[:, :, None]  # (M, 24, 1)
     ci = (cols[:, None] + ar)[:, None, :]  # (M, 1, 24)

@@ -78,6 +78,13 @@ def export_onnx(net: ProposalNet, windows: WindowConfig, meta: dict[str, str], p
     proto.doc_string = (
         "sonar-proposals objectness network: raw frame in, one objectness map per pyramid level out"
     )
+    return write_onnx(proto, meta, path)
+
+
+def write_onnx(proto, meta: dict[str, str], path: Path) -> Path:
+    """Replace the model's metadata by ``meta``, check it, write it atomically (temp file + rename)."""
+    import onnx
+
     del proto.metadata_props[:]
     for k, v in sorted(meta.items()):
         proto.metadata_props.add(key=k, value=v)

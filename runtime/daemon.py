@@ -43,7 +43,7 @@ class Service:
         self.model_id = clip_text(engine.model_id)
         top_k = cfg.top_k if cfg.top_k is not None or cfg.threshold is None else MAX_PROPOSALS
         self.proposal_config = engine.default_config(
-            top_k=top_k, threshold=cfg.threshold, nms_iou=cfg.nms, pre_nms=cfg.pre_nms
+            top_k=top_k, threshold=cfg.threshold, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=cfg.rescore
         )
         self.stats = Stats()
         self.slots = LatestSlots()

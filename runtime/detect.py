@@ -32,6 +32,7 @@ class DetectConfig:
     nms: float | None = None  # None: the model's recommended value (else DEFAULT_NMS)
     out: str | None = None
     threads: int = 1
+    rescore: int | None = None  # None: the model's recommended value (0 without a rescorer)
 
 
 def parse_args(argv=None) -> DetectConfig:
@@ -50,8 +51,9 @@ def parse_args(argv=None) -> DetectConfig:
     )
     p.add_argument("--out", help="output file (default: stdout)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--rescore", type=int, help="best proposals re-ranked by the model's rescorer (0: off)")
     a = p.parse_args(argv)
-    return DetectConfig(a.images, a.list, a.model, a.top_k, a.threshold, a.nms, a.out, a.threads)
+    return DetectConfig(a.images, a.list, a.model, a.top_k, a.threshold, a.nms, a.out, a.threads, a.rescore)
 
 
 def image_paths(folder: Path, list_file: str | None) -> list[Path]:
@@ -78,7 +80,9 @@ def run(cfg: DetectConfig) -> int:
     try:
         paths = image_paths(folder, cfg.list)
         engine = Engine(cfg.model, threads=cfg.threads)
-        pcfg = engine.default_config(top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms)
+        pcfg = engine.default_config(
+            top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms, rescore=cfg.rescore
+        )
     except (ModelError, ValueError, OSError) as exc:
         print(f"sonar-detect: {exc}", file=sys.stderr)
         return 2

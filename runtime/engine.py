@@ -4,18 +4,22 @@ One ``Engine`` holds one onnxruntime session (CPUExecutionProvider, 1 intra-op t
 caches the window table per frame size, so the per-frame work is: validate, one ``session.run``, a
 top-k or threshold selection over the flattened maps, then NMS over the survivors. A model with box
 deltas (``ModelInfo.delta_names``) refines the selected windows before NMS (:func:`decode_deltas`).
+A model that names a rescorer (``ModelInfo.rescorer``, runtime/rescore.py) then has its best
+``ProposalConfig.rescore`` proposals cropped, rescored (and refined and suppressed again, if the
+rescorer predicts box deltas) by a second small network, and re-ranked ahead of the rest.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .boxes import nms
 from .errors import ImageError
 from .model import ModelInfo, open_session
+from .rescore import Rescorer, rerank
 
 MAX_SIDE = 8192
 DEFAULT_NMS = 0.8  # the paper's T_s
@@ -28,6 +32,7 @@ class ProposalConfig:
     threshold: float | None = None  # keep windows with objectness >= T_o (before NMS)
     nms_iou: float = DEFAULT_NMS  # suppress windows overlapping a better one by more than this
     pre_nms: int = 6000  # candidates (best first) that enter NMS when ranking
+    rescore: int = 0  # re-rank this many of the best proposals with the model's rescorer (0: off)
 
     def __post_init__(self) -> None:
         if self.top_k is not None and self.top_k < 1:
@@ -38,6 +43,8 @@ class ProposalConfig:
             raise ValueError(f"nms_iou must be in [0, 1], got {self.nms_iou}")
         if self.pre_nms < 1:
             raise ValueError(f"pre_nms must be >= 1, got {self.pre_nms}")
+        if self.rescore < 0:
+            raise ValueError(f"rescore must be >= 0, got {self.rescore}")
 
 
 @dataclass(frozen=True)
@@ -77,10 +84,14 @@ def check_image(image) -> np.ndarray:
 class Engine:
     def __init__(self, model_path: str | os.PathLike | None = None, threads: int = 1):
         self.session, self.info = open_session(model_path, threads)
+        self.rescorer = Rescorer(self.info.rescorer, threads) if self.info.rescorer else None
         self._cache: dict[tuple[int, int], _SizeCache] = {}
 
     @property
     def model_id(self) -> str:
+        """The model's id, joined by ``+`` with its rescorer's id when one is loaded."""
+        if self.rescorer is not None and self.rescorer.info.model_id:
+            return f"{self.info.model_id}+{self.rescorer.info.model_id}"
         return self.info.model_id
 
     @property
@@ -174,7 +185,17 @@ class Engine:
         cfg = config or self.default_config()
         c, scores, deltas = self._flat(image)
         idx = candidates(scores, cfg)  # refine only the windows that enter NMS
-        return _suppress(self._boxes(c, deltas, idx), scores[idx], cfg)
+        r = cfg.rescore if self.rescorer is not None else 0
+        if r == 0:
+            return _suppress(self._boxes(c, deltas, idx), scores[idx], cfg)
+        # Keep at least the best r for the rescorer, re-rank them by its score, then cut to top_k.
+        kept = _suppress(self._boxes(c, deltas, idx), scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)))
+        head = min(r, len(kept))
+        img = image.astype(np.float32, copy=False)
+        new, boxes = self.rescorer.score(img, kept.boxes[:head], kept.scores[:head])
+        refined = self.rescorer.info.box_deltas
+        return Proposals(*rerank(kept.boxes, kept.scores, new, cfg.top_k, boxes if refined else None,
+                                 cfg.nms_iou if refined else None))  # fmt: skip
 
     def objectness_map(self, image: np.ndarray) -> np.ndarray:
         """Per-pixel objectness for display: each level's best shape, upsampled bilinearly to the frame
@@ -190,6 +211,10 @@ class Engine:
             xs = w_cfg.centres(best.shape[1], lv)
             out = np.maximum(out, _bilinear(best, ys, xs, h, w))
         return out
+
+
+def _widen(top_k: int | None, r: int) -> int | None:
+    return None if top_k is None else max(top_k, r)
 
 
 def candidates(scores: np.ndarray, cfg: ProposalConfig) -> np.ndarray:

@@ -12,7 +12,7 @@ from .windows import WindowConfig
 
 METADATA_FORMAT = "sonar-proposals-onnx"
 METADATA_VERSION = 1
-BUNDLED_MODEL = Path(__file__).with_name("models") / "tiny.onnx"
+BUNDLED_MODEL = Path(__file__).with_name("models") / "fast.onnx"
 ENV_MODEL = "SONAR_MODEL"
 # Box deltas (optional ``box_deltas`` metadata): the network's outputs times these are
 # (dx / w, dy / h, log(w' / w), log(h' / h)) relative to the unclipped window (see engine.decode_deltas).
@@ -29,6 +29,7 @@ class ModelInfo:
     metadata: dict
     delta_names: tuple[str, ...] = ()  # one per level when the model refines its windows, else empty
     delta_scale: tuple[float, ...] = DELTA_SCALE
+    rescorer: Path | None = None  # the rescoring stage's ONNX file (metadata ``rescorer``), if any
 
     @property
     def training(self) -> dict:
@@ -36,12 +37,13 @@ class ModelInfo:
 
     @property
     def defaults(self) -> dict:
-        """Recommended proposal settings stored at export (``top_k``, ``nms_iou``, ``pre_nms``); may be empty."""
+        """Recommended proposal settings stored at export (``top_k``, ``nms_iou``, ``pre_nms``,
+        ``rescore``); may be empty."""
         try:
             d = json.loads(self.metadata.get("defaults", "{}"))
         except ValueError:
             return {}
-        return {k: d[k] for k in ("top_k", "nms_iou", "pre_nms") if k in d}
+        return {k: d[k] for k in ("top_k", "nms_iou", "pre_nms", "rescore") if k in d}
 
 
 def default_model_path() -> Path:
@@ -50,8 +52,8 @@ def default_model_path() -> Path:
 
 
 def bundled_models() -> dict[str, Path]:
-    """The models shipped in the package, by name (``tiny``: the default; ``fast``: the speed option)."""
-    return {p.stem: p for p in sorted(BUNDLED_MODEL.parent.glob("*.onnx"))}
+    """The models shipped in the package, by name (``fast``: the default; ``tiny``: the larger one)."""
+    return {p.stem: p for p in sorted(BUNDLED_MODEL.parent.glob("*.onnx")) if "." not in p.stem}
 
 
 def resolve_model_path(path: str | os.PathLike | None) -> Path:
@@ -99,6 +101,20 @@ def parse_deltas(path: Path, meta: dict, levels: int) -> tuple[tuple[str, ...], 
     return names, scale
 
 
+def parse_rescorer(path: Path, meta: dict) -> Path | None:
+    """The optional ``rescorer`` metadata: ``{"file": NAME}``, a file in the model's own folder."""
+    text = meta.get("rescorer")
+    if not text:
+        return None
+    try:
+        name = str(json.loads(text)["file"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ModelError(f"{path}: invalid rescorer metadata ({exc})") from None
+    if not name or Path(name).name != name:
+        raise ModelError(f"{path}: rescorer file {name!r} must be a plain file name beside the model")
+    return path.parent / name
+
+
 def open_session(path: str | os.PathLike | None = None, threads: int = 1):
     """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
     import onnxruntime as ort
@@ -127,7 +143,9 @@ def open_session(path: str | os.PathLike | None = None, threads: int = 1):
         raise ModelError(
             f"{p}: graph inputs/outputs {[i.name for i in inputs]}/{list(have)} do not match metadata"
         )
-    info = ModelInfo(p, model_id, windows, inputs[0].name, outputs, meta, deltas, scale)
+    info = ModelInfo(
+        p, model_id, windows, inputs[0].name, outputs, meta, deltas, scale, parse_rescorer(p, meta)
+    )
     return sess, info
 
 

@@ -44,7 +44,8 @@ class ServiceConfig:
     top_k: int | None = None
     threshold: float | None = None
     nms: float | None = None  # None: the model's recommended NMS IoU, else 0.8
-    pre_nms: int = 6000
+    pre_nms: int | None = None  # None: the model's recommended value, else 6000
+    rescore: int | None = None  # None: the model's recommended number of re-ranked proposals
     threads: int = 1
     # keys
     prefix: str = keys.DEFAULT_PREFIX
@@ -183,7 +184,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="IOU",
         help="NMS IoU (default: the model's recommendation, else 0.8)",
     )
-    e.add_argument("--pre-nms", type=_positive_int, default=6000, metavar="N", help="candidates entering NMS")
+    e.add_argument("--pre-nms", type=_positive_int, default=None, metavar="N",
+                   help="candidates entering NMS (default: the model's, else 6000)")  # fmt: skip
+    e.add_argument(
+        "--rescore", type=int, metavar="N", help="best proposals re-ranked by the model's rescorer"
+    )
     e.add_argument(
         "--threads", type=_positive_int, default=1, metavar="N", help="onnxruntime threads (default 1)"
     )

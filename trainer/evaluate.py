@@ -32,6 +32,7 @@ class EvalConfig:
     nms: float = 0.8
     kmax: int = 1000
     pre_nms: int = 20000
+    rescore: int | None = None  # proposals re-ranked by the model's rescorer (None: the model's default)
     max_frames: int = 0
     threads: int = 1
     out: str = "eval"
@@ -57,7 +58,8 @@ class _ModelMethod:
 
         self.engine = Engine(path or None, threads=cfg.threads)
         # The engine's own ranking path: the best pre_nms windows, NMS, the first kmax kept.
-        self.proposal = ProposalConfig(top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
+        rescore = cfg.rescore if cfg.rescore is not None else int(self.engine.info.defaults.get("rescore", 0))
+        self.proposal = ProposalConfig(top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=rescore)
 
     def __call__(self, image):
         p = self.engine.propose(image, self.proposal)
@@ -160,6 +162,7 @@ def parse_args(argv=None) -> EvalConfig:
     p.add_argument("--nms", type=float, default=d.nms, help="NMS IoU for window scorers (paper: 0.8)")
     p.add_argument("--kmax", type=int, default=d.kmax)
     p.add_argument("--pre-nms", type=int, default=d.pre_nms)
+    p.add_argument("--rescore", type=int, help="proposals re-ranked by a model's rescorer (default: its own)")
     p.add_argument("--max-frames", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())

@@ -67,13 +67,16 @@ def sample_cells(
     max_positives: int | None = None,
     eps: float = EPS,
     pos_iou: float = 0.5,
+    per_level: list[np.ndarray] | None = None,
 ) -> Cells:
     """Positive and negative cells of one frame by the paper's rules.
 
     ``max_positives`` caps the cells drawn from the IoU >= ``pos_iou`` pool (the best cell of every
-    box is always kept); None keeps them all.
+    box is always kept); None keeps them all. ``per_level``: the frame's :func:`frame_ious`, if already
+    computed.
     """
-    per_level = frame_ious(boxes, height, width, cfg)
+    if per_level is None:
+        per_level = frame_ious(boxes, height, width, cfg)
     levels, rows_, cols_, targets, positive = [], [], [], [], []
     best_keys = set()
     if boxes.shape[0]:

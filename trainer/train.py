@@ -36,7 +36,9 @@ class TrainConfig:
     pos_weight: float = 5.0  # dense: BCE weight of windows with IoU >= 0.5
     reg_weight: float = 1.0  # dense: weight of the smooth-L1 box delta loss
     hard_negatives: int = 0  # dense: >0 balanced loss with this many hardest negatives per frame
-    init: str | None = None  # dense: start from this checkpoint's weights
+    hard_cells: int = 0  # frames, arch fast: also train the N cells with the largest error (trainer/hard.py)
+    init: str | None = None  # start from this checkpoint's weights (a warm start with a fresh optimiser)
+    keep_epochs: bool = False  # also save every epoch's weights as epoch<N>.pt
     frames_per_step: int = 1
     epochs: int = 30
     batch_size: int = 64
@@ -75,7 +77,11 @@ def parse_args(argv=None) -> TrainConfig:
         default=d.hard_negatives,
         help="dense: balanced loss, N hardest negatives",
     )
-    p.add_argument("--init", default=d.init, help="dense: initial weights from this checkpoint")
+    p.add_argument(
+        "--hard-cells", type=int, default=d.hard_cells, help="frames: also train the N worst cells per frame"
+    )
+    p.add_argument("--init", default=d.init, help="initial weights from this checkpoint")
+    p.add_argument("--keep-epochs", action="store_true", help="also save epoch<N>.pt every epoch")
     p.add_argument("--channels", type=lambda s: tuple(int(x) for x in s.split(",")), default=d.channels)
     p.add_argument("--windows", default=d.windows, help="window preset, .json, .pt or .onnx")
     p.add_argument(
@@ -139,10 +145,11 @@ def train(cfg: TrainConfig) -> dict:
     from tqdm import tqdm
 
     from ..export.checkpoint import read_checkpoint, save_checkpoint
-    from ..export.model import ModelConfig, build_model, cell_logits, count_parameters, default_config
+    from ..export.model import ModelConfig, build_model, count_parameters, default_config, feature_cell_logits
     from ..runtime.windows import padded_levels
+    from .hard import hard_cells, target_maps
     from .patches import augment, build_patches
-    from .targets import sample_cells
+    from .targets import frame_ious, sample_cells
     from .windowsets import resolve_windows
 
     torch.set_num_threads(cfg.threads)
@@ -160,6 +167,8 @@ def train(cfg: TrainConfig) -> dict:
         raise ValueError("--input dense goes with --arch fast")
     if cfg.arch == "fast" and cfg.input != "dense" and cfg.box_deltas:
         raise ValueError("box deltas are trained only with --input dense (or pass --no-box-deltas)")
+    if cfg.hard_cells and (cfg.input != "frames" or cfg.arch != "fast"):
+        raise ValueError("--hard-cells goes with --input frames --arch fast")
     mcfg = ModelConfig.from_dict(mcfg.to_dict())
     train_frames, val_frames, desc = _frames(cfg)
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
@@ -180,6 +189,9 @@ def train(cfg: TrainConfig) -> dict:
                for im, b in val_frames]  # fmt: skip
         n_val = sum(len(c.level) for _, c in val)
     model = build_model(mcfg)
+    if cfg.init and not (cfg.resume and (out / "last.pt").is_file()):
+        model.load_state_dict(read_checkpoint(cfg.init)["state_dict"])  # warm start, fresh optimiser
+        print(f"initialised from {cfg.init}", file=sys.stderr)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
     start, best, best_epoch, bad, history = 0, float("inf"), -1, 0, []
@@ -207,17 +219,33 @@ def train(cfg: TrainConfig) -> dict:
             x = torch.from_numpy(ps.patches[j].astype(np.float32)).unsqueeze(1)  # (B, 1, S, S)
             yield (x - norm["mean"]) / norm["std"], torch.from_numpy(ps.targets[j])
 
-    def frame_sse(image, cells):
-        """Sum of squared errors of one frame's cells, the backbone run once per level."""
+    def frame_sse(image, cells, targets=None):
+        """Sum of squared errors and count of one frame's cells (plus, given the frame's target maps,
+        its ``hard_cells`` worst cells), the backbone run once per level."""
         levels = padded_levels(image, wcfg)
-        sse = torch.zeros(())
-        for lv in np.unique(cells.level):
-            sel = cells.level == lv
+        lv_, row_, col_, tg_ = cells.level, cells.row, cells.col, cells.target
+        use = range(len(levels)) if targets is not None else np.unique(lv_)
+        feats = {}
+        for lv in use:
             x = torch.from_numpy((levels[lv] - norm["mean"]) / norm["std"])[None, None]  # (1, 1, Hp, Wp)
-            rows, cols = torch.from_numpy(cells.row[sel]), torch.from_numpy(cells.col[sel])
-            pred = torch.sigmoid(cell_logits(model, x, rows, cols))  # (M, K)
-            sse = sse + ((pred - torch.from_numpy(cells.target[sel])) ** 2).sum()
-        return sse
+            feats[int(lv)] = model.features(x)  # (1, C, Hp/4, Wp/4)
+        if targets is not None:
+            taken = set(zip(lv_.tolist(), row_.tolist(), col_.tolist()))
+            hl, hr, hc, ht = hard_cells(model, feats, targets, taken, cfg.hard_cells)
+            if ht is not None:
+                lv_, row_, col_ = (
+                    np.concatenate([lv_, hl]),
+                    np.concatenate([row_, hr]),
+                    np.concatenate([col_, hc]),
+                )
+                tg_ = np.concatenate([tg_, ht])
+        sse = torch.zeros(())
+        for lv in np.unique(lv_):
+            sel = lv_ == lv
+            rows, cols = torch.from_numpy(row_[sel]), torch.from_numpy(col_[sel])
+            pred = torch.sigmoid(feature_cell_logits(model, feats[int(lv)], rows, cols))  # (M, K)
+            sse = sse + ((pred - torch.from_numpy(tg_[sel])) ** 2).sum()
+        return sse, tg_.size
 
     def evaluate(val) -> float:
         model.eval()
@@ -229,7 +257,7 @@ def train(cfg: TrainConfig) -> dict:
                     n += y.numel()
             else:
                 for im, cells in val:
-                    tot += float(frame_sse(im, cells))
+                    tot += float(frame_sse(im, cells)[0])
                     n += cells.target.size
         return tot / max(n, 1)
 
@@ -239,18 +267,18 @@ def train(cfg: TrainConfig) -> dict:
         opt.zero_grad(set_to_none=True)
         for k, i in enumerate(rng.permutation(len(train_frames))):
             img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
-            cells = sample_cells(
-                boxes, img.shape[0], img.shape[1], wcfg, rng, cfg.num_negatives, cfg.max_positives
-            )
+            ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
+            cells = sample_cells(boxes, img.shape[0], img.shape[1], wcfg, rng, cfg.num_negatives,
+                                 cfg.max_positives, per_level=ious)  # fmt: skip
             if len(cells.level) == 0:
                 continue
-            sse = frame_sse(img, cells)
-            (sse / cells.target.size / cfg.frames_per_step).backward()
+            sse, count = frame_sse(img, cells, target_maps(ious) if cfg.hard_cells else None)
+            (sse / count / cfg.frames_per_step).backward()
             if (k + 1) % cfg.frames_per_step == 0:
                 opt.step()
                 opt.zero_grad(set_to_none=True)
             run += float(sse.detach())
-            seen += cells.target.size
+            seen += count
             bar.update(1)
             bar.set_postfix(loss=f"{run / seen:.4f}")
         opt.step()
@@ -307,6 +335,8 @@ def train(cfg: TrainConfig) -> dict:
             save_checkpoint(out / "best.pt", model, metrics=metrics, **common)
         else:
             bad += 1
+        if cfg.keep_epochs:
+            save_checkpoint(out / f"epoch{epoch + 1}.pt", model, metrics=metrics, **common)
         state = {"epoch": epoch + 1, "best": best, "best_epoch": best_epoch, "bad": bad,
                  "history": history, "rng": rng.bit_generator.state}  # fmt: skip
         save_checkpoint(last, model, metrics=metrics, **common,

@@ -106,11 +106,22 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
     bundled = BUNDLED_MODEL.with_name(f"{name}.onnx")
     assert ckpt.is_file() and bundled.is_file()
     defaults = read_metadata(bundled).defaults
-    names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms"}
+    names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms",
+             "rescore": "--default-rescore"}  # fmt: skip
     flags = [f"{names[k]}={v}" for k, v in defaults.items()]
+    if "rescorer" in read_metadata(bundled).metadata:
+        flags.append(f"--rescorer={files('sonar_proposals.trainer') / 'models' / f'{name}.rescore.pt'}")
     assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check", *flags]) == 0
     a, b = Engine(bundled), Engine(tmp_path / "re.onnx")
-    assert a.model.metadata == b.model.metadata
+    ma, mb = dict(a.model.metadata), dict(b.model.metadata)
+    if "rescorer" in ma:  # the file name differs (re.rescore.onnx); the rescorer itself must not
+        assert json.loads(ma.pop("rescorer"))["model_id"] == json.loads(mb.pop("rescorer"))["model_id"]
+        assert a.rescorer.info.metadata == b.rescorer.info.metadata
+        crops = np.random.default_rng(1).uniform(0, 255, (6, 1, a.rescorer.info.size, a.rescorer.info.size))
+        feeds = {"crops": crops.astype(np.float32), "extras": np.zeros((6, 3), np.float32)}
+        for x, y in zip(a.rescorer.session.run(None, feeds), b.rescorer.session.run(None, feeds)):
+            np.testing.assert_allclose(x, y, atol=1e-6)
+    assert ma == mb
     frame = np.random.default_rng(0).integers(0, 256, (480, 320)).astype(np.uint8)
     for x, y in zip(a.maps(frame), b.maps(frame)):
         np.testing.assert_allclose(x, y, atol=1e-6)

@@ -1,0 +1,52 @@
+"""Fixed-size crops of boxes, in numpy: what the rescoring stage sees of each proposal.
+
+A crop is the box grown by ``context`` about its centre (so the network sees the object's edges and
+some of what surrounds it), resampled to ``size x size`` by averaging a 2x2 grid of nearest pixels
+per output pixel. Pixels outside the frame read as 0, like the pyramid's zero padding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def crop_boxes(image: np.ndarray, boxes: np.ndarray, size: int = 24, context: float = 1.5) -> np.ndarray:
+    """``image`` (H, W), ``boxes`` (N, 4) xyxy pixels -> float32 (N, size, size) in raw pixel units."""
+    if image.ndim != 2:
+        raise ValueError(f"image must be 2-D (H, W), got shape {image.shape}")
+    if size < 1 or context <= 0:
+        raise ValueError(f"size must be >= 1 and context > 0, got {size} and {context}")
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    if b.shape[0] == 0:
+        return np.zeros((0, size, size), np.float32)
+    h, w = image.shape
+    # One zero row and column past the end: out-of-frame samples point there.
+    canvas = np.zeros((h + 1, w + 1), np.float32)
+    canvas[:h, :w] = image
+    cx, cy = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
+    bw = np.maximum(b[:, 2] - b[:, 0], 1.0) * context
+    bh = np.maximum(b[:, 3] - b[:, 1], 1.0) * context
+    t = (np.arange(2 * size, dtype=np.float32) + 0.5) / (2 * size)  # (2S,) sample positions in [0, 1)
+    xs = np.floor(cx[:, None] - bw[:, None] / 2 + t[None] * bw[:, None]).astype(np.int64)  # (N, 2S)
+    ys = np.floor(cy[:, None] - bh[:, None] / 2 + t[None] * bh[:, None]).astype(np.int64)  # (N, 2S)
+    xs = np.where((xs < 0) | (xs >= w), w, xs)
+    ys = np.where((ys < 0) | (ys >= h), h, ys)
+    fine = canvas[ys[:, :, None], xs[:, None, :]]  # (N, 2S, 2S)
+    return fine.reshape(-1, size, 2, size, 2).mean(axis=(2, 4))  # (N, S, S)
+
+
+NORMAL_SIDE = 96.0  # box sides are given to the rescorer as log(side / 96)
+
+
+def rescore_extras(boxes: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """The rescorer's per-box inputs besides the crop: float32 (N, 3) = log(w / 96), log(h / 96) and
+    the first stage's logit (its objectness clipped to [1e-4, 1 - 1e-4])."""
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    p = np.clip(np.asarray(scores, np.float32).reshape(-1), 1e-4, 1 - 1e-4)
+    if p.shape[0] != b.shape[0]:
+        raise ValueError(f"{b.shape[0]} boxes but {p.shape[0]} scores")
+    out = np.empty((b.shape[0], 3), np.float32)
+    out[:, 0] = np.log(np.maximum(b[:, 2] - b[:, 0], 1.0) / NORMAL_SIDE)
+    out[:, 1] = np.log(np.maximum(b[:, 3] - b[:, 1], 1.0) / NORMAL_SIDE)
+    out[:, 2] = np.log(p / (1 - p))
+    return out

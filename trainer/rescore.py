@@ -1,0 +1,235 @@
+"""``sonar-train-rescore``: train the rescoring stage on a proposal model's own proposals.
+
+For every training frame (and its left-right mirror) the proposal model (an exported ONNX file) gives
+its best ``per_frame`` proposals after NMS; each is cropped (runtime/crops.py) and labelled with its
+best IoU against the frame's boxes. The rescorer (export/rescore.py) learns that IoU with binary
+cross-entropy on soft targets. Validation: the same on ``val_split`` frames (no mirror), loss and
+recall at 10 / 50 when the best ``rerank`` proposals are re-ranked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CheckpointError, DataError
+
+
+@dataclass(frozen=True)
+class RescoreTrainConfig:
+    model: str = "fast"  # the proposal model (ONNX path or bundled name) whose proposals are learned
+    data: str | None = None
+    train_split: str = "train"
+    val_split: str = "val"
+    synthetic: int = 0  # >0: this many synthetic frames instead (val: a quarter as many)
+    max_frames: int = 0
+    per_frame: int = 150  # proposals per frame to learn from
+    rerank: int = 50  # validation: proposals re-ranked when measuring recall
+    nms: float = 0.5
+    pre_nms: int = 6000
+    flip: bool = True
+    epochs: int = 6
+    lr: float = 0.003
+    batch_size: int = 256
+    size: int = 24
+    context: float = 1.5
+    channels: tuple[int, ...] = (8, 16, 16)
+    hidden: int = 16
+    box_deltas: bool = True  # also learn to refine each proposal (4 deltas, smooth L1)
+    reg_iou: float = 0.3  # proposals with at least this IoU learn deltas towards their box
+    reg_weight: float = 1.0
+    seed: int = 0
+    threads: int = 1
+    out: str = "runs/rescore"
+    model_id: str = ""
+
+
+def parse_args(argv=None) -> RescoreTrainConfig:
+    d = RescoreTrainConfig()
+    p = argparse.ArgumentParser(prog="sonar-train-rescore", description=__doc__.splitlines()[0])
+    for name, v in asdict(d).items():
+        flag = "--" + name.replace("_", "-")
+        if name == "flip":
+            p.add_argument("--no-flip", dest="flip", action="store_false")
+        elif name == "box_deltas":
+            p.add_argument("--no-box-deltas", dest="box_deltas", action="store_false")
+        elif name == "channels":
+            p.add_argument(flag, type=lambda s: tuple(int(x) for x in s.split(",")), default=v)
+        else:
+            p.add_argument(flag, type=type(v) if v is not None else str, default=v)
+    return RescoreTrainConfig(**vars(p.parse_args(argv)))
+
+
+def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None):
+    """Crops (M, S, S) float16, extras (M, 3), target IoU (M,), delta targets (M, 4) towards each
+    proposal's best box, frame index (M,), and per frame the proposals (P, 4) and boxes (G, 4)."""
+    from ..runtime.boxes import box_iou
+    from ..runtime.crops import crop_boxes, rescore_extras
+    from ..runtime.engine import ProposalConfig, encode_deltas
+    from ..runtime.model import DELTA_SCALE
+    from ..runtime.rescore import box_anchors
+    from .patches import flip_lr
+
+    pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
+    crops, extras, ious, deltas, index, props, gts = [], [], [], [], [], [], []
+    for image, boxes in frames:
+        for im, gt in [(image, boxes)] + ([flip_lr(image, boxes)] if flip else []):
+            im = np.ascontiguousarray(im)
+            p = engine.propose(im, pcfg)
+            crops.append(crop_boxes(im.astype(np.float32), p.boxes, cfg.size, cfg.context).astype(np.float16))
+            extras.append(rescore_extras(p.boxes, p.scores))
+            if gt.shape[0] and len(p):
+                iou = box_iou(p.boxes, gt)  # (P, G)
+                ious.append(iou.max(1))
+                d = encode_deltas(box_anchors(p.boxes), gt[iou.argmax(1)], DELTA_SCALE)  # (4, P)
+                deltas.append(d.T)
+            else:
+                ious.append(np.zeros(len(p), np.float32))
+                deltas.append(np.zeros((len(p), 4), np.float32))
+            index.append(np.full(len(p), len(props)))
+            props.append(p.boxes)
+            gts.append(gt)
+        if progress is not None:
+            progress.update(1)
+    k = cfg.size
+    cat = lambda xs, shape: np.concatenate(xs) if xs else np.zeros(shape, np.float32)  # noqa: E731
+    return (cat(crops, (0, k, k)), cat(extras, (0, 3)), cat(ious, (0,)).astype(np.float32),
+            cat(deltas, (0, 4)).astype(np.float32), cat(index, (0,)).astype(np.int64), props, gts)  # fmt: skip
+
+
+def rerank_recall(
+    scores, index, props, gts, rerank: int, ks=(10, 50), deltas=None, nms_iou=None
+) -> list[float]:
+    """Recall at ``ks`` when each frame's first ``rerank`` proposals are re-ranked as the engine does
+    (runtime/rescore.rerank): by ``scores``, refined by ``deltas`` (M, 4) and suppressed again at
+    ``nms_iou`` when given."""
+    from ..runtime.rescore import refine_boxes
+    from ..runtime.rescore import rerank as rerank_head
+    from .metrics import first_hit, recall_at_k
+
+    ranks = []
+    for f, (b, g) in enumerate(zip(props, gts)):
+        sel = index == f
+        s = scores[sel].astype(np.float32)
+        n = min(rerank, len(b))
+        frame = (10**6, 10**6)  # refined boxes are not clipped here (the frames' sizes are not kept)
+        nb = refine_boxes(b[:n], deltas[sel][:n], frame) if deltas is not None else None
+        out, _ = rerank_head(
+            b, np.zeros(len(b), np.float32), s[:n], None, nb, nms_iou if nb is not None else None
+        )
+        ranks.append(first_hit(g, out))
+    return [float(x) for x in recall_at_k(np.concatenate(ranks) if ranks else np.zeros(0), ks)]
+
+
+def train_rescorer(cfg: RescoreTrainConfig) -> dict:
+    import torch
+    from tqdm import tqdm
+
+    from ..export.rescore import RescoreConfig, RescoreNet, save_rescorer
+    from ..runtime.engine import Engine
+    from .train import TrainConfig, _frames
+
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    engine = Engine(cfg.model, threads=cfg.threads)
+    tcfg = TrainConfig(data=cfg.data, train_split=cfg.train_split, val_split=cfg.val_split,
+                       synthetic=cfg.synthetic, max_frames=cfg.max_frames, seed=cfg.seed)  # fmt: skip
+    train_frames, val_frames, desc = _frames(tcfg)
+    with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
+        tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar)
+        vc, ve, vy, _, vi, vp, vg = proposal_crops(engine, val_frames, cfg, False, bar)
+    if len(ty) == 0:
+        raise DataError("the proposal model gave no proposals on the training frames")
+    sample = tc[:: max(1, len(tc) // 2000)].astype(np.float32)
+    norm = {"mean": float(sample.mean()), "std": float(sample.std() + 1e-6)}
+    net = RescoreNet(RescoreConfig(cfg.size, cfg.context, tuple(cfg.channels), cfg.hidden, cfg.box_deltas))
+    tmask = ty >= cfg.reg_iou
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    steps = cfg.epochs * max(1, -(-len(ty) // cfg.batch_size))
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)
+
+    def tensors(c, e, j):
+        x = (torch.from_numpy(c[j].astype(np.float32))[:, None] - norm["mean"]) / norm["std"]  # (B, 1, S, S)
+        return x, torch.from_numpy(e[j])
+
+    def predict(c, e) -> tuple[np.ndarray, np.ndarray | None]:
+        net.eval()
+        ps, ds = [], []
+        with torch.no_grad():
+            for i in range(0, len(c), 4096):
+                logit, d = net(*tensors(c, e, np.arange(i, min(i + 4096, len(c)))))
+                ps.append(torch.sigmoid(logit).numpy())
+                ds.append(d.numpy() if d is not None else np.zeros((len(logit), 4), np.float32))
+        if not ps:
+            return np.zeros(0, np.float32), None
+        return np.concatenate(ps), (np.concatenate(ds) if cfg.box_deltas else None)
+
+    def bce(p, y) -> float:
+        p = np.clip(p, 1e-6, 1 - 1e-6)
+        return float(-(y * np.log(p) + (1 - y) * np.log(1 - p)).mean()) if len(y) else float("nan")
+
+    before = rerank_recall(ve[:, 2], vi, vp, vg, cfg.rerank)  # the first stage's own order
+    print(f"rescorer: {sum(p.numel() for p in net.parameters())} parameters, {len(ty)} train / {len(vy)} "
+          f"val proposals; first stage val recall @10/@50 {before[0]:.3f}/{before[1]:.3f}", file=sys.stderr)  # fmt: skip
+    history, best = [], float("inf")
+    model_id = cfg.model_id or f"rescore-{engine.model_id}-s{cfg.seed}"
+    for epoch in range(cfg.epochs):
+        t0, net = time.perf_counter(), net.train()
+        perm, run = rng.permutation(len(ty)), 0.0
+        for i in tqdm(
+            range(0, len(perm), cfg.batch_size), desc=f"epoch {epoch + 1}", leave=False, disable=None
+        ):
+            j = np.sort(perm[i : i + cfg.batch_size])
+            logit, d = net(*tensors(tc, te, j))
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(logit, torch.from_numpy(ty[j]))
+            m = torch.from_numpy(tmask[j])
+            if d is not None and bool(m.any()):
+                reg = torch.nn.functional.smooth_l1_loss(d[m], torch.from_numpy(td[j])[m], beta=1 / 9)
+                loss = loss + cfg.reg_weight * reg
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            run += float(loss.detach()) * len(j)
+        pv, dv = predict(vc, ve)
+        val, rec = bce(pv, vy), rerank_recall(pv, vi, vp, vg, cfg.rerank, deltas=dv, nms_iou=cfg.nms)
+        h = {"epoch": epoch + 1, "train_loss": run / len(ty), "val_loss": val, "val_recall_10": rec[0],
+             "val_recall_50": rec[1], "seconds": time.perf_counter() - t0}  # fmt: skip
+        history.append(h)
+        print(f"epoch {epoch + 1}: train {h['train_loss']:.4f} val {val:.4f} recall@10 {rec[0]:.3f} "
+              f"@50 {rec[1]:.3f} ({h['seconds']:.0f} s)", file=sys.stderr)  # fmt: skip
+        metrics = {"val_loss": min(best, val), "history": history, "first_stage_recall": before}
+        training = {**desc, "proposal_model": engine.model_id, "config": asdict(cfg)}
+        if val < best:
+            best = val
+            save_rescorer(out / "best.pt", net, norm, training, metrics, model_id)
+        save_rescorer(out / "last.pt", net, norm, training, metrics, model_id)
+    (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+    return {"best_val_loss": best, "first_stage_recall": before, "epochs": len(history),
+            "checkpoint": str(out / "best.pt")}  # fmt: skip
+
+
+def main(argv=None) -> int:
+    from ..runtime.errors import ModelError
+
+    cfg = parse_args(argv)
+    try:
+        result = train_rescorer(cfg)
+    except (DataError, CheckpointError, ModelError, ValueError) as exc:
+        print(f"sonar-train-rescore: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
