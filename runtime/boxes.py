@@ -61,32 +61,48 @@ def nms(boxes, scores, iou: float, max_output: int | None = None, block: int = 2
     limit = b.shape[0] if max_output is None else int(max_output)
     if b.shape[0] == 0 or limit <= 0:
         return np.zeros(0, np.int64)
-    order = np.argsort(-s, kind="stable")
-    sb = b[order]
-    area = np.clip(sb[:, 2] - sb[:, 0], 0, None) * np.clip(sb[:, 3] - sb[:, 1], 0, None)
     kept: list[np.ndarray] = []
     kb, ka, n_kept = np.zeros((0, 4), np.float32), np.zeros(0, np.float32), 0
-    for start in range(0, sb.shape[0], block):
-        bb, ba = sb[start : start + block], area[start : start + block]
-        cand = np.arange(bb.shape[0])
-        if n_kept:
-            cand = cand[~(_iou_matrix(bb, ba, kb, ka) > iou).any(axis=1)]
-        if cand.size == 0:
-            continue
-        cb, ca = bb[cand], ba[cand]
-        over = np.triu(_iou_matrix(cb, ca, cb, ca) > iou, 1)  # (c, c): earlier row suppresses later col
-        keep = np.ones(cand.size, bool)
-        while True:
-            new = ~(over & keep[:, None]).any(axis=0)
-            if np.array_equal(new, keep):
-                break
-            keep = new
-        sel = cand[keep][: limit - n_kept]
-        kept.append(start + sel)
-        kb, ka, n_kept = np.concatenate([kb, bb[sel]]), np.concatenate([ka, ba[sel]]), n_kept + sel.size
-        if n_kept >= limit:
-            break
-    return order[np.concatenate(kept)].astype(np.int64) if kept else np.zeros(0, np.int64)
+    for order in _sorted_chunks(s, max(4 * block, 2 * limit)):
+        sb = b[order]
+        area = np.clip(sb[:, 2] - sb[:, 0], 0, None) * np.clip(sb[:, 3] - sb[:, 1], 0, None)
+        for start in range(0, sb.shape[0], block):
+            bb, ba = sb[start : start + block], area[start : start + block]
+            cand = np.arange(bb.shape[0])
+            if n_kept:
+                cand = cand[~(_iou_matrix(bb, ba, kb, ka) > iou).any(axis=1)]
+            if cand.size == 0:
+                continue
+            cb, ca = bb[cand], ba[cand]
+            over = np.triu(_iou_matrix(cb, ca, cb, ca) > iou, 1)  # (c, c): earlier row suppresses later col
+            keep = np.ones(cand.size, bool)
+            while True:
+                new = ~(over & keep[:, None]).any(axis=0)
+                if np.array_equal(new, keep):
+                    break
+                keep = new
+            sel = cand[keep][: limit - n_kept]
+            kept.append(order[start + sel])
+            kb, ka, n_kept = np.concatenate([kb, bb[sel]]), np.concatenate([ka, ba[sel]]), n_kept + sel.size
+            if n_kept >= limit:
+                return np.concatenate(kept).astype(np.int64)
+    return np.concatenate(kept).astype(np.int64) if kept else np.zeros(0, np.int64)
+
+
+def _sorted_chunks(scores: np.ndarray, first: int):
+    """Indices of all scores in decreasing order (ties: lower index first), as successive chunks of
+    about ``first``, 4x ``first``, ... so that NMS stopping early never sorts the whole array."""
+    remaining, m = np.arange(scores.shape[0]), first
+    while remaining.size:
+        sub = scores[remaining]
+        if remaining.size <= m:
+            yield remaining[np.argsort(-sub, kind="stable")]
+            return
+        v = np.partition(sub, sub.size - m)[sub.size - m]  # the m-th largest
+        take = sub >= v  # every tie of the boundary value is in this chunk
+        idx = remaining[take]  # ascending, so the stable sort breaks ties by index
+        yield idx[np.argsort(-sub[take], kind="stable")]
+        remaining, m = remaining[~take], 4 * m
 
 
 def _iou_matrix(a: np.ndarray, area_a: np.ndarray, b: np.ndarray, area_b: np.ndarray) -> np.ndarray:

@@ -31,8 +31,10 @@ def crop_boxes(image: np.ndarray, boxes: np.ndarray, size: int = 24, context: fl
     ys = np.floor(cy[:, None] - bh[:, None] / 2 + t[None] * bh[:, None]).astype(np.int64)  # (N, 2S)
     xs = np.where((xs < 0) | (xs >= w), w, xs)
     ys = np.where((ys < 0) | (ys >= h), h, ys)
-    fine = canvas[ys[:, :, None], xs[:, None, :]]  # (N, 2S, 2S)
-    return fine.reshape(-1, size, 2, size, 2).mean(axis=(2, 4))  # (N, S, S)
+    flat = (ys * (w + 1))[:, :, None] + xs[:, None, :]  # (N, 2S, 2S) indices into the canvas
+    fine = np.take(canvas.ravel(), flat)  # (N, 2S, 2S)
+    # 2x2 means by strided sums (far faster than a reshape-mean over two axes)
+    return (fine[:, 0::2, 0::2] + fine[:, 1::2, 0::2] + fine[:, 0::2, 1::2] + fine[:, 1::2, 1::2]) * 0.25
 
 
 NORMAL_SIDE = 96.0  # box sides are given to the rescorer as log(side / 96)

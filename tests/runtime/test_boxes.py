@@ -61,6 +61,23 @@ def test_nms_matches_reference(seed, thr):
     assert lim.tolist() == got[:3].tolist()
 
 
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("block", [8, 64])
+def test_nms_over_many_sorted_chunks_matches_reference(seed, block):
+    """Enough boxes that the score order is built in several chunks (4 x block, then 4x more each),
+    with ties across chunk boundaries."""
+    rng = np.random.default_rng(100 + seed)
+    n = 3000
+    xy = rng.uniform(0, 400, (n, 2))
+    wh = rng.uniform(2, 30, (n, 2))
+    boxes = np.concatenate([xy, xy + wh], 1).astype(np.float32)
+    scores = rng.choice(np.linspace(0, 1, 40), n).astype(np.float32)
+    want = reference_nms(boxes.tolist(), scores.tolist(), 0.3)
+    assert nms(boxes, scores, 0.3, block=block).tolist() == want
+    for k in (1, 7, block * 5, len(want)):
+        assert nms(boxes, scores, 0.3, max_output=k, block=block).tolist() == want[:k]
+
+
 def test_nms_rejects_bad_input():
     with pytest.raises(ValueError, match="2 boxes but 3 scores"):
         nms(np.zeros((2, 4)), np.zeros(3), 0.5)
