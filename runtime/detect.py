@@ -35,6 +35,17 @@ class DetectConfig:
     rescore: int | None = None  # None: the model's recommended value (0 without a rescorer)
 
 
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
 def parse_args(argv=None) -> DetectConfig:
     p = argparse.ArgumentParser(prog="sonar-detect", description=__doc__.splitlines()[0])
     p.add_argument("--images", required=True, help="folder of PNG frames")
@@ -51,7 +62,9 @@ def parse_args(argv=None) -> DetectConfig:
     )
     p.add_argument("--out", help="output file (default: stdout)")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--rescore", type=int, help="best proposals re-ranked by the model's rescorer (0: off)")
+    p.add_argument(
+        "--rescore", type=non_negative_int, help="best proposals re-ranked by the model's rescorer (0: off)"
+    )
     a = p.parse_args(argv)
     return DetectConfig(a.images, a.list, a.model, a.top_k, a.threshold, a.nms, a.out, a.threads, a.rescore)
 

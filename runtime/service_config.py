@@ -99,6 +99,16 @@ def _positive_int(text: str) -> int:
     return v
 
 
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
 def _top_k(text: str) -> int:
     v = _positive_int(text)
     if v > MAX_PROPOSALS:
@@ -187,7 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--pre-nms", type=_positive_int, default=None, metavar="N",
                    help="candidates entering NMS (default: the model's, else 6000)")  # fmt: skip
     e.add_argument(
-        "--rescore", type=int, metavar="N", help="best proposals re-ranked by the model's rescorer"
+        "--rescore",
+        type=_non_negative_int,
+        metavar="N",
+        help="best proposals re-ranked by the model's rescorer (default: the model's; 0: off)",
     )
     e.add_argument(
         "--threads", type=_positive_int, default=1, metavar="N", help="onnxruntime threads (default 1)"

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..runtime.boxes import nms, xywh_to_xyxy
+from ..runtime.detect import non_negative_int
 from .errors import DataError
 from .metrics import first_hit, hit_scores
 
@@ -162,7 +163,11 @@ def parse_args(argv=None) -> EvalConfig:
     p.add_argument("--nms", type=float, default=d.nms, help="NMS IoU for window scorers (paper: 0.8)")
     p.add_argument("--kmax", type=int, default=d.kmax)
     p.add_argument("--pre-nms", type=int, default=d.pre_nms)
-    p.add_argument("--rescore", type=int, help="proposals re-ranked by a model's rescorer (default: its own)")
+    p.add_argument(
+        "--rescore",
+        type=non_negative_int,
+        help="proposals re-ranked by a model's rescorer (default: its own)",
+    )
     p.add_argument("--max-frames", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
