@@ -56,6 +56,8 @@ def run(cfg: ExportConfig) -> int:
     from .checkpoint import load_checkpoint
     from .onnx_export import build_net, check_export, export_onnx, metadata
 
+    if cfg.default_rescore is not None and cfg.default_rescore < 0:
+        raise ValueError(f"--default-rescore must be >= 0, got {cfg.default_rescore}")
     model, _mcfg, windows, blob = load_checkpoint(cfg.checkpoint)
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
     net = build_net(model, windows, blob["normalization"])

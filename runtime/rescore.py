@@ -22,6 +22,8 @@ RESCORE_FORMAT = "sonar-proposals-rescore"
 RESCORE_VERSION = 1
 INPUTS = ("crops", "extras")
 OUTPUT = "score"
+MAX_CROP = 256  # largest crop side a rescorer may ask for
+CHUNK = 512  # proposals per session.run
 DELTAS = "deltas"  # optional: (N, 4) box deltas relative to each proposal (runtime/engine.decode_deltas)
 
 
@@ -66,6 +68,8 @@ class Rescorer:
             )
         except (KeyError, ValueError, TypeError) as exc:
             raise ModelError(f"{p}: incomplete rescorer metadata ({exc})") from None
+        if not (1 <= size <= MAX_CROP and 0 < context <= 100):
+            raise ModelError(f"{p}: rescorer crop size {size} / context {context} out of range")
         names = tuple(i.name for i in self.session.get_inputs())
         outs = tuple(o.name for o in self.session.get_outputs())
         want = (OUTPUT, DELTAS) if refine else (OUTPUT,)
@@ -74,6 +78,17 @@ class Rescorer:
                              f"{list(INPUTS)}/{list(want)}")  # fmt: skip
         self.info = RescorerInfo(p, str(meta.get("model_id", "")), size, context, meta, refine)
         self.outputs = list(want)
+        try:  # one dummy crop now, so that a rescorer that loads but cannot run fails at start
+            out = self.session.run(self.outputs, {"crops": np.zeros((1, 1, size, size), np.float32),
+                                                  "extras": np.zeros((1, 3), np.float32)})  # fmt: skip
+            shapes_ok = out[0].size == 1 and (not refine or out[1].size == 4)
+        except Exception as exc:  # onnxruntime raises several private exception types
+            msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ModelError(f"{p}: rescorer does not run on {size}x{size} crops ({msg[:200]})") from None
+        if not shapes_ok:
+            raise ModelError(
+                f"{p}: rescorer outputs {[o.shape for o in out]} for one crop, expected (1,) and (1, 4)"
+            )
 
     def score(
         self, image: np.ndarray, boxes: np.ndarray, scores: np.ndarray
@@ -82,13 +97,18 @@ class Rescorer:
         deltas, else ``boxes``) for ``boxes`` (N, 4) xyxy with first-stage ``scores``."""
         if boxes.shape[0] == 0:
             return np.zeros(0, np.float32), boxes
-        crops = crop_boxes(image, boxes, self.info.size, self.info.context)[:, None]  # (N, 1, S, S)
         extras = rescore_extras(boxes, scores)  # (N, 3)
-        out = self.session.run(self.outputs, {"crops": crops, "extras": extras})
-        new = out[0].reshape(-1).astype(np.float32, copy=False)
+        new, deltas = [], []
+        for i in range(0, boxes.shape[0], CHUNK):  # bounded memory however many are rescored
+            crops = crop_boxes(image, boxes[i : i + CHUNK], self.info.size, self.info.context)[:, None]
+            out = self.session.run(self.outputs, {"crops": crops, "extras": extras[i : i + CHUNK]})
+            new.append(out[0].reshape(-1))  # (n,)
+            if self.info.box_deltas:
+                deltas.append(out[1].reshape(-1, 4))  # (n, 4)
+        score = np.concatenate(new).astype(np.float32, copy=False)
         if not self.info.box_deltas:
-            return new, boxes
-        return new, refine_boxes(boxes, out[1], image.shape)
+            return score, boxes
+        return score, refine_boxes(boxes, np.concatenate(deltas), image.shape)
 
 
 def box_anchors(boxes: np.ndarray) -> np.ndarray:

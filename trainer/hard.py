@@ -46,6 +46,8 @@ def hard_cells(model, feats: dict[int, torch.Tensor], targets: list[np.ndarray],
     with torch.no_grad():
         for lv, z in feats.items():
             t = targets[lv]
+            if t.size == 0:  # no cells on this level (a frame smaller than its windows)
+                continue
             p = torch.sigmoid(dense_head_logits(model, z.detach())).numpy()  # (K, R, C)
             if p.shape != t.shape:
                 raise ValueError(f"level {lv}: head map {p.shape} vs targets {t.shape}")
@@ -63,7 +65,7 @@ def hard_cells(model, feats: dict[int, torch.Tensor], targets: list[np.ndarray],
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), None
     top = np.argpartition(-e_all, m - 1)[:m]
     lv_sel = lv_all[top]
-    offsets = {lv: int(np.flatnonzero(lv_all == lv)[0]) for lv in feats}
+    offsets = {int(lv): int(np.flatnonzero(lv_all == lv)[0]) for lv in np.unique(lv_all)}
     rows, cols, tg = [], [], []
     for i, lv in zip(top, lv_sel):
         cols_l = targets[lv].shape[2]

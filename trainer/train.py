@@ -224,7 +224,8 @@ def train(cfg: TrainConfig) -> dict:
         its ``hard_cells`` worst cells), the backbone run once per level."""
         levels = padded_levels(image, wcfg)
         lv_, row_, col_, tg_ = cells.level, cells.row, cells.col, cells.target
-        use = range(len(levels)) if targets is not None else np.unique(lv_)
+        # Hard cells: every level that has cells (a small frame's coarsest level may have none).
+        use = [lv for lv in range(len(levels)) if targets[lv].size] if targets is not None else np.unique(lv_)
         feats = {}
         for lv in use:
             x = torch.from_numpy((levels[lv] - norm["mean"]) / norm["std"])[None, None]  # (1, 1, Hp, Wp)

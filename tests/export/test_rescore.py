@@ -154,3 +154,41 @@ def test_bundled_fast_model_and_rescorer_fit_200_kb():
     assert fast.rescorer is not None
     assert models["fast"].stat().st_size + fast.model.rescorer.stat().st_size <= 200_000
     assert fast.model_id == "fast-hard-v2+fast-rescore-v1"
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [({"size": 0}, "crop size 0 / context 1.5 out of range"),
+     ({"context": 0.0}, "crop size 8 / context 0.0 out of range"),
+     ({"size": 16}, "rescorer does not run on 16x16 crops")],
+)  # fmt: skip
+def test_rescorer_with_wrong_crop_metadata_fails_at_load(tmp_path, change, match):
+    import onnx
+
+    out, _ = _pair(tmp_path)
+    rs = tmp_path / "m.rescore.onnx"
+    proto = onnx.load(str(rs))
+    for p in proto.metadata_props:
+        if p.key == "rescore_config":
+            p.value = json.dumps({**json.loads(p.value), **change})
+    onnx.save(proto, str(rs))
+    with pytest.raises(ModelError, match=match):
+        Engine(out)
+
+
+def test_negative_default_rescore_is_refused(tmp_path, capsys):
+    assert main([str(tmp_path / "none.pt"), "--default-rescore", "-1"]) == 1
+    assert "--default-rescore must be >= 0, got -1" in capsys.readouterr().err
+
+
+def test_many_rescored_proposals_go_through_in_chunks(tmp_path):
+    out, _ = _pair(tmp_path)
+    engine = Engine(out)
+    frame = synth_frame(5).image
+    boxes = engine.propose(frame, ProposalConfig(top_k=1200, nms_iou=0.9, rescore=0)).boxes
+    scores = np.linspace(0.9, 0.1, len(boxes), dtype=np.float32)
+    assert len(boxes) > 1024  # more than two chunks of 512
+    whole, refined = engine.rescorer.score(frame.astype(np.float32), boxes, scores)
+    part, part_refined = engine.rescorer.score(frame.astype(np.float32), boxes[:300], scores[:300])
+    np.testing.assert_allclose(whole[:300], part, atol=1e-6)
+    np.testing.assert_allclose(refined[:300], part_refined, atol=1e-4)

@@ -103,3 +103,12 @@ def test_init_warm_starts_from_a_checkpoint(tmp_path, capsys):
     # same val cells, same weights: the warm start begins where the first run ended
     assert warm["initial_val_loss"] == pytest.approx(trained["best_val_loss"], rel=1e-5)
     assert warm["initial_val_loss"] < trained["initial_val_loss"]
+
+
+def test_levels_without_cells_are_skipped():
+    model = _model()
+    feats = {0: torch.randn(1, 2, 26, 25), 1: torch.randn(1, 2, 6, 6)}  # level 1: smaller than the head
+    targets = [np.zeros((3, 3, 2), np.float32), np.zeros((3, 0, 0), np.float32)]
+    lv, r, c, t = hard_cells(model, feats, targets, set(), 4)
+    assert set(lv.tolist()) == {0} and t.shape == (4, 3)
+    assert hard_cells(model, {1: feats[1]}, targets, set(), 4)[3] is None
