@@ -113,7 +113,8 @@ def load_rescorer(path) -> tuple[RescoreNet, dict]:
     try:
         net = RescoreNet(RescoreConfig.from_dict(blob["config"]))
         net.load_state_dict(blob["state_dict"])
-        float(blob["normalization"]["mean"]), float(blob["normalization"]["std"])
+        for key in ("mean", "std"):  # numbers, or the checkpoint is inconsistent
+            float(blob["normalization"][key])
     except (TypeError, ValueError, RuntimeError, KeyError) as exc:
         raise CheckpointError(
             f"{path}: inconsistent rescorer checkpoint ({str(exc).splitlines()[0][:200]})"

@@ -12,17 +12,28 @@ import numpy as np
 
 def crop_boxes(image: np.ndarray, boxes: np.ndarray, size: int = 24, context: float = 1.5) -> np.ndarray:
     """``image`` (H, W), ``boxes`` (N, 4) xyxy pixels -> float32 (N, size, size) in raw pixel units."""
+    return crop_canvas(padded_canvas(image), boxes, size, context)
+
+
+def padded_canvas(image: np.ndarray) -> np.ndarray:
+    """The frame as float32 with one zero row and column past its end, where out-of-frame samples
+    point: (H + 1, W + 1). Build it once per frame for several :func:`crop_canvas` calls."""
     if image.ndim != 2:
         raise ValueError(f"image must be 2-D (H, W), got shape {image.shape}")
+    h, w = image.shape
+    canvas = np.zeros((h + 1, w + 1), np.float32)
+    canvas[:h, :w] = image
+    return canvas
+
+
+def crop_canvas(canvas: np.ndarray, boxes: np.ndarray, size: int = 24, context: float = 1.5) -> np.ndarray:
+    """:func:`crop_boxes` from a :func:`padded_canvas`: float32 (N, size, size)."""
     if size < 1 or context <= 0:
         raise ValueError(f"size must be >= 1 and context > 0, got {size} and {context}")
     b = np.asarray(boxes, np.float32).reshape(-1, 4)
     if b.shape[0] == 0:
         return np.zeros((0, size, size), np.float32)
-    h, w = image.shape
-    # One zero row and column past the end: out-of-frame samples point there.
-    canvas = np.zeros((h + 1, w + 1), np.float32)
-    canvas[:h, :w] = image
+    h, w = canvas.shape[0] - 1, canvas.shape[1] - 1
     cx, cy = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
     bw = np.maximum(b[:, 2] - b[:, 0], 1.0) * context
     bh = np.maximum(b[:, 3] - b[:, 1], 1.0) * context

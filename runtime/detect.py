@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .argtypes import non_negative_int
 from .engine import DEFAULT_NMS, DEFAULT_TOP_K, Engine
 from .errors import ImageError, ModelError
 from .png import read_png
@@ -33,17 +34,6 @@ class DetectConfig:
     out: str | None = None
     threads: int = 1
     rescore: int | None = None  # None: the model's recommended value (0 without a rescorer)
-
-
-def non_negative_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
 
 
 def parse_args(argv=None) -> DetectConfig:

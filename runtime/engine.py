@@ -191,8 +191,7 @@ class Engine:
         # Keep at least the best r for the rescorer, re-rank them by its score, then cut to top_k.
         kept = _suppress(self._boxes(c, deltas, idx), scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)))
         head = min(r, len(kept))
-        img = image.astype(np.float32, copy=False)
-        new, boxes = self.rescorer.score(img, kept.boxes[:head], kept.scores[:head])
+        new, boxes = self.rescorer.score(image, kept.boxes[:head], kept.scores[:head])
         refined = self.rescorer.info.box_deltas
         return Proposals(*rerank(kept.boxes, kept.scores, new, cfg.top_k, boxes if refined else None,
                                  cfg.nms_iou if refined else None))  # fmt: skip

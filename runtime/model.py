@@ -115,13 +115,17 @@ def parse_rescorer(path: Path, meta: dict) -> Path | None:
     return path.parent / name
 
 
-def open_session(path: str | os.PathLike | None = None, threads: int = 1):
-    """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
+def first_line(exc: BaseException) -> str:
+    """An exception as one short line (onnxruntime's messages run over several)."""
+    text = str(exc).strip()
+    return (text.splitlines()[0] if text else type(exc).__name__)[:200]
+
+
+def new_session(p: Path, threads: int, what: str = "model"):
+    """An onnxruntime CPU session with ``threads`` intra-op threads, run sequentially; ModelError
+    ("cannot load <what>") with one line if onnxruntime refuses the file."""
     import onnxruntime as ort
 
-    p = resolve_model_path(path)
-    if not p.is_file():
-        raise ModelError(f"{p}: model file not found")
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
     opts = ort.SessionOptions()
@@ -130,10 +134,17 @@ def open_session(path: str | os.PathLike | None = None, threads: int = 1):
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.log_severity_level = 3
     try:
-        sess = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises several private exception types
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ModelError(f"{p}: cannot load model ({msg[:200]})") from None
+        raise ModelError(f"{p}: cannot load {what} ({first_line(exc)})") from None
+
+
+def open_session(path: str | os.PathLike | None = None, threads: int = 1):
+    """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
+    p = resolve_model_path(path)
+    if not p.is_file():
+        raise ModelError(f"{p}: model file not found")
+    sess = new_session(p, threads, "model")
     meta = dict(sess.get_modelmeta().custom_metadata_map)
     model_id, windows, outputs = parse_metadata(p, meta)
     deltas, scale = parse_deltas(p, meta, len(outputs))

@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .crops import crop_boxes, rescore_extras
+from .boxes import nms
+from .crops import crop_canvas, padded_canvas, rescore_extras
 from .errors import ModelError
+from .model import DELTA_SCALE, first_line, new_session
 
 RESCORE_FORMAT = "sonar-proposals-rescore"
 RESCORE_VERSION = 1
@@ -39,20 +41,10 @@ class RescorerInfo:
 
 class Rescorer:
     def __init__(self, path: str | os.PathLike, threads: int = 1):
-        import onnxruntime as ort
-
         p = Path(path)
         if not p.is_file():
             raise ModelError(f"{p}: rescorer file not found")
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
-        try:
-            self.session = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises several private exception types
-            msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ModelError(f"{p}: cannot load rescorer ({msg[:200]})") from None
+        self.session = new_session(p, threads, "rescorer")
         meta = dict(self.session.get_modelmeta().custom_metadata_map)
         if meta.get("sonar_proposals.format") != RESCORE_FORMAT:
             raise ModelError(f"{p}: not a sonar-proposals rescorer (no {RESCORE_FORMAT!r} metadata)")
@@ -83,8 +75,9 @@ class Rescorer:
                                                   "extras": np.zeros((1, 3), np.float32)})  # fmt: skip
             shapes_ok = out[0].size == 1 and (not refine or out[1].size == 4)
         except Exception as exc:  # onnxruntime raises several private exception types
-            msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ModelError(f"{p}: rescorer does not run on {size}x{size} crops ({msg[:200]})") from None
+            raise ModelError(
+                f"{p}: rescorer does not run on {size}x{size} crops ({first_line(exc)})"
+            ) from None
         if not shapes_ok:
             raise ModelError(
                 f"{p}: rescorer outputs {[o.shape for o in out]} for one crop, expected (1,) and (1, 4)"
@@ -94,13 +87,15 @@ class Rescorer:
         self, image: np.ndarray, boxes: np.ndarray, scores: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """New scores (N,) float32 in [0, 1] and boxes (N, 4) (refined when the rescorer has box
-        deltas, else ``boxes``) for ``boxes`` (N, 4) xyxy with first-stage ``scores``."""
+        deltas, else ``boxes``) for ``boxes`` (N, 4) xyxy with first-stage ``scores``; ``image``
+        (H, W) in raw pixel units, any real dtype."""
         if boxes.shape[0] == 0:
             return np.zeros(0, np.float32), boxes
         extras = rescore_extras(boxes, scores)  # (N, 3)
+        canvas = padded_canvas(image)  # once per frame, whatever the number of chunks
         new, deltas = [], []
         for i in range(0, boxes.shape[0], CHUNK):  # bounded memory however many are rescored
-            crops = crop_boxes(image, boxes[i : i + CHUNK], self.info.size, self.info.context)[:, None]
+            crops = crop_canvas(canvas, boxes[i : i + CHUNK], self.info.size, self.info.context)[:, None]
             out = self.session.run(self.outputs, {"crops": crops, "extras": extras[i : i + CHUNK]})
             new.append(out[0].reshape(-1))  # (n,)
             if self.info.box_deltas:
@@ -120,8 +115,7 @@ def box_anchors(boxes: np.ndarray) -> np.ndarray:
 
 def refine_boxes(boxes: np.ndarray, deltas: np.ndarray, frame: tuple[int, int]) -> np.ndarray:
     """Proposals moved by the rescorer's deltas (N, 4), with the proposal network's encoding."""
-    from .engine import decode_deltas
-    from .model import DELTA_SCALE
+    from .engine import decode_deltas  # engine imports this module
 
     d = np.ascontiguousarray(np.asarray(deltas, np.float32).reshape(-1, 4).T)  # (4, N)
     return decode_deltas(box_anchors(boxes), d, DELTA_SCALE, frame, np.asarray(boxes, np.float32))
@@ -135,8 +129,6 @@ def rerank(boxes: np.ndarray, scores: np.ndarray, new: np.ndarray, keep: int | N
     the head only changes order. Then the rest in their old order. Scores are the running minimum
     along this order, so the list stays sorted best first; at most ``keep`` are returned.
     Returns (boxes, scores)."""
-    from .boxes import nms
-
     r = new.shape[0]
     head_b = boxes[:r] if new_boxes is None else new_boxes
     order = np.argsort(-new, kind="stable")

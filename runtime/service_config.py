@@ -20,6 +20,7 @@ from typing import Any
 
 from ..protocol import MAX_PROPOSALS, keys
 from ..protocol.client import add_zenoh_arguments, make_config
+from .argtypes import non_negative_int, positive_int
 
 DEFAULT_STATUS_PERIOD = 1.0
 DEFAULT_DEMO_RATE = 5.0
@@ -89,28 +90,8 @@ def default_service_id() -> str:
 # ----------------------------------------------------------------------------- argparse types
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
-    return v
-
-
-def _non_negative_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
-
-
 def _top_k(text: str) -> int:
-    v = _positive_int(text)
+    v = positive_int(text)
     if v > MAX_PROPOSALS:
         raise argparse.ArgumentTypeError(f"must be <= {MAX_PROPOSALS} (MAX_PROPOSALS), got {v}")
     return v
@@ -157,7 +138,7 @@ def prefix_arg(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-positive_int_arg = _positive_int
+positive_int_arg = positive_int
 
 
 def _level(text: str) -> str:
@@ -194,16 +175,16 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="IOU",
         help="NMS IoU (default: the model's recommendation, else 0.8)",
     )
-    e.add_argument("--pre-nms", type=_positive_int, default=None, metavar="N",
+    e.add_argument("--pre-nms", type=positive_int, default=None, metavar="N",
                    help="candidates entering NMS (default: the model's, else 6000)")  # fmt: skip
     e.add_argument(
         "--rescore",
-        type=_non_negative_int,
+        type=non_negative_int,
         metavar="N",
         help="best proposals re-ranked by the model's rescorer (default: the model's; 0: off)",
     )
     e.add_argument(
-        "--threads", type=_positive_int, default=1, metavar="N", help="onnxruntime threads (default 1)"
+        "--threads", type=positive_int, default=1, metavar="N", help="onnxruntime threads (default 1)"
     )
     k = p.add_argument_group("keys")
     k.add_argument(
@@ -237,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--demo-rate", type=_positive_float, default=DEFAULT_DEMO_RATE, metavar="HZ", help="demo frame rate"
     )
-    b.add_argument("--max-frames", type=_positive_int, metavar="N", help="exit after N processed frames")
+    b.add_argument("--max-frames", type=positive_int, metavar="N", help="exit after N processed frames")
     return p
 
 

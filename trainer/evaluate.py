@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..runtime.argtypes import non_negative_int
 from ..runtime.boxes import nms, xywh_to_xyxy
-from ..runtime.detect import non_negative_int
 from .errors import DataError
 from .metrics import first_hit, hit_scores
 

@@ -43,6 +43,7 @@ def hard_cells(model, feats: dict[int, torch.Tensor], targets: list[np.ndarray],
     if n <= 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), None
     errs, where = [], []
+    taken_at = np.asarray(sorted(taken), np.int64).reshape(-1, 3)  # (T, 3)
     with torch.no_grad():
         for lv, z in feats.items():
             t = targets[lv]
@@ -52,9 +53,9 @@ def hard_cells(model, feats: dict[int, torch.Tensor], targets: list[np.ndarray],
             if p.shape != t.shape:
                 raise ValueError(f"level {lv}: head map {p.shape} vs targets {t.shape}")
             e = ((p - t) ** 2).sum(0)  # (R, C)
-            for lv2, r, c in taken:
-                if lv2 == lv:
-                    e[r, c] = -1.0
+            if taken_at.size:
+                mine = taken_at[taken_at[:, 0] == lv]  # (m, 3) level, row, col
+                e[mine[:, 1], mine[:, 2]] = -1.0
             errs.append(e.reshape(-1))  # (R*C,)
             where.append(np.full(e.size, lv, np.int64))
     if not errs:
