@@ -12,7 +12,6 @@ runtime/synth.py; ``--geometry`` sets (or overrides) the geometry sent with ever
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 import threading
@@ -24,79 +23,42 @@ import numpy as np
 
 from ..protocol import EncodeError, FanGeometry, Frame, encode_frame, frame_key, keys
 from ..protocol.client import add_zenoh_arguments
+from . import argtypes
 from .errors import ImageError
 from .png import read_png
-from .service_config import positive_int_arg, prefix_arg, sonar_id_arg, zenoh_config_of
+from .service_config import zenoh_config_of
 from .synth import SynthConfig, synth_frame
 
 Source = Callable[[], np.ndarray | None]  # returns the image, or None if it cannot be read
-
-
-def _geometry(text: str) -> FanGeometry:
-    parts = text.split(",")
-    try:
-        values = [float(p) for p in parts]
-        if len(values) not in (3, 4):
-            raise ValueError
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected apex_x,apex_y,metres_per_pixel[,orientation_deg], got {text!r}"
-        ) from None
-    if not all(math.isfinite(v) for v in values) or values[2] <= 0:
-        raise argparse.ArgumentTypeError(f"geometry values must be finite and metres_per_pixel > 0: {text!r}")
-    return FanGeometry(*values)
-
-
-def _size(text: str) -> tuple[int, int]:
-    w, sep, h = text.lower().partition("x")
-    try:
-        width, height = int(w), int(h)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
-    if not sep or not (16 <= width <= 8192 and 16 <= height <= 8192):
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT with sides in 16..8192, got {text!r}")
-    return width, height
-
-
-def _rate(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = -1.0
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"rate must be a number >= 0 (0: as fast as possible), got {text!r}")
-    return v
-
-
-def _seq(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = -1
-    if not 0 <= v < 2**63:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sonar-replay", description="Publish sonar frames over Zenoh.")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--images", metavar="DIR", type=Path, help="folder of PNG frames (sorted by name)")
-    src.add_argument("--synthetic", metavar="N", type=positive_int_arg, help="publish N synthetic frames")
+    src.add_argument(
+        "--synthetic", metavar="N", type=argtypes.positive_int, help="publish N synthetic frames"
+    )
     p.add_argument("--list", metavar="FILE", type=Path, help="with --images: only these stems, in this order")
     p.add_argument("--lazy", action="store_true", help="decode each PNG just before sending it")
-    p.add_argument("--size", type=_size, default=(320, 480), metavar="WxH", help="synthetic frame size")
+    p.add_argument(
+        "--size", type=argtypes.frame_size, default=(320, 480), metavar="WxH", help="synthetic frame size"
+    )
     p.add_argument("--seed", type=int, default=0, help="first synthetic seed (frame i uses seed + i)")
-    p.add_argument("--rate", type=_rate, default=5.0, metavar="HZ", help="frames per second (0: flood)")
+    p.add_argument(
+        "--rate", type=argtypes.rate, default=5.0, metavar="HZ", help="frames per second (0: flood)"
+    )
     p.add_argument("--loop", action="store_true", help="start again at the end (until interrupted)")
     p.add_argument(
-        "--sonar", type=sonar_id_arg, default="replay", metavar="ID", help="sonar id (default replay)"
+        "--sonar", type=argtypes.sonar_id, default="replay", metavar="ID", help="sonar id (default replay)"
     )
     p.add_argument(
-        "--prefix", type=prefix_arg, default=keys.DEFAULT_PREFIX, help="key prefix (default sonar)"
+        "--prefix", type=argtypes.prefix, default=keys.DEFAULT_PREFIX, help="key prefix (default sonar)"
     )
-    p.add_argument("--geometry", type=_geometry, metavar="AX,AY,MPP[,ORIENT]", help="fan geometry to send")
-    p.add_argument("--start-seq", type=_seq, default=0, metavar="SEQ", help="seq of the first frame")
+    p.add_argument(
+        "--geometry", type=argtypes.geometry, metavar="AX,AY,MPP[,ORIENT]", help="fan geometry to send"
+    )
+    p.add_argument("--start-seq", type=argtypes.seq, default=0, metavar="SEQ", help="seq of the first frame")
     p.add_argument(
         "--wait-subscriber",
         type=float,
@@ -104,7 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="SECONDS",
         help="wait up to this long for a subscriber to the frame key before sending (default 3; 0: no wait)",
     )
-    p.add_argument("--max-frames", type=positive_int_arg, metavar="N", help="stop after sending N frames")
+    p.add_argument(
+        "--max-frames", type=argtypes.positive_int, metavar="N", help="stop after sending N frames"
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="print only the final line")
     add_zenoh_arguments(p)
     return p

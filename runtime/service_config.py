@@ -18,8 +18,9 @@ import time
 from dataclasses import dataclass, fields
 from typing import Any
 
-from ..protocol import MAX_PROPOSALS, keys
+from ..protocol import keys
 from ..protocol.client import add_zenoh_arguments, make_config
+from . import argtypes
 from .argtypes import non_negative_int, positive_int
 
 DEFAULT_STATUS_PERIOD = 1.0
@@ -28,7 +29,6 @@ DEMO_SONAR = "demo"
 # Reconnection back-off used when neither --config nor --cfg sets connect/retry: try again after
 # 250 ms, doubling up to 1 s (Zenoh's own default tops out at 4 s).
 DEFAULT_CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
-LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
 @dataclass(frozen=True)
@@ -87,67 +87,6 @@ def default_service_id() -> str:
     return f"proposald-{host[:200]}-{os.getpid()}"
 
 
-# ----------------------------------------------------------------------------- argparse types
-
-
-def _top_k(text: str) -> int:
-    v = positive_int(text)
-    if v > MAX_PROPOSALS:
-        raise argparse.ArgumentTypeError(f"must be <= {MAX_PROPOSALS} (MAX_PROPOSALS), got {v}")
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return v
-
-
-def _unit_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text}")
-    return v
-
-
-def sonar_id_arg(text: str) -> str:
-    try:
-        return keys.validate_id(text, "sonar id")
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def service_id_arg(text: str) -> str:
-    try:
-        return keys.validate_id(text, "service id")
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def prefix_arg(text: str) -> str:
-    try:
-        return keys.validate_prefix(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-positive_int_arg = positive_int
-
-
-def _level(text: str) -> str:
-    v = text.upper()
-    if v not in LOG_LEVELS:
-        raise argparse.ArgumentTypeError(f"must be one of {', '.join(LOG_LEVELS)}, got {text!r}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="sonar-proposald",
@@ -159,19 +98,19 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--model", metavar="PATH", help="ONNX model (default: $SONAR_MODEL or the bundled model)")
     e.add_argument(
         "--top-k",
-        type=_top_k,
+        type=argtypes.top_k,
         metavar="K",
         help="rank and keep the K best proposals (default: the model's recommendation, else 100)",
     )
     e.add_argument(
         "--threshold",
-        type=_unit_float,
+        type=argtypes.unit_float,
         metavar="T",
         help="keep windows with objectness >= T instead of ranking (with --top-k: at most K of them)",
     )
     e.add_argument(
         "--nms",
-        type=_unit_float,
+        type=argtypes.unit_float,
         metavar="IOU",
         help="NMS IoU (default: the model's recommendation, else 0.8)",
     )
@@ -188,27 +127,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     k = p.add_argument_group("keys")
     k.add_argument(
-        "--prefix", type=prefix_arg, default=keys.DEFAULT_PREFIX, help="key prefix (default: sonar)"
+        "--prefix", type=argtypes.prefix, default=keys.DEFAULT_PREFIX, help="key prefix (default: sonar)"
     )
     k.add_argument(
         "--sonar",
-        type=sonar_id_arg,
+        type=argtypes.sonar_id,
         action="append",
         metavar="ID",
         help="serve this sonar (repeatable; default: every sonar, {prefix}/*/frame)",
     )
-    k.add_argument("--service-id", type=service_id_arg, metavar="ID", help="default: proposald-<host>-<pid>")
+    k.add_argument(
+        "--service-id", type=argtypes.service_id, metavar="ID", help="default: proposald-<host>-<pid>"
+    )
     b = p.add_argument_group("behaviour")
     b.add_argument(
         "--status-period",
-        type=_positive_float,
+        type=argtypes.positive_float,
         default=DEFAULT_STATUS_PERIOD,
         metavar="SECONDS",
         help="Status publication period (default 1.0)",
     )
     b.add_argument("--log-format", choices=("text", "json"), default="text", help="log line format on stderr")
     b.add_argument(
-        "--log-level", type=_level, default="INFO", metavar="LEVEL", help="DEBUG, INFO, WARNING, ERROR"
+        "--log-level",
+        type=argtypes.log_level,
+        default="INFO",
+        metavar="LEVEL",
+        help="DEBUG, INFO, WARNING, ERROR",
     )
     b.add_argument(
         "--demo",
@@ -216,7 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"also publish synthetic frames on sonar id {DEMO_SONAR!r} and print a line per ProposalSet",
     )
     b.add_argument(
-        "--demo-rate", type=_positive_float, default=DEFAULT_DEMO_RATE, metavar="HZ", help="demo frame rate"
+        "--demo-rate",
+        type=argtypes.positive_float,
+        default=DEFAULT_DEMO_RATE,
+        metavar="HZ",
+        help="demo frame rate",
     )
     b.add_argument("--max-frames", type=positive_int, metavar="N", help="exit after N processed frames")
     return p
