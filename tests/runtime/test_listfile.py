@@ -1,5 +1,4 @@
 import pytest
-
 from sonar_proposals.runtime.errors import ConfigError
 from sonar_proposals.runtime.listfile import parse_stems, read_stems
 
