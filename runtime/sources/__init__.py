@@ -1,0 +1,1 @@
+"""Frame sources: recordings and beamformed sonar data turned into fan images (numpy only)."""

@@ -1,0 +1,373 @@
+"""Sound Metrics ARIS recordings (``.aris``): headers, frames and the fan image of a frame.
+
+Layout (``understanding-aris-data.md`` of SoundMetrics/aris-file-sdk): a 1024-byte file header,
+then frames of a 1024-byte frame header followed by ``samples_per_beam * beams`` bytes, one uint8
+per sample, stored sample-major (row = range sample, nearest first; column = beam) with beam 0 the
+right-most beam. The beam count follows from the ping mode; the frame count from the file size
+(the file header's count is not trusted). Range of sample ``k``:
+``window_start + k * sample_length`` with ``window_start = sample_start_delay * 1e-6 * c / 2`` and
+``sample_length = sample_period * 1e-6 * c / 2`` (``c`` the frame's sound speed).
+
+Frames are read lazily, one at a time (memory bounded for multi-GB files). Every size is checked
+before anything is allocated. A truncated or corrupt frame raises :class:`SourceError` naming the
+file and the frame index, after every good frame before it was yielded. Only recordings whose
+samples are already reordered (``ReorderedSamples`` != 0, true of every file Sound Metrics' tools
+write) are accepted; raw sonar streams need the integration SDK's reordering and are refused.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, BinaryIO, NamedTuple
+
+import numpy as np
+
+from ...protocol import FanGeometry
+from ..errors import SourceError
+from .aris_beams import beam_tables, beams_from_ping_mode, natural_bearings_deg, table_name
+from .fan import fan_map
+
+__all__ = [
+    "SIGNATURE",
+    "FILE_HEADER_SIZE",
+    "FRAME_HEADER_SIZE",
+    "MAX_SAMPLES_PER_BEAM",
+    "ArisFileHeader",
+    "ArisFrameHeader",
+    "ArisFrame",
+    "ArisFile",
+    "FanImage",
+    "open_aris",
+    "aris_fan",
+]
+
+SIGNATURE = 0x05464444
+"""``Version`` of a valid file header and frame header (DDF_05)."""
+FILE_HEADER_SIZE = 1024
+FRAME_HEADER_SIZE = 1024
+MAX_SAMPLES_PER_BEAM = 16384
+"""Largest samples per beam accepted (ARIS records at most a few thousand)."""
+
+_SYSTEMS = {0: "ARIS 1800", 1: "ARIS 3000", 2: "ARIS 1200"}
+
+# name: (offset, struct format), from FileHeader.h / FrameHeader.h.
+_FILE_FIELDS = {
+    "version": (0, "I"),
+    "frame_count": (4, "I"),
+    "frame_rate": (8, "I"),
+    "high_resolution": (12, "I"),
+    "num_raw_beams": (16, "I"),
+    "sample_rate": (20, "f"),
+    "samples_per_channel": (24, "I"),
+    "receiver_gain": (28, "I"),
+    "window_start": (32, "f"),
+    "window_length": (36, "f"),
+    "reverse": (40, "I"),
+    "serial_number": (44, "I"),
+    "date": (48, "32s"),
+    "header_id": (80, "256s"),
+    "software_version": (392, "I"),
+    "water_temp": (396, "I"),
+    "salinity": (400, "I"),
+}
+_FRAME_FIELDS = {
+    "frame_index": (0, "I"),
+    "frame_time_us": (4, "Q"),
+    "version": (12, "I"),
+    "sonar_time_us": (20, "Q"),
+    "window_start": (52, "f"),
+    "window_length": (56, "f"),
+    "receiver_gain": (68, "I"),
+    "water_temp": (224, "f"),
+    "ping_mode": (436, "I"),
+    "frequency_hi": (440, "I"),
+    "pulse_width_us": (444, "I"),
+    "sample_period_us": (452, "I"),
+    "frame_rate": (460, "f"),
+    "sound_speed": (464, "f"),
+    "samples_per_beam": (468, "I"),
+    "sample_start_delay_us": (476, "I"),
+    "large_lens": (480, "I"),
+    "system_type": (484, "I"),
+    "serial_number": (488, "I"),
+    "reordered_samples": (516, "I"),
+    "salinity": (520, "I"),
+}
+
+
+def _unpack(fields: dict[str, tuple[int, str]], buf: bytes) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, (offset, fmt) in fields.items():
+        (v,) = struct.unpack_from("<" + fmt, buf, offset)
+        if isinstance(v, bytes):
+            v = v.split(b"\0", 1)[0].decode("latin-1")
+        elif isinstance(v, float):
+            v = float(v)
+        out[name] = v
+    return out
+
+
+@dataclass(frozen=True)
+class ArisFileHeader:
+    """The file header's fields (most are informational; frames carry the geometry)."""
+
+    version: int
+    frame_count: int
+    frame_rate: int
+    high_resolution: int
+    num_raw_beams: int
+    sample_rate: float
+    samples_per_channel: int
+    receiver_gain: int
+    window_start: float
+    window_length: float
+    reverse: int
+    serial_number: int
+    date: str
+    header_id: str
+    software_version: int
+    water_temp: int
+    salinity: int
+
+    @classmethod
+    def parse(cls, buf: bytes) -> ArisFileHeader:
+        return cls(**_unpack(_FILE_FIELDS, buf))
+
+
+@dataclass(frozen=True)
+class ArisFrameHeader:
+    """The frame header fields needed for imaging. Times are microseconds since the Unix epoch."""
+
+    frame_index: int
+    frame_time_us: int
+    version: int
+    sonar_time_us: int
+    window_start: float
+    window_length: float
+    receiver_gain: int
+    water_temp: float
+    ping_mode: int
+    frequency_hi: int
+    pulse_width_us: int
+    sample_period_us: int
+    frame_rate: float
+    sound_speed: float
+    samples_per_beam: int
+    sample_start_delay_us: int
+    large_lens: int
+    system_type: int
+    serial_number: int
+    reordered_samples: int
+    salinity: int
+
+    @classmethod
+    def parse(cls, buf: bytes) -> ArisFrameHeader:
+        return cls(**_unpack(_FRAME_FIELDS, buf))
+
+    @property
+    def beams(self) -> int | None:
+        """Beam count from the ping mode (None for an unknown mode)."""
+        return beams_from_ping_mode(self.ping_mode)
+
+    @property
+    def model(self) -> str:
+        """ "ARIS 1200", "ARIS 1800" or "ARIS 3000" (or "ARIS system type N")."""
+        return _SYSTEMS.get(self.system_type, f"ARIS system type {self.system_type}")
+
+    @property
+    def sample_length(self) -> float:
+        """Range covered by one sample (m)."""
+        return self.sample_period_us * 1e-6 * self.sound_speed / 2.0
+
+    @property
+    def range_start(self) -> float:
+        """Range of the first sample (m)."""
+        return self.sample_start_delay_us * 1e-6 * self.sound_speed / 2.0
+
+    @property
+    def range_stop(self) -> float:
+        """Far end of the window (m): ``range_start + samples_per_beam * sample_length``."""
+        return self.range_start + self.samples_per_beam * self.sample_length
+
+    @property
+    def table_name(self) -> str | None:
+        """Name of the beam-angle table for this model and lens (None if none is shipped)."""
+        beams = self.beams
+        return None if beams is None else table_name(beams, bool(self.large_lens))
+
+    def problem(self) -> str | None:
+        """What makes this header unusable, or None."""
+        if self.version != SIGNATURE:
+            return f"bad frame signature 0x{self.version:08x} (expected 0x{SIGNATURE:08x})"
+        if self.beams is None:
+            return f"unknown ping mode {self.ping_mode}"
+        if not 1 <= self.samples_per_beam <= MAX_SAMPLES_PER_BEAM:
+            return f"samples per beam {self.samples_per_beam} outside 1..{MAX_SAMPLES_PER_BEAM}"
+        if not (math.isfinite(self.sound_speed) and 1000.0 <= self.sound_speed <= 2000.0):
+            return f"sound speed {self.sound_speed!r} m/s outside 1000..2000"
+        if self.sample_period_us < 1:
+            return f"sample period {self.sample_period_us} us must be >= 1"
+        if self.reordered_samples == 0:
+            return "samples are not reordered (ReorderedSamples = 0, a raw sonar stream): not supported"
+        return None
+
+
+@dataclass(frozen=True, eq=False)
+class ArisFrame:
+    """One frame: ``samples`` uint8 (samples_per_beam, beams), nearest range first, beams in natural
+    order (column 0 the port-most beam); ``ranges`` float64 (samples_per_beam,) metres of each row."""
+
+    index: int
+    header: ArisFrameHeader
+    samples: np.ndarray
+    ranges: np.ndarray
+
+    @property
+    def stamp_ns(self) -> int:
+        """Capture time: the recording PC's ``FrameTime`` in ns since the Unix epoch."""
+        return int(self.header.frame_time_us) * 1000
+
+
+class FanImage(NamedTuple):
+    """A frame as a fan image, ready for a :class:`~sonar_proposals.protocol.Frame`."""
+
+    image: np.ndarray
+    geometry: FanGeometry
+    stamp_ns: int
+
+
+class ArisFile:
+    """An open ``.aris`` recording; iterate it for its frames (lazily). Use as a context manager.
+
+    ``header`` is the file header, ``first_header`` frame 0's header, ``beams`` and
+    ``samples_per_beam`` the frame shape, ``frame_count`` the complete frames (a partial last frame
+    is not counted, see :attr:`truncated`).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._f: BinaryIO = open(self.path, "rb")
+        except OSError as e:
+            raise SourceError(f"{self.path}: cannot open: {e.strerror}") from None
+        try:
+            self._open()
+        except BaseException:
+            self._f.close()
+            raise
+
+    def _open(self) -> None:
+        size = self.path.stat().st_size
+        head = self._f.read(FILE_HEADER_SIZE)
+        if len(head) < FILE_HEADER_SIZE:
+            raise SourceError(f"{self.path}: not an ARIS file: {size} bytes, shorter than the file header")
+        self.header = ArisFileHeader.parse(head)
+        if self.header.version != SIGNATURE:
+            raise SourceError(f"{self.path}: not an ARIS file: signature 0x{self.header.version:08x}")
+        first = self._f.read(FRAME_HEADER_SIZE)
+        if len(first) < FRAME_HEADER_SIZE:
+            raise SourceError(f"{self.path}: frame 0 is truncated: no complete frame header")
+        fh = ArisFrameHeader.parse(first)
+        problem = fh.problem()
+        if problem:
+            raise SourceError(f"{self.path}: frame 0: {problem}")
+        self.beams: int = fh.beams  # type: ignore[assignment]
+        self.samples_per_beam: int = fh.samples_per_beam
+        self.first_header = fh
+        self.frame_size = FRAME_HEADER_SIZE + self.beams * self.samples_per_beam
+        self.frame_count, self._tail = divmod(size - FILE_HEADER_SIZE, self.frame_size)
+
+    @property
+    def truncated(self) -> bool:
+        """True when the file ends inside a frame (iteration raises after the complete frames)."""
+        return self._tail != 0
+
+    def __len__(self) -> int:
+        return self.frame_count
+
+    def read_frame(self, index: int) -> ArisFrame:
+        """Frame ``index`` (0-based); SourceError naming it when it is missing, cut short or corrupt."""
+        if not 0 <= index <= self.frame_count - (0 if self._tail else 1):
+            raise SourceError(f"{self.path}: no frame {index} (the file has {self.frame_count} frames)")
+        offset = FILE_HEADER_SIZE + index * self.frame_size
+        try:
+            self._f.seek(offset)
+            buf = self._f.read(FRAME_HEADER_SIZE)
+            if len(buf) < FRAME_HEADER_SIZE:
+                raise SourceError(f"{self.path}: frame {index} is truncated: {len(buf)} of 1024 header bytes")
+            fh = ArisFrameHeader.parse(buf)
+            problem = fh.problem()
+            if problem is None and (fh.beams, fh.samples_per_beam) != (self.beams, self.samples_per_beam):
+                problem = (
+                    f"{fh.beams} beams x {fh.samples_per_beam} samples, "
+                    f"the file's frames have {self.beams} x {self.samples_per_beam}"
+                )
+            if problem:
+                raise SourceError(f"{self.path}: frame {index}: {problem}")
+            n = self.beams * self.samples_per_beam
+            data = self._f.read(n)
+        except OSError as e:
+            raise SourceError(f"{self.path}: frame {index}: read failed: {e.strerror}") from None
+        if len(data) < n:
+            raise SourceError(f"{self.path}: frame {index} is truncated: {len(data)} of {n} sample bytes")
+        raw = np.frombuffer(data, dtype=np.uint8).reshape(self.samples_per_beam, self.beams)
+        samples = np.ascontiguousarray(raw[:, ::-1])
+        ranges = fh.range_start + np.arange(self.samples_per_beam, dtype=np.float64) * fh.sample_length
+        return ArisFrame(index=index, header=fh, samples=samples, ranges=ranges)
+
+    def __iter__(self) -> Iterator[ArisFrame]:
+        for i in range(self.frame_count + (1 if self._tail else 0)):
+            yield self.read_frame(i)
+
+    def close(self) -> None:
+        self._f.close()
+
+    def __enter__(self) -> ArisFile:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_aris(path: str | Path) -> ArisFile:
+    """Open an ``.aris`` recording (reads the file header and frame 0's header only)."""
+    return ArisFile(path)
+
+
+def aris_bearings_deg(header: ArisFrameHeader) -> np.ndarray:
+    """Bearings (deg, clockwise-positive) of a frame's sample columns in natural order."""
+    name = header.table_name
+    if name is None:
+        lens = "telephoto" if header.large_lens else "standard"
+        raise SourceError(f"no beam-angle table for {header.model} ({header.beams} beams, {lens} lens)")
+    return natural_bearings_deg(beam_tables()[name])
+
+
+def aris_fan(
+    frame: ArisFrame,
+    *,
+    metres_per_pixel: float | None = None,
+    height: int | None = None,
+    width: int | None = None,
+) -> FanImage:
+    """The fan image (uint8), its geometry and the capture time of ``frame``.
+
+    Resolution as for :func:`~.fan.fan_map` (default: the fan fills 480 rows). The lookup table is
+    cached per geometry, so consecutive frames of a recording cost one gather each.
+    """
+    h = frame.header
+    fmap = fan_map(
+        aris_bearings_deg(h),
+        unit="deg",
+        range_start=h.range_start,
+        range_stop=h.range_stop,
+        n_ranges=h.samples_per_beam,
+        metres_per_pixel=metres_per_pixel,
+        height=height,
+        width=width,
+    )
+    return FanImage(fmap.convert(frame.samples), fmap.geometry, frame.stamp_ns)
