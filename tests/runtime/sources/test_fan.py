@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from sonar_proposals.runtime.errors import ConfigError, ImageError
 from sonar_proposals.runtime.sources.fan import DEFAULT_HEIGHT, cell_edges, fan_map, polar_to_fan
 
