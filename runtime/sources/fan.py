@@ -44,6 +44,7 @@ DEFAULT_HEIGHT = 480
 
 _DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32))
 _CACHE_SIZE = 16
+_BUILD_PIXELS = 1 << 20
 _cache: OrderedDict[tuple, FanMap] = OrderedDict()
 _cache_lock = threading.Lock()
 
@@ -181,18 +182,21 @@ def _build(
             "use a coarser resolution"
         )
     geometry = FanGeometry(apex_x=w / 2.0, apex_y=dy_max / m, metres_per_pixel=m, orientation_deg=0.0)
-    x = np.arange(w, dtype=np.float64) + 0.5
-    y = np.arange(h, dtype=np.float64) + 0.5
-    rng, brg = geometry.range_bearing(x[None, :], y[:, None])
     n_r, n_b = r_edges.size - 1, b_edges.size - 1
-    ri = np.searchsorted(r_edges, rng, side="right") - 1
-    bi = np.searchsorted(b_edges, brg, side="right") - 1
-    inside = (ri >= 0) & (ri < n_r) & (bi >= 0) & (bi < n_b)
-    if r_flip:
-        ri = n_r - 1 - ri
-    if b_flip:
-        bi = n_b - 1 - bi
-    lut = np.where(inside, ri * n_b + bi, n_r * n_b).astype(np.int32)
+    x = np.arange(w, dtype=np.float64)[None, :] + 0.5
+    lut = np.empty((h, w), dtype=np.int32)
+    rows = max(1, _BUILD_PIXELS // w)  # bounded temporaries even for a 4096 x 4096 output
+    for r0 in range(0, h, rows):
+        y = np.arange(r0, min(h, r0 + rows), dtype=np.float64)[:, None] + 0.5
+        rng, brg = geometry.range_bearing(x, y)
+        ri = np.searchsorted(r_edges, rng, side="right") - 1
+        bi = np.searchsorted(b_edges, brg, side="right") - 1
+        inside = (ri >= 0) & (ri < n_r) & (bi >= 0) & (bi < n_b)
+        if r_flip:
+            ri = n_r - 1 - ri
+        if b_flip:
+            bi = n_b - 1 - bi
+        lut[r0 : r0 + rows] = np.where(inside, ri * n_b + bi, n_r * n_b)
     lut.setflags(write=False)
     return FanMap(n_ranges=n_r, n_beams=n_b, lut=lut, geometry=geometry)
 
