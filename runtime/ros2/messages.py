@@ -106,7 +106,10 @@ def deserialize(payload: bytes | bytearray | memoryview, typename: str) -> Any:
     try:
         return typestore().deserialize_cdr(payload, typename)
     except SerdeError as exc:
-        raise SourceError(f"{typename}: truncated or malformed CDR ({len(payload)} bytes): {exc}") from None
+        reason = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise SourceError(
+            f"{typename}: truncated or malformed CDR ({len(payload)} bytes): {reason}"
+        ) from None
 
 
 def serialize(msg: Any, typename: str) -> bytes:
