@@ -1,7 +1,7 @@
 """Wire format v1, key expressions and Zenoh client of sonar-proposals (spec: PROTOCOL.md).
 
 Importing this package loads only numpy and the standard library: the Zenoh client classes
-(:mod:`.client`) are imported on first use of one of their names.
+(:mod:`.client`) and session set-up (:mod:`.session`) are imported on first use of one of their names.
 """
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 from . import keys
-from .errors import DecodeError, EncodeError, ProtocolError
+from .codec import HEADER_SIZE
+from .errors import DecodeError, EncodeError, ProtocolError, ZenohConfigError
 from .keys import (
     DEFAULT_PREFIX,
     frame_key,
@@ -27,7 +28,6 @@ from .keys import (
 from .messages import (
     FLAG_GEOMETRY,
     FLAG_RANGE_BEARING,
-    HEADER_SIZE,
     MAGIC,
     MAX_HEIGHT,
     MAX_MESSAGE_BYTES,
@@ -56,7 +56,7 @@ from .wire import (
 )
 
 if TYPE_CHECKING:
-    from . import client
+    from . import client, session
     from .client import (
         FramePublisher,
         FrameSubscriber,
@@ -64,6 +64,10 @@ if TYPE_CHECKING:
         ProposalSubscriber,
         StatusPublisher,
         StatusSubscriber,
+        decode_sample,
+    )
+    from .session import (
+        DEFAULT_CONNECT_RETRY,
         add_zenoh_arguments,
         config_from_args,
         make_config,
@@ -71,33 +75,46 @@ if TYPE_CHECKING:
         session_from_args,
     )
 
-_CLIENT_NAMES = frozenset(
-    {
-        "FramePublisher",
-        "FrameSubscriber",
-        "ProposalPublisher",
-        "ProposalSubscriber",
-        "StatusPublisher",
-        "StatusSubscriber",
-        "add_zenoh_arguments",
-        "config_from_args",
-        "make_config",
-        "open_session",
-        "session_from_args",
-    }
-)
+# name -> the module (importing zenoh) that defines it
+_LAZY = {
+    **dict.fromkeys(
+        (
+            "FramePublisher",
+            "FrameSubscriber",
+            "ProposalPublisher",
+            "ProposalSubscriber",
+            "StatusPublisher",
+            "StatusSubscriber",
+            "decode_sample",
+        ),
+        ".client",
+    ),
+    **dict.fromkeys(
+        (
+            "DEFAULT_CONNECT_RETRY",
+            "add_zenoh_arguments",
+            "config_from_args",
+            "make_config",
+            "open_session",
+            "session_from_args",
+        ),
+        ".session",
+    ),
+}
+_LAZY_MODULES = {"client": ".client", "session": ".session"}
 
 
 def __getattr__(name: str) -> Any:
-    """Import :mod:`.client` (and so zenoh) only when one of its names is first used."""
-    if name == "client" or name in _CLIENT_NAMES:
-        module = importlib.import_module(".client", __name__)
-        return module if name == "client" else getattr(module, name)
+    """Import :mod:`.client` / :mod:`.session` (and so zenoh) only when one of their names is first used."""
+    if name in _LAZY_MODULES:
+        return importlib.import_module(_LAZY_MODULES[name], __name__)
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | _CLIENT_NAMES | {"client"})
+    return sorted(set(globals()) | set(_LAZY) | set(_LAZY_MODULES))
 
 
 __all__ = [
@@ -123,6 +140,7 @@ __all__ = [
     "ProposalSet",
     "ProtocolError",
     "Status",
+    "ZenohConfigError",
     "decode_any",
     "decode_frame",
     "decode_proposal_set",
@@ -142,8 +160,11 @@ __all__ = [
     "status_wildcard",
     "validate_id",
     "validate_prefix",
-    # lazily imported from .client (zenoh):
+    # lazily imported from .client and .session (zenoh):
     "client",
+    "session",
+    "DEFAULT_CONNECT_RETRY",
+    "decode_sample",
     "FramePublisher",
     "FrameSubscriber",
     "ProposalPublisher",

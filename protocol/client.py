@@ -1,23 +1,22 @@
-"""Zenoh client of sonar-proposals: session set-up, typed publishers and subscribers (zenoh-python 1.x).
+"""Zenoh client of sonar-proposals: typed publishers and subscribers (zenoh-python 1.x).
 
-The session flags mirror Zenoh's own examples (``-m``, ``-e``, ``-l``, ``-c``, ``--cfg``,
-``--no-multicast-scouting``), plus ``--zenoh ENDPOINT``, shorthand for ``--connect ENDPOINT``.
+Session set-up (configuration, flags, reconnection back-off) is in :mod:`.session`. Every receiver
+of a sample (these subscribers, the service) decodes it with :func:`decode_sample`.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from typing import Any, Generic, TypeVar
 
 import numpy as np
 import zenoh
 
+from .errors import DecodeError
 from .keys import (
     DEFAULT_PREFIX,
     frame_key,
@@ -30,11 +29,10 @@ from .keys import (
     status_wildcard,
 )
 from .messages import FanGeometry, Frame, ProposalSet, Status
-from .wire import decode_frame, decode_proposal_set, decode_status, encode_frame, encode_message
+from .wire import Message, decode_frame, decode_proposal_set, decode_status, encode_frame, encode_message
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T", Frame, ProposalSet, Status)
-_MODES = ("peer", "client", "router")
 # message kind -> (decoder, id-from-key function, attribute holding that id in the payload)
 _KINDS: dict[str, tuple[Callable[[bytes], Any], Callable[[str, str], str], str]] = {
     "frame": (decode_frame, sonar_id_from_key, "sonar_id"),
@@ -43,89 +41,23 @@ _KINDS: dict[str, tuple[Callable[[bytes], Any], Callable[[str, str], str], str]]
 }
 
 
-def _as_list(value: str | Iterable[str] | None) -> list[str]:
-    if value is None:
-        return []
-    return [value] if isinstance(value, str) else list(value)
+def decode_sample(kind: str, key: str, payload: bytes | bytearray | memoryview, prefix: str) -> Message:
+    """Decode the payload of a sample received on ``key`` and check it against the key.
 
-
-def make_config(
-    mode: str | None = None,
-    connect: str | Iterable[str] = (),
-    listen: str | Iterable[str] = (),
-    config_file: str | None = None,
-    cfg: str | Iterable[str] = (),
-    no_multicast_scouting: bool = False,
-) -> zenoh.Config:
-    """Build a ``zenoh.Config`` the way Zenoh's examples do from their command-line flags.
-
-    The file (if any) is loaded first; then ``mode``, ``connect/endpoints``, ``listen/endpoints``
-    and ``scouting/multicast/enabled`` are set; each ``cfg`` entry ``"KEY:VALUE"`` (VALUE is JSON5,
-    e.g. ``transport/unicast/max_links:2``) is inserted last, so it wins.
+    ``kind`` is ``"frame"``, ``"proposals"`` or ``"status"``. Raises :class:`DecodeError` if the
+    payload is not a valid message of that kind, if ``key`` is not a key of that kind under
+    ``prefix``, or if the id in the payload (sonar_id / service_id) differs from the key's.
     """
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
-    if mode is not None:
-        if mode not in _MODES:
-            raise ValueError(f"zenoh mode must be one of {_MODES}, got {mode!r}")
-        conf.insert_json5("mode", json.dumps(mode))
-    if connect := _as_list(connect):
-        conf.insert_json5("connect/endpoints", json.dumps(connect))
-    if listen := _as_list(listen):
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
-    if no_multicast_scouting:
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(False))
-    for item in _as_list(cfg):
-        key, sep, value = item.partition(":")
-        if not sep or not key:
-            raise ValueError(f"--cfg expects KEY:VALUE (VALUE in JSON5), got {item!r}")
-        conf.insert_json5(key, value)
-    return conf
-
-
-def open_session(
-    mode: str | None = None,
-    connect: str | Iterable[str] = (),
-    listen: str | Iterable[str] = (),
-    config_file: str | None = None,
-    cfg: str | Iterable[str] = (),
-    no_multicast_scouting: bool = False,
-) -> zenoh.Session:
-    """Open a Zenoh session configured as :func:`make_config` describes. Close it with ``.close()``."""
-    return zenoh.open(make_config(mode, connect, listen, config_file, cfg, no_multicast_scouting))
-
-
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
-    """Add the Zenoh session flags to ``parser`` (in an argument group, which is returned)."""
-    g = parser.add_argument_group("zenoh")
-    g.add_argument("-m", "--mode", choices=_MODES, help="the Zenoh session mode (default: peer)")
-    g.add_argument(
-        "-e", "--connect", metavar="ENDPOINT", action="append", help="endpoint to connect to (repeatable)"
-    )
-    g.add_argument("--zenoh", dest="connect", metavar="ENDPOINT", action="append", help="same as --connect")
-    g.add_argument(
-        "-l", "--listen", metavar="ENDPOINT", action="append", help="endpoint to listen on (repeatable)"
-    )
-    g.add_argument("-c", "--config", metavar="FILE", help="a Zenoh configuration file (JSON5)")
-    g.add_argument("--cfg", metavar="KEY:VALUE", action="append", help="set a config KEY to a JSON5 VALUE")
-    g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
-    return g
-
-
-def config_from_args(args: argparse.Namespace) -> zenoh.Config:
-    """``zenoh.Config`` from a namespace parsed with :func:`add_zenoh_arguments` (missing flags = defaults)."""
-    return make_config(
-        getattr(args, "mode", None),
-        getattr(args, "connect", None) or (),
-        getattr(args, "listen", None) or (),
-        getattr(args, "config", None),
-        getattr(args, "cfg", None) or (),
-        bool(getattr(args, "no_multicast_scouting", False)),
-    )
-
-
-def session_from_args(args: argparse.Namespace) -> zenoh.Session:
-    """Open a Zenoh session from a namespace parsed with :func:`add_zenoh_arguments`."""
-    return zenoh.open(config_from_args(args))
+    decode, id_of_key, id_attr = _KINDS[kind]
+    msg = decode(payload)
+    try:
+        key_id = id_of_key(key, prefix)
+    except ValueError as exc:
+        raise DecodeError(f"not a {kind} key: {exc}") from None
+    msg_id = getattr(msg, id_attr)
+    if key_id != msg_id:
+        raise DecodeError(f"id {msg_id!r} in the payload does not match the key's {key_id!r}")
+    return msg
 
 
 def _undeclare(entity: Any) -> None:
@@ -177,6 +109,18 @@ class FramePublisher(_Closing):
         self._publisher.put(encode_frame(frame))
         self._next_seq = int(seq) + 1
         return frame
+
+    @property
+    def matching(self) -> bool:
+        """Whether a subscriber to this publisher's key is known now."""
+        return bool(self._publisher.matching_status.matching)
+
+    def wait_for_subscriber(self, timeout: float, stop: threading.Event | None = None) -> bool:
+        """Wait up to ``timeout`` s (or until ``stop`` is set) for a subscriber; returns :attr:`matching`."""
+        deadline = time.monotonic() + max(0.0, timeout)
+        while not self.matching and time.monotonic() < deadline and not (stop is not None and stop.is_set()):
+            time.sleep(0.02)
+        return self.matching
 
     def close(self) -> None:
         """Undeclare the publisher (idempotent; a no-op if the session is already closed)."""
@@ -243,10 +187,11 @@ class _Subscriber(_Closing, Generic[T]):
     ):
         if queue_size < 1:
             raise ValueError(f"queue_size must be >= 1, got {queue_size}")
-        self.key_expr, self._prefix = key_expr, prefix
-        self._decode, self._id_of_key, self._id_attr = _KINDS[kind]
+        if kind not in _KINDS:
+            raise ValueError(f"unknown message kind {kind!r}")
+        self.key_expr, self._prefix, self._kind = key_expr, prefix, kind
         self._callback = callback
-        self._queue: deque[T] = deque()
+        self._queue: deque[Any] = deque()
         self._maxlen = 1 if latest_only else queue_size
         self._cond = threading.Condition()
         self._closed = False
@@ -262,17 +207,17 @@ class _Subscriber(_Closing, Generic[T]):
         if sample.kind != zenoh.SampleKind.PUT:
             return
         try:
-            msg = self._decode(sample.payload.to_bytes())
-            key_id, msg_id = self._id_of_key(key, self._prefix), getattr(msg, self._id_attr)
-            if key_id != msg_id:
-                raise ValueError(f"id {msg_id!r} in the payload does not match the key's {key_id!r}")
+            msg = decode_sample(self._kind, key, sample.payload.to_bytes(), self._prefix)
         except Exception as exc:  # noqa: BLE001 - a bad message must never kill the subscriber
             with self._cond:
                 self.errors += 1
                 self.last_error = f"{key}: {exc}"
                 n = self.errors
             if n <= 10 or n % 1000 == 0:
-                logger.warning("malformed message #%d on %s: %s", n, key, exc)
+                if isinstance(exc, DecodeError):
+                    logger.warning("malformed message #%d on %s: %s", n, key, exc)
+                else:  # not the message's fault: a bug, shown with its traceback
+                    logger.error("cannot decode message #%d on %s", n, key, exc_info=exc)
             return
         with self._cond:
             self.received += 1

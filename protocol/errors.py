@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ProtocolError", "DecodeError", "EncodeError"]
+__all__ = ["ProtocolError", "DecodeError", "EncodeError", "ZenohConfigError"]
 
 
 class ProtocolError(Exception):
@@ -10,8 +10,12 @@ class ProtocolError(Exception):
 
 
 class DecodeError(ProtocolError):
-    """A buffer is not a valid wire-format v1 message (the message names the problem)."""
+    """A buffer is not a valid message of a version this decoder implements (the message names the problem)."""
 
 
 class EncodeError(ProtocolError, ValueError):
     """A message cannot be encoded: wrong dtype or shape, a value out of range, an id too long, ..."""
+
+
+class ZenohConfigError(ProtocolError):
+    """The Zenoh session flags cannot make a configuration (unknown mode, a ``--cfg`` without KEY:VALUE)."""

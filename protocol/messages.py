@@ -1,4 +1,5 @@
-"""Message types and limits of wire format v1 (see PROTOCOL.md; the codec is in :mod:`.wire`).
+"""Message types and limits of wire format v1 (see PROTOCOL.md; the codec is in :mod:`.wire`, which this
+module does not import).
 
 Messages are frozen dataclasses holding numpy arrays. Constructors do not validate: the encoder
 checks everything (:class:`~.errors.EncodeError`) and the decoder only builds valid messages.
@@ -18,7 +19,6 @@ import numpy as np
 __all__ = [
     "MAGIC",
     "VERSION",
-    "HEADER_SIZE",
     "MAX_WIDTH",
     "MAX_HEIGHT",
     "MAX_PIXELS",
@@ -38,9 +38,8 @@ __all__ = [
 MAGIC = b"SNRP"
 """First 4 bytes of every message."""
 VERSION = 1
-"""The only wire-format version this package encodes and decodes."""
-HEADER_SIZE = 8
-"""Bytes in the common header: magic (4), version u8, message type u8, flags u16."""
+"""The wire-format version this package encodes by default (the decoder accepts the versions in
+``wire.VERSIONS``)."""
 
 MAX_WIDTH = 8192
 """Largest Frame width in pixels."""
@@ -152,24 +151,6 @@ class _ArrayEq:
         if type(other) is not type(self):
             return NotImplemented
         return all(_value_eq(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))  # type: ignore[arg-type]
-
-    def encode(self) -> bytes:
-        """Encode to wire format v1 (same as ``encode_message(self)``)."""
-        from .wire import encode_message
-
-        return encode_message(self)  # type: ignore[arg-type]
-
-    @classmethod
-    def decode(cls, buf: bytes | bytearray | memoryview) -> Any:
-        """Decode a message of this type; raises ``DecodeError`` for anything else."""
-        from . import wire
-
-        decoder = {
-            Frame: wire.decode_frame,
-            ProposalSet: wire.decode_proposal_set,
-            Status: wire.decode_status,
-        }
-        return decoder[cls](buf)  # type: ignore[index]
 
 
 @dataclass(frozen=True, eq=False)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import socket
 import threading
 import time
@@ -11,10 +12,15 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 from sonar_proposals.protocol import (
+    DecodeError,
     FanGeometry,
+    Frame,
     ProposalSet,
     Status,
+    ZenohConfigError,
     decode_frame,
+    encode_frame,
+    encode_message,
     frame_key,
     frames_wildcard,
     keys,
@@ -85,8 +91,43 @@ def test_add_zenoh_arguments_parses_example_flags():
     assert "client" in conf.get_json("mode") and "10.0.0.2" in conf.get_json("connect/endpoints")
     assert conf.get_json("transport/unicast/max_links") == "2"
     assert conf.get_json("scouting/multicast/enabled") == "false"
-    with pytest.raises(ValueError, match="KEY:VALUE"):
+    with pytest.raises(ZenohConfigError, match="KEY:VALUE"):
         config_from_args(argparse.Namespace(cfg=["no-colon"]))
+    with pytest.raises(ZenohConfigError, match="zenoh mode"):
+        config_from_args(argparse.Namespace(mode="satellite"))
+
+
+def test_connect_retry_default_unless_the_user_set_one():
+    from sonar_proposals.protocol import DEFAULT_CONNECT_RETRY, make_config
+
+    assert make_config().get_json("connect/retry") in ("null", "")  # Zenoh's own default, untouched
+    conf = make_config(mode="client", connect=["tcp/127.0.0.1:1"], connect_retry=DEFAULT_CONNECT_RETRY)
+    assert json.loads(conf.get_json("connect/retry")) == {
+        "period_init_ms": 250,
+        "period_max_ms": 1000,
+        "period_increase_factor": 2,
+    }
+    mine = make_config(cfg=['connect/retry:{"period_init_ms":50}'], connect_retry=DEFAULT_CONNECT_RETRY)
+    assert json.loads(mine.get_json("connect/retry"))["period_init_ms"] == 50  # --cfg wins
+
+
+def test_decode_sample_checks_the_key():
+    from sonar_proposals.protocol import decode_sample
+
+    payload = encode_frame(Frame(4, 5, "fls1", np.zeros((2, 3), np.uint8)))
+    frame = decode_sample("frame", "sonar/fls1/frame", payload, "sonar")
+    assert (frame.seq, frame.sonar_id, frame.image.shape) == (4, "fls1", (2, 3))
+    assert decode_sample("frame", "lab/x/fls1/frame", payload, "lab/x").seq == 4
+    cases = [
+        ("frame", "sonar/fls2/frame", payload, "id 'fls1' in the payload does not match the key's 'fls2'"),
+        ("frame", "other/fls1/frame", payload, "not a frame key"),
+        ("frame", "sonar/fls1/frame", payload[:-1], "pixel byte count mismatch"),
+        ("proposals", "sonar/fls1/proposals", payload, "wrong message type: expected 2"),
+        ("status", "sonar/service/s/status", b"junk", "shorter than the 8-byte header"),
+    ]
+    for kind, key, data, problem in cases:
+        with pytest.raises(DecodeError, match=problem):
+            decode_sample(kind, key, data, "sonar")
 
 
 # ----------------------------------------------------------------------------- real zenoh sessions
@@ -144,6 +185,7 @@ def test_frame_publisher_to_raw_subscriber(sessions):
     image[0, 0] = np.nan
     geom = FanGeometry(2.5, 4.0, 0.1, 0.0)
     with FramePublisher(a, "fls1") as pub:
+        assert pub.wait_for_subscriber(5.0) and pub.matching
         wait_until(lambda: got, poke=lambda: pub.publish(image, geometry=geom))
         sent = pub.publish(image, seq=100, stamp_ns=123, geometry=geom)
         wait_until(lambda: any(decode_frame(p).seq == 100 for _, p in got))
@@ -154,6 +196,13 @@ def test_frame_publisher_to_raw_subscriber(sessions):
     seqs = [decode_frame(p).seq for _, p in got]
     assert seqs == sorted(seqs)  # auto seq counts up from 0 (early sets may precede the route)
     sub.undeclare()
+    with FramePublisher(a, "nobody") as lonely:
+        stop = threading.Event()
+        t0 = time.monotonic()
+        assert not lonely.wait_for_subscriber(0.3) and time.monotonic() - t0 >= 0.3
+        stop.set()
+        t0 = time.monotonic()
+        assert not lonely.wait_for_subscriber(30.0, stop) and time.monotonic() - t0 < 1.0
 
 
 @pytest.mark.zenoh
@@ -173,8 +222,8 @@ def test_proposal_subscriber_callback_and_iterator(sessions):
     it_sub = ProposalSubscriber(b, sonar_id="fls2", queue_size=16)
     raw = a.declare_publisher(proposals_key("fls1"))
     try:
-        wait_until(lambda: received, poke=lambda: raw.put(pset(0).encode()))
-        raw.put(pset(7).encode())
+        wait_until(lambda: received, poke=lambda: raw.put(encode_message(pset(0))))
+        raw.put(encode_message(pset(7)))
         assert done.wait(5.0)
         assert received[-1] == pset(7) and cb_sub.errors == 0
         with pytest.raises(RuntimeError):
@@ -204,13 +253,13 @@ def test_latest_only_keeps_newest(sessions):
     a, b = sessions
     raw = a.declare_publisher(proposals_key("fls1"))
     with ProposalSubscriber(b, "fls1", latest_only=True) as sub:
-        wait_until(lambda: sub.received, poke=lambda: raw.put(pset(0).encode()))
+        wait_until(lambda: sub.received, poke=lambda: raw.put(encode_message(pset(0))))
         time.sleep(0.2)  # let in-flight warm-up sets land
         while sub.get(timeout=0.1) is not None:
             pass
         before_received, before_dropped = sub.received, sub.dropped
         for seq in range(1, 21):
-            raw.put(pset(seq).encode())
+            raw.put(encode_message(pset(seq)))
         wait_until(lambda: sub.received - before_received >= 20)
         time.sleep(0.2)  # set 20 is the last one sent: once everything has landed it is the one kept
         newest = sub.get(timeout=1.0)
@@ -231,8 +280,8 @@ def test_malformed_payloads_are_counted_not_fatal(sessions, caplog):
         wait_until(lambda: sub.received, poke=lambda: pub.publish(status))
         start = sub.errors
         raw.put(b"garbage")
-        raw.put(pset(1).encode())  # a valid message of the wrong type
-        raw.put(Status("svc-2", "m", 0.0, 0, 0, 0, 0).encode())  # payload id differs from the key's
+        raw.put(encode_message(pset(1)))  # a valid message of the wrong type
+        raw.put(encode_message(Status("svc-2", "m", 0.0, 0, 0, 0, 0)))  # payload id differs from the key's
         wait_until(lambda: sub.errors - start >= 3)
         assert "bad magic" in sub.last_error or "does not match" in sub.last_error
         n = sub.received

@@ -51,16 +51,14 @@ def proposal_sets(draw):
     rng = np.linspace(0, 50, n, dtype=np.float32) if rb else None
     brg = np.linspace(-60, 60, n, dtype=np.float32) if rb else None
     ids = st.text("abcXYZ09-_.é", min_size=1, max_size=20)
-    return ProposalSet(
-        draw(st.integers(0, 2**64 - 1)), draw(st.integers(0, 2**64 - 1)), draw(ids), draw(ids),
-        draw(st.integers(0, 2**64 - 1)), boxes, scores, rng, brg,
-    )  # fmt: skip
+    seq, stamp, proc = (draw(st.integers(0, 2**64 - 1)) for _ in range(3))
+    return ProposalSet(seq, stamp, draw(ids), draw(ids), proc, boxes, scores, rng, brg)
 
 
 @settings(max_examples=40, deadline=None)
 @given(proposal_sets())
 def test_doc_decoder_matches_encoder(pset):
-    d = doc_decode_proposal_set(pset.encode())
+    d = doc_decode_proposal_set(protocol.encode_proposal_set(pset))
     for name in ("seq", "stamp_ns", "sonar_id", "model_id", "processing_ns"):
         assert d[name] == getattr(pset, name)
     for name in ("boxes", "scores", "range_m", "bearing_deg"):
@@ -92,7 +90,7 @@ def test_doc_proposal_set_example():
     rng, brg = geom.boxes_range_bearing(d["boxes"])
     expected = ProposalSet(42, STAMP, "fls1", "objectness-v1", 3_500_000, d["boxes"], d["scores"], rng, brg)
     assert protocol.decode_proposal_set(buf) == expected
-    assert expected.encode() == buf  # the doc is what the encoder produces today
+    assert protocol.encode_proposal_set(expected) == buf  # the doc is what the encoder produces today
 
 
 def test_doc_frame_example():
@@ -100,7 +98,7 @@ def test_doc_frame_example():
     frame = Frame(
         42, STAMP, "fls1", np.arange(12, dtype=np.uint8).reshape(3, 4), FanGeometry(2.0, 4.0, 0.5, 0.0)
     )
-    assert protocol.decode_frame(buf) == frame and frame.encode() == buf
+    assert protocol.decode_frame(buf) == frame and protocol.encode_frame(frame) == buf
 
 
 def test_doc_status_example():
@@ -108,7 +106,7 @@ def test_doc_status_example():
     status = Status(
         "proposald-1", "objectness-v1", 12.5, 100, 97, 2, 1, "bad magic", 4.5, 6.25, math.nan, STAMP + 10**9
     )
-    assert protocol.decode_status(buf) == status and status.encode() == buf
+    assert protocol.decode_status(buf) == status and protocol.encode_status(status) == buf
 
 
 def test_doc_states_the_limits():

@@ -86,7 +86,7 @@ def test_frame_round_trip(frame):
     assert out == frame
     assert out.image.tobytes() == np.ascontiguousarray(frame.image).tobytes()  # bit-exact NaN/inf
     assert decode_any(bytearray(buf)) == frame and decode_any(memoryview(buf)) == frame
-    assert Frame.decode(buf) == frame and frame.encode() == buf
+    assert encode_message(frame) == buf
 
 
 @settings(max_examples=60, deadline=None)
@@ -103,7 +103,8 @@ def test_proposal_set_round_trip(pset):
 @given(statuses)
 def test_status_round_trip(status):
     buf = encode_status(status)
-    assert decode_status(buf) == status and decode_any(buf) == status == Status.decode(buf)
+    assert decode_status(buf) == status and decode_any(buf) == status
+    assert encode_message(status) == buf
 
 
 def test_empty_proposal_set_and_float_conversion():
@@ -403,3 +404,21 @@ def test_wire_does_not_import_zenoh():
         "assert not {'zenoh', 'torch', 'cv2'} & set(sys.modules), sorted(sys.modules)"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+def test_codec_dispatch_is_keyed_by_version_and_type():
+    from sonar_proposals.protocol import MessageType, wire
+
+    every = {(1, MessageType.FRAME), (1, MessageType.PROPOSAL_SET), (1, MessageType.STATUS)}
+    assert set(wire.ENCODERS) == set(wire.DECODERS) == every and set(wire.VERSIONS) == {1}
+    assert encode_frame(Frame(1, 2, "fls1", np.zeros((3, 4), np.uint8)), version=1) == FRAME_NG
+    frame = Frame(1, 2, "fls1", np.zeros((3, 4), np.uint8))
+    for version in (0, 2, 255):
+        with pytest.raises(EncodeError, match=rf"cannot encode version {version} \(.*implements version 1\)"):
+            encode_frame(frame, version=version)
+        with pytest.raises(EncodeError, match=f"cannot encode version {version}"):
+            encode_message(frame, version=version)
+        with pytest.raises(DecodeError, match=rf"unsupported version {version} \(.*implements version 1\)"):
+            decode_frame(patch(FRAME_NG, "<B", 4, version))
+    with pytest.raises(EncodeError, match="cannot encode version '1'"):
+        encode_status(Status("s", "m", 0.0, 0, 0, 0, 0), version="1")  # type: ignore[arg-type]
