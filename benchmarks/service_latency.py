@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
-from sonar_proposals.protocol import Frame, ProposalSubscriber, StatusSubscriber, encode_frame, frame_key
+from sonar_proposals.protocol import FramePublisher, ProposalSubscriber, StatusSubscriber
+from sonar_proposals.protocol.session import DEFAULT_CONNECT_RETRY, make_config
 from sonar_proposals.runtime.replay import synth_config
-from sonar_proposals.runtime.service_config import zenoh_config
 from sonar_proposals.runtime.synth import synth_frame
 
 SERVICE = "bench"
@@ -66,7 +66,7 @@ class Bench:
             zargs, mine = ["-m", "client", "-e", endpoint], dict(mode="client", connect=[endpoint])
         else:
             zargs, mine = ["-l", endpoint], dict(mode="peer", connect=[endpoint])
-        cmd = [sys.executable, "-m", "sonar_proposals.runtime.daemon", *zargs, "--no-multicast-scouting"]
+        cmd = [sys.executable, "-m", "sonar_proposals.runtime.service", *zargs, "--no-multicast-scouting"]
         cmd += [
             "--service-id",
             SERVICE,
@@ -79,17 +79,16 @@ class Bench:
         ]
         self.daemon = subprocess.Popen(cmd + list(extra), env=dict(os.environ, PYTHONUNBUFFERED="1"))
         self.procs.append(self.daemon)
-        self.session = zenoh.open(zenoh_config(no_multicast_scouting=True, **mine))
+        conf = make_config(no_multicast_scouting=True, connect_retry=DEFAULT_CONNECT_RETRY, **mine)
+        self.session = zenoh.open(conf)
         self.statuses: list = []
         self.latencies: dict[int, float] = {}  # seq -> ms
         self._subs = [
             StatusSubscriber(self.session, SERVICE, callback=self.statuses.append),
             ProposalSubscriber(self.session, "bench", callback=self._on_proposals),
         ]
-        self.pub = self.session.declare_publisher(
-            frame_key("bench"), congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        wait_for(lambda: self.statuses and self.pub.matching_status.matching, 60, "the daemon")
+        self.pub = FramePublisher(self.session, "bench", congestion_control=zenoh.CongestionControl.BLOCK)
+        wait_for(lambda: self.statuses and self.pub.matching, 60, "the daemon")
         self.seq = 0
 
     def _on_proposals(self, p) -> None:
@@ -97,7 +96,7 @@ class Bench:
 
     def send(self, image: np.ndarray) -> int:
         seq, self.seq = self.seq, self.seq + 1
-        self.pub.put(encode_frame(Frame(seq, time.time_ns(), "bench", image)))
+        self.pub.publish(image, seq=seq)
         return seq
 
     def idle(self, timeout: float = 30.0):
@@ -119,6 +118,7 @@ class Bench:
     def close(self) -> None:
         for s in self._subs:
             s.close()
+        self.pub.close()
         self.session.close()
         for p in reversed(self.procs):
             p.terminate()

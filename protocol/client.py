@@ -34,7 +34,7 @@ from .wire import Message, decode_frame, decode_proposal_set, decode_status, enc
 logger = logging.getLogger(__name__)
 T = TypeVar("T", Frame, ProposalSet, Status)
 # message kind -> (decoder, id-from-key function, attribute holding that id in the payload)
-_KINDS: dict[str, tuple[Callable[[bytes], Any], Callable[[str, str], str], str]] = {
+_KINDS: dict[str, tuple[Callable[[bytes | bytearray | memoryview], Any], Callable[[str, str], str], str]] = {
     "frame": (decode_frame, sonar_id_from_key, "sonar_id"),
     "proposals": (decode_proposal_set, sonar_id_from_key, "sonar_id"),
     "status": (decode_status, service_id_from_key, "service_id"),
@@ -113,7 +113,8 @@ class FramePublisher(_Closing):
     @property
     def matching(self) -> bool:
         """Whether a subscriber to this publisher's key is known now."""
-        return bool(self._publisher.matching_status.matching)
+        status: Any = self._publisher.matching_status  # a MatchingStatus (zenoh's stub says bool)
+        return bool(status.matching)
 
     def wait_for_subscriber(self, timeout: float, stop: threading.Event | None = None) -> bool:
         """Wait up to ``timeout`` s (or until ``stop`` is set) for a subscriber; returns :attr:`matching`."""
@@ -190,7 +191,7 @@ class _Subscriber(_Closing, Generic[T]):
         if kind not in _KINDS:
             raise ValueError(f"unknown message kind {kind!r}")
         self.key_expr, self._prefix, self._kind = key_expr, prefix, kind
-        self._callback = callback
+        self._callback: Callable[[Any], Any] | None = callback
         self._queue: deque[Any] = deque()
         self._maxlen = 1 if latest_only else queue_size
         self._cond = threading.Condition()

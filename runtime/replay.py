@@ -12,21 +12,23 @@ runtime/synth.py; ``--geometry`` sets (or overrides) the geometry sent with ever
 from __future__ import annotations
 
 import argparse
+import functools
 import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..protocol import EncodeError, FanGeometry, Frame, encode_frame, frame_key, keys
-from ..protocol.client import add_zenoh_arguments
+from ..protocol import EncodeError, FanGeometry, ProtocolError, keys
+from ..protocol.session import DEFAULT_CONNECT_RETRY, add_zenoh_arguments, config_from_args
 from . import argtypes
-from .errors import ImageError
+from .errors import ImageError, SonarRuntimeError, SourceError
+from .listfile import read_stems
 from .png import read_png
-from .service_config import zenoh_config_of
 from .synth import SynthConfig, synth_frame
 
 Source = Callable[[], np.ndarray | None]  # returns the image, or None if it cannot be read
@@ -99,22 +101,30 @@ def synthetic_sources(
     names = [f"synthetic-{seed + i}" for i in range(n)]
     if n * first.image.nbytes <= 64 << 20:
         images = [first.image] + [synth_frame(seed + i, cfg).image for i in range(1, n)]
-        return [(name, lambda img=img: img) for name, img in zip(names, images)], geom
-    return [(name, lambda i=i: synth_frame(seed + i, cfg).image) for i, name in enumerate(names)], geom
+        return [(name, _const(img)) for name, img in zip(names, images)], geom
+    return [(name, _synthetic(seed + i, cfg)) for i, name in enumerate(names)], geom
+
+
+def _const(image: np.ndarray) -> Source:
+    return lambda: image
+
+
+def _synthetic(seed: int, cfg: SynthConfig) -> Source:
+    return lambda: synth_frame(seed, cfg).image
 
 
 def png_sources(
     folder: Path, list_file: Path | None, lazy: bool, say: Callable[[str], None]
 ) -> list[tuple[str, Source]]:
+    """The PNG files of ``folder`` (or those ``list_file`` names, in its order) as named sources.
+
+    SourceError if the folder is not one, ConfigError (from ``read_stems``) if the list is unreadable.
+    """
     if not folder.is_dir():
-        raise SystemExit(f"sonar-replay: error: {folder}: not a folder")
+        raise SourceError(f"{folder}: not a folder")
     files = {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() == ".png" and p.is_file()}
     if list_file is not None:
-        try:
-            stems = [s.strip() for s in list_file.read_text().splitlines()]
-        except OSError as exc:
-            raise SystemExit(f"sonar-replay: error: {list_file}: {exc.strerror or exc}") from None
-        stems = [s for s in stems if s and not s.startswith("#")]
+        stems = read_stems(list_file)
         for s in stems:
             if s not in files:
                 say(f"skipping {s}: no {s}.png in {folder}")
@@ -130,12 +140,12 @@ def png_sources(
             return None
 
     if lazy:
-        return [(p.name, lambda p=p: read(p)) for p in paths]
-    out = []
+        return [(p.name, functools.partial(read, p)) for p in paths]
+    out: list[tuple[str, Source]] = []
     for p in paths:
         img = read(p)
         if img is not None:
-            out.append((p.name, lambda img=img: img))
+            out.append((p.name, _const(img)))
     return out
 
 
@@ -163,41 +173,60 @@ def main(argv: list[str] | None = None) -> int:
     if args.list is not None and args.images is None:
         build_parser().error("--list needs --images")
     say = (lambda _m: None) if args.quiet else (lambda m: print(m, flush=True))
-    warn = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     geometry = args.geometry
-    if args.synthetic is not None:
-        sources, synth_geom = synthetic_sources(args.synthetic, args.size, args.seed)
-        geometry = geometry or synth_geom
-    else:
-        sources = png_sources(args.images, args.list, args.lazy, warn)
+    try:
+        if args.synthetic is not None:
+            sources, synth_geom = synthetic_sources(args.synthetic, args.size, args.seed)
+            geometry = geometry or synth_geom
+        else:
+            sources = png_sources(args.images, args.list, args.lazy, _warn)
+    except SonarRuntimeError as exc:
+        print(f"sonar-replay: error: {exc}", file=sys.stderr)
+        return 1
     if not sources:
         print("sonar-replay: error: no frames to publish", file=sys.stderr)
         return 1
-    try:
-        conf = zenoh_config_of(args)
-    except Exception as exc:  # noqa: BLE001
-        print(f"sonar-replay: error: bad Zenoh configuration: {exc}", file=sys.stderr)
-        return 2
 
     import zenoh
 
+    try:
+        conf = config_from_args(args, DEFAULT_CONNECT_RETRY)
+    except (ProtocolError, zenoh.ZError, OSError) as exc:
+        print(f"sonar-replay: error: bad Zenoh configuration: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     for s in (signal.SIGTERM, signal.SIGINT):
         signal.signal(s, lambda *_: stop.set())
-    key = frame_key(args.sonar, args.prefix)
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
         print(f"sonar-replay: error: cannot open the Zenoh session: {exc}", file=sys.stderr)
         return 1
-    n = 0
     try:
-        pub = session.declare_publisher(key)
-        deadline = time.monotonic() + max(0.0, args.wait_subscriber)
-        while not pub.matching_status.matching and time.monotonic() < deadline and not stop.is_set():
-            time.sleep(0.02)
-        if args.wait_subscriber > 0 and not pub.matching_status.matching:
-            warn(f"no subscriber on {key} after {args.wait_subscriber:g} s; publishing anyway")
+        n = publish(session, args, sources, geometry, stop, say)
+    finally:
+        session.close()
+    return 0 if n else 1
+
+
+def _warn(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def publish(
+    session: Any,
+    args: argparse.Namespace,
+    sources: list[tuple[str, Source]],
+    geometry: FanGeometry | None,
+    stop: threading.Event,
+    say: Callable[[str], None],
+) -> int:
+    """Send the frames through the protocol's FramePublisher at ``--rate``; returns how many were sent."""
+    from ..protocol.client import FramePublisher
+
+    with FramePublisher(session, args.sonar, args.prefix) as pub:
+        if not pub.wait_for_subscriber(args.wait_subscriber, stop) and args.wait_subscriber > 0:
+            _warn(f"no subscriber on {pub.key} after {args.wait_subscriber:g} s; publishing anyway")
         n, seq, t0 = 0, args.start_seq, time.monotonic()
         period = 1.0 / args.rate if args.rate > 0 else 0.0
         t_next, last_print = t0, t0
@@ -208,23 +237,22 @@ def main(argv: list[str] | None = None) -> int:
             if stop.is_set():
                 break
             try:
-                pub.put(encode_frame(Frame(seq, time.time_ns(), args.sonar, image, geometry)))
+                pub.publish(image, seq=seq, geometry=geometry)
             except EncodeError as exc:
-                warn(f"skipping {name}: {exc}")
+                _warn(f"skipping {name}: {exc}")
                 continue
             n, seq = n + 1, seq + 1
             now = time.monotonic()
             if now - last_print >= 1.0:
-                say(f"published {n} frames on {key} ({n / (now - t0):.1f} Hz), last {name} seq={seq - 1}")
+                say(f"published {n} frames on {pub.key} ({n / (now - t0):.1f} Hz), last {name} seq={seq - 1}")
                 last_print = now
             if args.max_frames is not None and n >= args.max_frames:
                 break
         dt = time.monotonic() - t0
         time.sleep(0.1)  # let the last frames leave before the session closes
-        print(f"published {n} frames on {key} in {dt:.2f} s ({n / dt if dt > 0 else 0.0:.1f} Hz)", flush=True)
-    finally:
-        session.close()
-    return 0 if n else 1
+        rate = n / dt if dt > 0 else 0.0
+        print(f"published {n} frames on {pub.key} in {dt:.2f} s ({rate:.1f} Hz)", flush=True)
+    return n
 
 
 if __name__ == "__main__":

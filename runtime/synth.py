@@ -60,7 +60,9 @@ def synth_frame(seed: int | np.random.Generator = 0, config: SynthConfig | None 
     rng_px, bearing, fan, r_min, r_max = _polar(cfg)
     gain = 1.0 - (1.0 - cfg.falloff) * (rng_px - r_min) / (r_max - r_min)
     img = rng.rayleigh(cfg.background * 0.8, size=(cfg.height, cfg.width)).astype(np.float32) * gain
-    boxes, shadows, returns = [], [], []
+    boxes: list[tuple[float, float, float, float]] = []
+    shadows: list[tuple[np.ndarray, float]] = []
+    returns: list[tuple[int, int, int, int, np.ndarray, np.ndarray]] = []
     n = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
     for _ in range(50):
         if len(boxes) == n:

@@ -8,4 +8,5 @@ python3 -m venv .venv
 .venv/bin/python -m pip install -q -e ".[dev]"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
+.venv/bin/python -m mypy protocol runtime
 .venv/bin/python -m pytest -q "$@"

@@ -10,8 +10,9 @@ import importlib, pkgutil
 import sonar_proposals.protocol as P, sonar_proposals.runtime as R
 mods = []
 for pkg in (P, R):
-    for m in pkgutil.iter_modules(pkg.__path__):
-        mods.append(importlib.import_module(pkg.__name__ + "." + m.name).__name__)
+    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+        if not m.name.endswith(".__main__"):  # running it would start the service
+            mods.append(importlib.import_module(m.name).__name__)
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.synth import synth_frame
 Engine().propose(synth_frame(0).image)  # a whole frame through the bundled model
@@ -28,6 +29,9 @@ def test_runtime_and_protocol_import_no_heavy_packages():
     assert "numpy" in res["top"] and "onnxruntime" in res["top"]
     assert (
         "sonar_proposals.runtime.engine" in res["mods"] and "sonar_proposals.protocol.client" in res["mods"]
+    )
+    assert (
+        "sonar_proposals.runtime.service.main" in res["mods"] and "sonar_proposals.protocol.v1" in res["mods"]
     )
 
 

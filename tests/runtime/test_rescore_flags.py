@@ -2,7 +2,7 @@
 
 import pytest
 from sonar_proposals.runtime.detect import parse_args as detect_args
-from sonar_proposals.runtime.service_config import parse_config
+from sonar_proposals.runtime.service.config import parse_config
 
 
 def test_service_rescore_flag(capsys):

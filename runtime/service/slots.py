@@ -1,28 +1,17 @@
-"""Parts of ``sonar-proposald``: the latest-frame-wins slots, the Status counters, the demo publisher."""
+"""The service's hand-over between Zenoh's threads and its worker: latest-frame-wins slots, and counters."""
 
 from __future__ import annotations
 
-import logging
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..protocol import MAX_STRING, FanGeometry, Frame, encode_frame, frame_key
-from .service_config import DEMO_SONAR, log_event
-
-logger = logging.getLogger(__name__)
+from ...protocol import Frame
 
 MAX_PENDING_SONARS = 16  # distinct sonars with a frame waiting; beyond that new sonars' frames are dropped
 LATENCY_WINDOW = 1000  # latency percentiles over the last this many processed frames
-
-
-def clip_text(text: str, limit: int = MAX_STRING) -> str:
-    """``text`` cut to at most ``limit`` UTF-8 bytes, never inside a character."""
-    raw = text.encode("utf-8", "replace")
-    return text if len(raw) <= limit else raw[:limit].decode("utf-8", "ignore")
 
 
 @dataclass
@@ -74,14 +63,13 @@ class LatestSlots:
 
 
 class Stats:
-    """Counters and the latency window behind Status (thread-safe)."""
+    """Counters and the latency window behind Status (thread-safe: hold ``lock`` to change them)."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.frames_in = self.processed = self.dropped = self.rejected = 0
         self.last_error = ""
         self.latencies: deque[float] = deque(maxlen=LATENCY_WINDOW)
-        self.reject_logged = self.reject_suppressed = 0
 
     def percentiles(self) -> tuple[float, float, float]:
         with self.lock:
@@ -90,23 +78,3 @@ class Stats:
             return (float("nan"),) * 3
         p50, p90, p99 = np.percentile(lat, [50, 90, 99])
         return float(p50), float(p90), float(p99)
-
-
-def demo_loop(session, prefix: str, rate: float, stop: threading.Event) -> None:
-    """``--demo``: publish synthetic frames (8 seeds, cycled) on sonar ``demo`` at ``rate`` Hz until ``stop``."""
-    from .synth import synth_frame
-
-    pub = session.declare_publisher(frame_key(DEMO_SONAR, prefix))
-    frames = [synth_frame(seed) for seed in range(8)]
-    period, seq, t_next = 1.0 / rate, 0, time.monotonic()
-    try:
-        while not stop.is_set():
-            sf = frames[seq % len(frames)]
-            geom = FanGeometry(sf.apex_x, sf.apex_y, sf.metres_per_pixel)
-            pub.put(encode_frame(Frame(seq, time.time_ns(), DEMO_SONAR, sf.image, geom)))
-            seq += 1
-            t_next = max(t_next + period, time.monotonic() - period)  # no catch-up burst
-            stop.wait(max(0.0, t_next - time.monotonic()))
-    except Exception as exc:  # noqa: BLE001 - e.g. the session closed under us
-        if not stop.is_set():
-            log_event(logger, logging.ERROR, "demo", "demo publisher stopped", error=repr(exc))

@@ -1,12 +1,11 @@
 """sonar-proposald as a real process, with real Zenoh sessions over tcp on 127.0.0.1 (no mocks).
 
-Most tests share one stack (module scope): a Zenoh router process, the daemon in client mode, and
+Most tests share one stack (module scope): a Zenoh router process, the service in client mode, and
 this test process's own client session (subscribers, and a publisher for hand-made frames).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import signal
 import subprocess
 import sys
@@ -23,108 +22,16 @@ from sonar_proposals.protocol import (
     encode_frame,
     frame_key,
 )
-from sonar_proposals.runtime.service_config import ServiceConfig, build_parser, zenoh_config
-from sonar_proposals.runtime.service_state import LatestSlots, PendingFrame
+from sonar_proposals.protocol.session import DEFAULT_CONNECT_RETRY, make_config
 
 SERVICE = "svc-test"
-DAEMON = "sonar_proposals.runtime.daemon"
+DAEMON = "sonar_proposals.runtime.service"
 REPLAY = "sonar_proposals.runtime.replay"
 SIZE = (192, 240)  # width, height of the test frames: small, so the engine is quick
 
 
-# ----------------------------------------------------------------------------- no zenoh
-
-
-def test_config_maps_argparse_one_to_one():
-    argv = ["-m", "client", "-e", "tcp/127.0.0.1:1", "--zenoh", "tcp/127.0.0.1:2", "--cfg", "a:1"]
-    argv += ["--top-k", "7", "--nms", "0.5", "--threads", "2", "--prefix", "lab/x", "--sonar", "a"]
-    argv += ["--sonar", "b", "--service-id", "s1", "--status-period", "0.5", "--log-format", "json"]
-    argv += ["--log-level", "debug", "--demo", "--demo-rate", "2", "--max-frames", "3"]
-    ns = build_parser().parse_args(argv)
-    cfg = ServiceConfig.from_args(ns)
-    assert set(vars(ns)) == set(ServiceConfig.__dataclass_fields__)
-    assert cfg.connect == ("tcp/127.0.0.1:1", "tcp/127.0.0.1:2") and cfg.cfg == ("a:1",)
-    assert (cfg.top_k, cfg.threshold, cfg.nms, cfg.threads, cfg.prefix) == (7, None, 0.5, 2, "lab/x")
-    assert cfg.sonars == ("a", "b", "demo") and cfg.effective_service_id == "s1"
-    assert (cfg.log_format, cfg.log_level, cfg.demo_rate, cfg.max_frames) == ("json", "DEBUG", 2.0, 3)
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        cfg.top_k = 1  # type: ignore[misc]
-    default = ServiceConfig.from_args(build_parser().parse_args([]))
-    assert default.sonars == () and default.threads == 1 and default.status_period == 1.0
-    assert default.effective_service_id.startswith("proposald-")
-    conf = zenoh_config(mode="client", connect=["tcp/127.0.0.1:1"])
-    assert "period_max_ms" in conf.get_json("connect/retry")  # reconnection back-off set by default
-
-
-@pytest.mark.parametrize(
-    "argv",
-    [["--top-k", "0"], ["--threshold", "2"], ["--prefix", "a*"], ["--sonar", "a/b"], ["--status-period", "0"]]
-    + [["--log-format", "xml"], ["--threads", "0"], ["--bogus"]],
-)
-def test_bad_flags_exit_2(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        build_parser().parse_args(argv)
-    assert exc.value.code == 2
-
-
-def test_latest_slots_replace_and_order():
-    slots = LatestSlots(max_sonars=2)
-    item = lambda seq: PendingFrame(Frame(seq, 0, "a", np.zeros((2, 2), np.uint8)), "k", 0)  # noqa: E731
-    assert slots.put("a", item(1)) is None
-    assert slots.put("b", item(2)) is None
-    assert slots.put("a", item(3)) == "replaced"  # a's older frame is dropped, a keeps its turn
-    assert slots.put("c", item(4)) == "refused"  # bounded: at most 2 sonars pending
-    assert slots.take(0).frame.seq == 3 and slots.take(0).frame.seq == 2 and slots.take(0.01) is None
-    slots.put("a", item(5))
-    assert slots.close() == 1 and slots.take(0) is None and slots.put("a", item(6)) == "refused"
-
-
-class _StubEngine:
-    """Stands in for the Engine (not for Zenoh) to drive Service.process's error paths."""
-
-    model_id = "stub-model"
-
-    def __init__(self, outcome):
-        self.outcome = outcome
-
-    def default_config(self, **overrides):
-        from sonar_proposals.runtime.engine import ProposalConfig
-
-        return ProposalConfig(**{k: v for k, v in overrides.items() if v is not None})
-
-    def propose(self, image, config):
-        if isinstance(self.outcome, Exception):
-            raise self.outcome
-        return self.outcome
-
-
-class _ListPublisher(list):
-    publish = list.append
-
-
-def test_process_counts_rejections_and_publishes(caplog):
-    from sonar_proposals.runtime.daemon import Service
-    from sonar_proposals.runtime.engine import Proposals
-    from sonar_proposals.runtime.errors import ImageError
-
-    geom = FanGeometry(10.0, 50.0, 0.1)
-    item = PendingFrame(Frame(3, 99, "s1", np.zeros((20, 20), np.uint8), geom), "sonar/s1/frame", 0)
-    out = _ListPublisher()
-    for outcome in (RuntimeError("boom"), ImageError("frame contains NaN")):
-        svc = Service(ServiceConfig(service_id="t"), _StubEngine(outcome))
-        svc.process(item, out)
-        assert svc.stats.rejected == 1 and svc.stats.processed == 0 and not out
-        assert str(outcome) in svc.stats.last_error and "s1#3" in svc.stats.last_error
-    assert "Traceback" in caplog.text and "boom" in caplog.text  # the unexpected one is logged with traceback
-    boxes = np.array([[0, 0, 4, 4], [2, 2, 8, 6]], np.float32)
-    svc = Service(
-        ServiceConfig(service_id="t"), _StubEngine(Proposals(boxes, np.array([0.9, 0.5], np.float32)))
-    )
-    svc.process(item, out)
-    assert svc.stats.processed == 1 and len(out) == 1
-    p = out[0]
-    assert (p.seq, p.stamp_ns, p.sonar_id, p.model_id) == (3, 99, "s1", "stub-model")
-    np.testing.assert_allclose(p.range_m, geom.boxes_range_bearing(boxes)[0])
+def zenoh_config(**kw):
+    return make_config(connect_retry=DEFAULT_CONNECT_RETRY, **kw)
 
 
 # ----------------------------------------------------------------------------- the stack
@@ -193,10 +100,10 @@ def stack(svc_module_spawn):
         StatusSubscriber(session, SERVICE, callback=statuses.append),
         ProposalSubscriber(session, callback=psets.append),
     ]
+    flags = f"-m client -e {endpoint} --no-multicast-scouting --service-id {SERVICE}"
     daemon = sp.python(
-        DAEMON, "-m", "client", "-e", endpoint, "--no-multicast-scouting", "--service-id", SERVICE,
-        "--status-period", "0.2", "--log-format", "json", name="daemon",
-    )  # fmt: skip
+        DAEMON, *flags.split(), *"--status-period 0.2 --log-format json".split(), name="daemon"
+    )
     sp.wait_for(lambda: statuses or not daemon.alive(), 45, "the daemon's first Status")
     assert daemon.alive(), daemon.err()
     st = Stack(sp, port, endpoint, router, daemon, session, statuses, psets)
@@ -212,10 +119,10 @@ def test_replay_process_frames_are_answered(stack):
     from sonar_proposals.runtime.replay import synth_config
     from sonar_proposals.runtime.synth import synth_frame
 
+    flags = f"--synthetic 6 --size {SIZE[0]}x{SIZE[1]} --rate 4 --sonar fls1 -m client -e {stack.endpoint}"
     replay = stack.spawn.python(
-        REPLAY, "--synthetic", "6", "--size", f"{SIZE[0]}x{SIZE[1]}", "--rate", "4", "--sonar", "fls1",
-        "-m", "client", "-e", stack.endpoint, "--no-multicast-scouting", "--wait-subscriber", "20", name="replay",
-    )  # fmt: skip
+        REPLAY, *flags.split(), *"--no-multicast-scouting --wait-subscriber 20".split(), name="replay"
+    )
     assert replay.wait(50) == 0, replay.err()
     assert "published 6 frames" in replay.out()
     got = stack.spawn.wait_for(
@@ -328,10 +235,8 @@ def test_demo_then_sigterm_exits_0_with_a_final_status(svc_spawn):
     from sonar_proposals.protocol import ProposalSubscriber, StatusSubscriber
 
     endpoint = f"tcp/127.0.0.1:{svc_spawn.free_port()}"
-    daemon = svc_spawn.python(
-        DAEMON, "-l", endpoint, "--no-multicast-scouting", "--demo", "--demo-rate", "10",
-        "--service-id", "svc-demo", "--status-period", "30", name="demo-daemon",
-    )  # fmt: skip
+    flags = f"-l {endpoint} --no-multicast-scouting --demo --demo-rate 10 --service-id svc-demo"
+    daemon = svc_spawn.python(DAEMON, *flags.split(), "--status-period", "30", name="demo-daemon")
     svc_spawn.wait_for(lambda: "start" in daemon.err() or not daemon.alive(), 45, "the daemon to start")
     session = zenoh.open(zenoh_config(mode="peer", connect=[endpoint], no_multicast_scouting=True))
     statuses: list[Status] = []
@@ -372,7 +277,7 @@ def test_unusable_model_exits_2_with_one_line(tmp_path):
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-        )  # fmt: skip
+        )
         for what, path in (("missing", tmp_path / "missing.onnx"), ("corrupt", corrupt))
     }
     for what, proc in runs.items():

@@ -1,0 +1,101 @@
+"""Log lines of ``sonar-proposald``: JSON or text formatters on stderr, ``log_event``, a burst limiter."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import threading
+import time
+from typing import Any
+
+
+def _stamp(record: logging.LogRecord) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created)) + f".{int(record.msecs):03d}Z"
+
+
+class JsonFormatter(logging.Formatter):
+    """One JSON object per line: time, level, logger, event, message, and the record's fields."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        out: dict[str, Any] = {
+            "time": _stamp(record),
+            "level": record.levelname,
+            "logger": record.name,
+            "event": getattr(record, "event", None) or "log",
+            "message": record.getMessage(),
+        }
+        for k, v in (getattr(record, "fields", None) or {}).items():
+            out[k] = None if isinstance(v, float) and not math.isfinite(v) else v  # strict JSON: no NaN
+        if record.exc_info:
+            out["traceback"] = self.formatException(record.exc_info)
+        return json.dumps(out, default=str)
+
+
+class TextFormatter(logging.Formatter):
+    """``2026-01-01T12:00:00.123Z INFO event message k=v ...`` (tracebacks follow on their own lines)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        message = record.getMessage()
+        parts: list[Any] = [_stamp(record), record.levelname, getattr(record, "event", None) or record.name]
+        parts.append(message)
+        extra = getattr(record, "fields", None) or {}
+        parts += [
+            f"{k}={v}" for k, v in extra.items() if v is not None and not (k == "error" and str(v) in message)
+        ]
+        line = " ".join(str(p) for p in parts)
+        if record.exc_info:
+            line += "\n" + self.formatException(record.exc_info)
+        return line
+
+
+def setup_logging(log_format: str = "text", level: str = "INFO") -> None:
+    """Route the root logger to stderr with the chosen formatter (replacing earlier handlers)."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonFormatter() if log_format == "json" else TextFormatter())
+    root = logging.getLogger()
+    for h in list(root.handlers):
+        root.removeHandler(h)
+    root.addHandler(handler)
+    root.setLevel(getattr(logging, level.upper(), logging.INFO))
+
+
+def log_event(
+    logger: logging.Logger, level: int, event: str, message: str, exc_info: bool = False, **fields: Any
+) -> None:
+    """Log one event line; ``fields`` (sonar, seq, key, n, ms, error, ...) become JSON fields / ``k=v``."""
+    if logger.isEnabledFor(level):
+        kept = {k: v for k, v in fields.items() if v is not None}
+        logger.log(level, message, exc_info=exc_info, extra={"event": event, "fields": kept})
+
+
+class BurstLimiter:
+    """Lets the first ``burst`` events of a period through and counts the rest (thread-safe).
+
+    The caller ends a period with :meth:`reset`, which returns how many events were held back, so
+    a flood of one warning costs ``burst`` lines and one summary per period.
+    """
+
+    def __init__(self, burst: int) -> None:
+        if burst < 0:
+            raise ValueError(f"burst must be >= 0, got {burst}")
+        self.burst = burst
+        self._lock = threading.Lock()
+        self._passed = 0
+        self._held = 0
+
+    def allow(self) -> bool:
+        """True for the first ``burst`` calls since the last reset, then False (counted)."""
+        with self._lock:
+            if self._passed < self.burst:
+                self._passed += 1
+                return True
+            self._held += 1
+            return False
+
+    def reset(self) -> int:
+        """Start a new period; returns the number of events held back in the one that ends."""
+        with self._lock:
+            held, self._passed, self._held = self._held, 0, 0
+            return held

@@ -1,0 +1,199 @@
+"""``sonar-proposald``'s life: load the model, open the session (retrying), serve, stop within bounds.
+
+SIGTERM/SIGINT set the Service's stop event; shutdown stops accepting frames, waits at most
+``STOP_GRACE_S`` for the frame in hand, publishes a last Status and closes the session.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from ...protocol import ProtocolError, frame_key, frames_wildcard
+from ..engine import Engine, ProposalConfig
+from ..errors import ModelError, SonarRuntimeError
+from .app import Service
+from .config import ServiceConfig, parse_config
+from .demo import demo_loop
+from .logs import log_event, setup_logging
+
+logger = logging.getLogger(__name__)
+STOP_GRACE_S = 0.5  # how long shutdown waits for the frame in hand before dropping it
+RETRY_LOG_EVERY = 30  # while the session cannot open: log the 1st attempt, then every 30th
+
+
+def zenoh_config(cfg: ServiceConfig) -> Any:
+    """The session's ``zenoh.Config``: the flags plus the service's reconnection back-off."""
+    from ...protocol.session import DEFAULT_CONNECT_RETRY, config_from_args
+
+    return config_from_args(cfg, DEFAULT_CONNECT_RETRY)
+
+
+def open_session_retrying(cfg: ServiceConfig, stop: threading.Event) -> Any:
+    """Open the Zenoh session, trying again every second until it opens (returned) or ``stop`` (None)."""
+    import zenoh
+
+    zenoh.try_init_log_from_env()  # Zenoh's own log (stderr, plain text) only if RUST_LOG is set
+    attempt = 0
+    while not stop.is_set():
+        try:
+            return zenoh.open(zenoh_config(cfg))
+        except zenoh.ZError as exc:  # e.g. a client that cannot reach its router yet
+            attempt += 1
+            if attempt == 1 or attempt % RETRY_LOG_EVERY == 0:
+                msg = "cannot open the Zenoh session; retrying"
+                log_event(logger, logging.WARNING, "link", msg, error=str(exc), n=attempt)
+            stop.wait(1.0)
+    return None
+
+
+def _link_state(session: Any) -> tuple[int, int]:
+    try:
+        return len(list(session.info.routers_zid())), len(list(session.info.peers_zid()))
+    except Exception:  # noqa: BLE001 - only logged; a closed session reads as (-1, -1)
+        return -1, -1
+
+
+def run(svc: Service) -> int:
+    """Serve until SIGTERM/SIGINT (or ``--max-frames``); returns the exit status (0)."""
+    from ...protocol.client import ProposalPublisher, StatusPublisher
+
+    cfg = svc.cfg
+    prev = {s: signal.signal(s, lambda *_: svc.stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        session = open_session_retrying(cfg, svc.stop)
+        if session is None:
+            log_event(logger, logging.INFO, "stop", "stopped before the Zenoh session opened")
+            return 0
+        proposals, statuses = ProposalPublisher(session, cfg.prefix), StatusPublisher(session, cfg.prefix)
+        worker = threading.Thread(target=svc.worker, args=(proposals,), name="proposald-worker", daemon=True)
+        worker.start()
+        keys = [frame_key(s, cfg.prefix) for s in cfg.sonars] or [frames_wildcard(cfg.prefix)]
+        subs = [session.declare_subscriber(k, svc.on_sample) for k in keys]
+        demo = None
+        if cfg.demo:
+            demo = threading.Thread(
+                target=demo_loop,
+                args=(session, cfg.prefix, cfg.demo_rate, svc.stop),
+                name="proposald-demo",
+                daemon=True,
+            )
+            demo.start()
+        msg = f"serving {', '.join(keys)} with model {svc.model_id}"
+        log_event(
+            logger,
+            logging.INFO,
+            "start",
+            msg,
+            service=svc.service_id,
+            model=svc.model_id,
+            zid=str(session.zid()),
+        )
+        status_loop(svc, session, statuses)
+        return shutdown(svc, session, subs, worker, statuses, proposals, demo)
+    finally:
+        for s, h in prev.items():
+            signal.signal(s, h)
+
+
+def status_loop(svc: Service, session: Any, statuses: Any) -> None:
+    """Publish Status now and every ``status_period`` s until stopped; log changes of the Zenoh links."""
+    period = svc.cfg.status_period
+    link = _link_state(session)
+    svc.publish_status(statuses)
+    next_status = time.monotonic() + period
+    while not svc.stop.wait(max(0.0, min(next_status - time.monotonic(), period))):
+        if time.monotonic() < next_status:
+            continue
+        svc.publish_status(statuses)
+        next_status += period
+        if next_status < time.monotonic():
+            next_status = time.monotonic() + period
+        now_link = _link_state(session)
+        if now_link != link:
+            log_event(
+                logger,
+                logging.INFO,
+                "link",
+                "Zenoh connections changed",
+                routers=now_link[0],
+                peers=now_link[1],
+            )
+            link = now_link
+
+
+def shutdown(
+    svc: Service,
+    session: Any,
+    subs: list[Any],
+    worker: threading.Thread,
+    statuses: Any,
+    proposals: Any,
+    demo: threading.Thread | None,
+) -> int:
+    """Stop accepting, finish (or drop) the frame in hand, publish a last Status, close the session."""
+    import zenoh
+
+    for sub in subs:
+        try:
+            sub.undeclare()
+        except zenoh.ZError:  # already gone with the session
+            pass
+    pending = svc.slots.close()
+    worker.join(STOP_GRACE_S)
+    with svc.publish_lock:
+        if worker.is_alive() and svc.in_hand:
+            svc.abandoned = True
+            pending += 1
+    with svc.stats.lock:
+        svc.stats.dropped += pending
+    if demo is not None:
+        demo.join(0.2)
+    st = svc.publish_status(statuses)
+    proposals.close()
+    statuses.close()
+    time.sleep(0.05)  # let the last Status leave before the session goes
+    session.close()
+    counts = {f: getattr(st, f) for f in ("frames_in", "processed", "dropped", "rejected")}
+    log_event(logger, logging.INFO, "stop", "stopped", **counts)
+    return 0
+
+
+def load_engine(cfg: ServiceConfig) -> Engine:
+    """Load the model and run one test inference; ModelError (one line) if it is unusable."""
+    engine = Engine(cfg.model, threads=cfg.threads)
+    try:
+        h, w = engine.min_size()
+        engine.propose(np.zeros((h, w), np.uint8), ProposalConfig(top_k=1))
+    except Exception as exc:  # noqa: BLE001 - a model that loads but cannot run is incompatible
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ModelError(f"{engine.info.path}: test inference failed ({first[:200]})") from None
+    return engine
+
+
+def main(argv: list[str] | None = None) -> int:
+    import zenoh
+
+    cfg = parse_config(argv)
+    setup_logging(cfg.log_format, cfg.log_level)
+    try:
+        zenoh_config(cfg)  # reject a bad --cfg / --config before anything else
+    except (ProtocolError, zenoh.ZError, OSError) as exc:
+        print(f"sonar-proposald: error: bad Zenoh configuration: {exc}", file=sys.stderr)
+        return 2
+    try:
+        svc = Service(cfg, load_engine(cfg))
+    except SonarRuntimeError as exc:
+        print(f"sonar-proposald: error: {exc}", file=sys.stderr)
+        return 2
+    return run(svc)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
