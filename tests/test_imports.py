@@ -42,8 +42,8 @@ def test_one_import_root():
     for name in ("runtime", "protocol", "export", "trainer"):
         spec = importlib.util.find_spec(f"sonar_proposals.{name}")
         assert spec is not None
+    code = "import importlib.util as u; print([n for n in ('runtime','protocol','trainer','export') if u.find_spec(n)])"
     out = subprocess.run(
-        [sys.executable, "-c", "import importlib.util as u; print([n for n in ('runtime','protocol','trainer','export') if u.find_spec(n)])"],
-        capture_output=True, text=True, timeout=60, check=True, cwd="/",
-    )  # fmt: skip
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, cwd="/"
+    )
     assert out.stdout.strip() == "[]"

@@ -1,4 +1,4 @@
-"""Fixtures of the service tests (test_daemon.py, test_replay.py): real processes, real Zenoh on 127.0.0.1.
+"""Fixtures of the service tests (tests/runtime/service/, test_replay.py): real processes, real Zenoh on 127.0.0.1.
 
 Every fixture here is named ``svc_*`` so it cannot clash with fixtures of other runtime tests.
 """
