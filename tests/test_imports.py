@@ -10,8 +10,9 @@ import importlib, pkgutil
 import sonar_proposals.protocol as P, sonar_proposals.runtime as R
 mods = []
 for pkg in (P, R):
-    for m in pkgutil.iter_modules(pkg.__path__):
-        mods.append(importlib.import_module(pkg.__name__ + "." + m.name).__name__)
+    for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+        if not m.name.endswith(".__main__"):  # running it would start the service
+            mods.append(importlib.import_module(m.name).__name__)
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.synth import synth_frame
 Engine().propose(synth_frame(0).image)  # a whole frame through the bundled model
@@ -29,6 +30,9 @@ def test_runtime_and_protocol_import_no_heavy_packages():
     assert (
         "sonar_proposals.runtime.engine" in res["mods"] and "sonar_proposals.protocol.client" in res["mods"]
     )
+    assert (
+        "sonar_proposals.runtime.service.main" in res["mods"] and "sonar_proposals.protocol.v1" in res["mods"]
+    )
 
 
 def test_one_import_root():
@@ -38,8 +42,8 @@ def test_one_import_root():
     for name in ("runtime", "protocol", "export", "trainer"):
         spec = importlib.util.find_spec(f"sonar_proposals.{name}")
         assert spec is not None
+    code = "import importlib.util as u; print([n for n in ('runtime','protocol','trainer','export') if u.find_spec(n)])"
     out = subprocess.run(
-        [sys.executable, "-c", "import importlib.util as u; print([n for n in ('runtime','protocol','trainer','export') if u.find_spec(n)])"],
-        capture_output=True, text=True, timeout=60, check=True, cwd="/",
-    )  # fmt: skip
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, cwd="/"
+    )
     assert out.stdout.strip() == "[]"
