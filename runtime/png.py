@@ -250,7 +250,7 @@ def read_png(path: str | Path) -> np.ndarray:
                 raise ImageError(
                     f"{p}: {st.st_size} bytes, more than a {header.width}x{header.height} PNG can need"
                 )
-            data = head + f.read(limit + 1 - len(head))
+            data = head + f.read(min(limit, st.st_size) + 1 - len(head))  # a read of n allocates n
     except OSError as exc:
         raise ImageError(f"{p}: cannot read image ({exc.strerror or exc})") from None
     if len(data) > limit:

@@ -20,7 +20,9 @@ SCRATCH_BYTES = 32 * 2**20
 """Most bytes of one sheared scratch array of the wavefront (two of them are alive at once)."""
 
 
-def unfilter(raw: np.ndarray, height: int, width: int, bpp: int, name: str) -> np.ndarray:
+def unfilter(
+    raw: np.ndarray, height: int, width: int, bpp: int, name: str, scratch_bytes: int = SCRATCH_BYTES
+) -> np.ndarray:
     """Undo the PNG filters of ``raw`` (uint8, ``height * (width * bpp + 1)`` bytes) -> (H, W*bpp) uint8."""
     stride = width * bpp
     rows = raw.reshape(height, stride + 1)  # (H, 1 + W*bpp)
@@ -39,7 +41,7 @@ def unfilter(raw: np.ndarray, height: int, width: int, bpp: int, name: str) -> n
     if wave.size:
         first, last = int(wave[0]), int(wave[-1]) + 1
         _up_runs(out, line, ftype, 0, first)
-        step = _block_rows(width, bpp, last - first)
+        step = _block_rows(width, bpp, last - first, scratch_bytes)
         for start in range(first, last, step):
             stop = min(start + step, last)
             prev = out[start - 1] if start else np.zeros(stride, np.uint8)
@@ -66,9 +68,10 @@ def _up_runs(out: np.ndarray, line: np.ndarray, ftype: np.ndarray, start: int, s
         out[a:b] = acc
 
 
-def _block_rows(width: int, bpp: int, rows: int) -> int:
+def _block_rows(width: int, bpp: int, rows: int, scratch_bytes: int) -> int:
+    """Rows per wavefront block: all of them, or halved until a sheared array fits ``scratch_bytes``."""
     n = rows
-    while n > 1 and (width + n) * (n + 1) * bpp > SCRATCH_BYTES:
+    while n > 1 and (width + n) * (n + 1) * bpp > scratch_bytes:
         n = (n + 1) // 2
     return n
 
