@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import math
 import pickle
+import struct
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -40,30 +44,103 @@ def save_checkpoint(path: str | Path, model, model_cfg: ModelConfig, window_cfg:
     tmp.replace(path)
 
 
+_BARE = (KeyError, IndexError, TypeError, struct.error)
+"""Raised by torch's weights-only unpickler on corrupt pickle data, with a message that needs the type."""
+_REFUSED = (RuntimeError, EOFError, OSError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError, *_BARE)
+"""What ``torch.load(weights_only=True)`` raises for files it refuses (checked on fuzzed files)."""
+
+
 def torch_load(path: Path, missing: str = "no such checkpoint file"):
-    """``torch.load`` (weights only) with every failure as a one-line CheckpointError."""
+    """``torch.load`` (weights only) with every failure as a one-line CheckpointError.
+
+    A file the weights-only unpickler refuses (a bare pickle, or one naming classes or functions) is
+    "not a sonar-proposals checkpoint": its content never runs, and torch's advice to load it with
+    ``weights_only=False`` is never repeated. torch's warnings about the file are not shown.
+    """
     if not path.is_file():
         raise CheckpointError(f"{path}: {missing}")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except _REFUSED as exc:
+        text = str(exc)
+        if text.startswith("Weights only load failed") or "weights_only" in text:
+            raise CheckpointError(
+                f"{path}: not a sonar-proposals checkpoint (unsafe or unknown pickle content refused)"
+            ) from None
+        msg = text.splitlines()[0] if text else ""
+        if not msg or isinstance(exc, _BARE):
+            msg = f"{type(exc).__name__}: {msg}".rstrip(": ")
         raise CheckpointError(f"{path}: not a readable checkpoint ({msg[:200]})") from None
 
 
+def _number(value) -> float | None:
+    """``value`` as a finite float, or None (bools, tensors, strings, NaN and infinities are not numbers)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        value = float(value)
+    except OverflowError:  # an int beyond float range
+        return None
+    return value if math.isfinite(value) else None
+
+
+def _show(value) -> str:
+    """A short repr (ints a weights-only load gives have at most 255 bytes, so repr never fails)."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _field_error(blob: dict) -> str | None:
+    """What is wrong with a checkpoint's fields (format and version already checked), or None."""
+    for key in ("model_config", "window_config", "normalization", "state_dict", "model_id"):
+        if key not in blob:
+            return f"checkpoint lacks {key!r}"
+    if not isinstance(blob["model_id"], str) or not blob["model_id"]:
+        return "checkpoint field 'model_id' is not a non-empty string"
+    if not isinstance(blob["model_config"], dict):
+        return f"checkpoint field 'model_config' is a {type(blob['model_config']).__name__}, not a dict"
+    try:
+        windows = json.loads(blob["window_config"]) if isinstance(blob["window_config"], str) else None
+    except ValueError:
+        windows = None
+    if not isinstance(windows, dict):
+        return "checkpoint field 'window_config' is not a JSON object string"
+    state = blob["state_dict"]
+    if not isinstance(state, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()
+    ):
+        return "checkpoint field 'state_dict' is not a dict of named tensors"
+    for key in ("training", "metrics"):
+        if key in blob and not isinstance(blob[key], dict):
+            return f"checkpoint field {key!r} is a {type(blob[key]).__name__}, not a dict"
+    norm = blob["normalization"]
+    if not isinstance(norm, dict):
+        return f"checkpoint field 'normalization' is a {type(norm).__name__}, not a dict with mean and std"
+    if set(norm) != {"mean", "std"}:
+        return f"checkpoint field 'normalization' has keys {sorted(map(str, norm))}, expected ['mean', 'std']"
+    if _number(norm["mean"]) is None:
+        return f"checkpoint field 'normalization' mean {_show(norm['mean'])} is not a finite number"
+    std = _number(norm["std"])
+    if std is None or std <= 0:
+        return f"checkpoint field 'normalization' std {_show(norm['std'])} is not a finite number > 0"
+    return None
+
+
 def read_checkpoint(path: str | Path) -> dict:
-    """Load and validate a checkpoint's contents; CheckpointError with a one-line reason otherwise."""
+    """Load and validate a checkpoint's contents; CheckpointError naming the file and field otherwise."""
     path = Path(path)
     blob = torch_load(path)
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a sonar-proposals checkpoint")
-    if blob.get("version") != VERSION:
+    if blob.get("version") != VERSION or isinstance(blob.get("version"), bool):
         raise CheckpointError(
-            f"{path}: checkpoint version {blob.get('version')} (this build reads {VERSION})"
+            f"{path}: checkpoint version {_show(blob.get('version'))} (this build reads {VERSION})"
         )
-    for key in ("model_config", "window_config", "normalization", "state_dict", "model_id"):
-        if key not in blob:
-            raise CheckpointError(f"{path}: checkpoint lacks {key!r}")
+    problem = _field_error(blob)
+    if problem:
+        raise CheckpointError(f"{path}: {problem}")
     return blob
 
 
