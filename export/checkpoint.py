@@ -54,7 +54,7 @@ def torch_load(path: Path, missing: str = "no such checkpoint file"):
     """``torch.load`` (weights only) with every failure as a one-line CheckpointError.
 
     A file the weights-only unpickler refuses (a bare pickle, or one naming classes or functions) is
-    "not a sonar-proposals checkpoint": its content never runs, and torch's advice to load it with
+    "not a readable checkpoint": its content never runs, and torch's advice to load it with
     ``weights_only=False`` is never repeated. torch's warnings about the file are not shown.
     """
     if not path.is_file():
@@ -67,7 +67,7 @@ def torch_load(path: Path, missing: str = "no such checkpoint file"):
         text = str(exc)
         if text.startswith("Weights only load failed") or "weights_only" in text:
             raise CheckpointError(
-                f"{path}: not a sonar-proposals checkpoint (unsafe or unknown pickle content refused)"
+                f"{path}: not a readable checkpoint (unsafe or unknown pickle content refused)"
             ) from None
         msg = text.splitlines()[0] if text else ""
         if not msg or isinstance(exc, _BARE):

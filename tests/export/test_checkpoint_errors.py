@@ -15,7 +15,7 @@ from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
 
 WIN = WindowConfig.grid(sizes=(24,), aspects=(1.0,))
 CFG = ModelConfig(arch="tiny", num_outputs=WIN.num_shapes, channels=(4, 4, 4, 4))
-REFUSED = "not a sonar-proposals checkpoint (unsafe or unknown pickle content refused)"
+REFUSED = "not a readable checkpoint (unsafe or unknown pickle content refused)"
 
 
 class Payload:
