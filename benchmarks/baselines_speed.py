@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 from sonar_proposals.runtime.synth import synth_frame
-from sonar_proposals.trainer.baselines import BASELINES, make_baseline
+from sonar_proposals.trainer.eval.baselines import BASELINES, make_baseline
 from sonar_proposals.trainer.data import Sample, load_sample, read_split, resolve_root
 from sonar_proposals.trainer.errors import DataError
 

@@ -106,7 +106,7 @@ def main(argv=None) -> None:
               f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms} rescore={c.rescore}, "
               f"{r['proposals']:.0f} proposals (KiB: model + rescorer)")  # fmt: skip
     if args.edgeboxes:
-        from sonar_proposals.trainer.baselines import make_baseline
+        from sonar_proposals.trainer.eval.baselines import make_baseline
 
         eb = make_baseline("edgeboxes")
         t = time_calls(eb.propose, frames, 1).mean() * 1000

@@ -1,9 +1,17 @@
-"""Named window configurations, and reading one from a preset name, a JSON file or a checkpoint."""
+"""Named window configurations, and reading one from a preset name, a JSON file or a model.
+
+A ``.pt`` checkpoint is read with export/checkpoint.py (torch), a ``.onnx`` model with
+runtime/model.py's ``read_metadata``: both give the window configuration the model was trained with.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from ..export.checkpoint import read_checkpoint
+from ..export.errors import CheckpointError
+from ..runtime.errors import ConfigError
+from ..runtime.model import read_metadata
 from ..runtime.windows import WindowConfig
 
 ASPECTS7 = (0.25, 1 / 3, 0.5, 1.0, 2.0, 3.0, 4.0)
@@ -18,21 +26,32 @@ DEFAULT = "grid21"
 
 
 def resolve_windows(spec: str | None) -> WindowConfig:
-    """``spec``: a preset name, a ``.json`` file, or a ``.pt``/``.onnx`` model carrying a configuration."""
+    """``spec``: a preset name, a ``.json`` file, an ``.onnx`` model or a checkpoint (any other file, e.g. ``.pt``) carrying a configuration.
+
+    ConfigError for an unknown name or a bad JSON file, ModelError for a bad ``.onnx``, CheckpointError
+    for a bad ``.pt``; each names the file.
+    """
     spec = spec or DEFAULT
     if spec in PRESETS:
         return PRESETS[spec]()
     path = Path(spec)
     if not path.is_file():
-        raise ValueError(
+        raise ConfigError(
             f"unknown window configuration {spec!r}: not a preset ({', '.join(PRESETS)}) or a file"
         )
-    if path.suffix == ".json":
-        return WindowConfig.from_json(path.read_text())
     if path.suffix == ".onnx":
-        from ..runtime.model import read_metadata
-
         return read_metadata(path).windows
-    from .checkpoint import read_checkpoint
+    if path.suffix == ".json":
+        try:
+            return WindowConfig.from_json(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError, ConfigError) as exc:
+            raise ConfigError(f"{path}: not a window configuration ({_first_line(exc)})") from None
+    text = read_checkpoint(path)["window_config"]  # any other file: a checkpoint (.pt)
+    try:
+        return WindowConfig.from_json(text)
+    except (ValueError, ConfigError) as exc:
+        raise CheckpointError(f"{path}: bad window_config ({_first_line(exc)})") from None
 
-    return WindowConfig.from_json(read_checkpoint(path)["window_config"])
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).splitlines() or [type(exc).__name__])[0][:200]

@@ -28,8 +28,9 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from ..runtime.boxes import as_boxes, nms
-from .baselines_common import as_gray, empty, finish, import_cv2
+from ....runtime.boxes import as_boxes, nms
+from ...errors import DataError
+from .common import as_gray, empty, finish, import_cv2
 
 DEFAULT_SIZES = (24, 34, 48, 68, 96, 136, 192, 272)
 DEFAULT_ASPECTS = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -109,7 +110,9 @@ class TemplateMatching:
             if p is not None and float(p.std()) >= 1.0:
                 picked.append(p)
         if not picked:
-            raise ValueError("no usable ground-truth box to make a template from")
+            raise DataError(
+                "no usable ground-truth box to make a template from (every box is too small or blank)"
+            )
         return self.set_templates(np.stack(picked))
 
     # -- scoring --------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..runtime.boxes import box_iou
+from ...runtime.boxes import box_iou
 
 NEVER = np.iinfo(np.int64).max
 
@@ -54,8 +54,9 @@ def threshold_curve(
     """Recall and mean proposals per frame when keeping proposals with score >= T, for each T."""
     h = np.asarray(hits, np.float64)
     recall = np.array([(h >= t).mean() if h.size else np.nan for t in thresholds])
-    counts = np.array([np.mean([(s >= t).sum() for s in frame_scores]) if frame_scores else 0.0
-                       for t in thresholds])  # fmt: skip
+    counts = np.array(
+        [np.mean([(s >= t).sum() for s in frame_scores]) if frame_scores else 0.0 for t in thresholds]
+    )
     return recall, counts
 
 

@@ -7,7 +7,9 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
+from ..errors import DataError
 from .metrics import log_ks, proposals_needed, recall_at_k, threshold_curve
 
 REPORT_KS = (10, 50, 100, 300, 1000)
@@ -61,9 +63,10 @@ def write_report(results: dict, samples, cfg) -> str:
                 w.writerow([name, cls] + [f"{x:.4f}" for x in r])
     _plot(curves, ks, out / "recall_vs_k.png", cfg)
     n_boxes = len(labels)
+    settings = "; ".join(f"{name}: {res.settings}" for name, res in results.items() if res.settings)
     lines = [
         f"Split `{cfg.split}`: {len(samples)} frames, {n_boxes} boxes, recall at IoU >= {cfg.iou}, "
-        f"NMS {cfg.nms} for window scorers, up to {cfg.kmax} proposals per frame.",
+        f"up to {cfg.kmax} proposals per frame. Settings: {settings or 'none'}.",
         "",
         "| method | best recall | proposals needed | s / frame (1 thread) | "
         + " | ".join(f"@{k}" for k in REPORT_KS)
@@ -88,12 +91,8 @@ def _slug(name: str) -> str:
 
 
 def _plot(curves: dict, ks: np.ndarray, path: Path, cfg) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
+    fig = Figure(figsize=(6.4, 4.4), dpi=120)  # no pyplot: no global figure state, no GUI backend
+    ax = fig.subplots()
     for name, rec in curves.items():
         ax.plot(ks, rec, label=name, lw=1.6)
     ax.set_xscale("log")
@@ -105,20 +104,23 @@ def _plot(curves: dict, ks: np.ndarray, path: Path, cfg) -> None:
     ax.set_title(f"Recall vs proposals, split {cfg.split}")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
 
 
 def combine(dirs: list[str], out: str, labels_prefix: bool = False) -> str:
     """Merge earlier sonar-eval outputs: one recall-vs-k plot of every method and their tables."""
     curves, ks, tables = {}, None, []
     for d in dirs:
-        with open(Path(d) / "recall_k.csv", newline="") as f:
+        path = Path(d) / "recall_k.csv"
+        with open(path, newline="") as f:
             rows = list(csv.DictReader(f))
-        for name in dict.fromkeys(r["method"] for r in rows):
-            sel = [r for r in rows if r["method"] == name]
-            ks = np.array([int(r["k"]) for r in sel])
-            key = name if name not in curves and not labels_prefix else f"{name} ({Path(d).name})"
-            curves[key] = np.array([float(r["meanRecall"]) for r in sel])
+        try:
+            for name in dict.fromkeys(r["method"] for r in rows):
+                sel = [r for r in rows if r["method"] == name]
+                ks = np.array([int(r["k"]) for r in sel])
+                key = name if name not in curves and not labels_prefix else f"{name} ({Path(d).name})"
+                curves[key] = np.array([float(r["meanRecall"]) for r in sel])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(f"{path}: not a sonar-eval recall_k.csv ({exc!r})") from None
         tables.append(f"From `{d}`:\n\n" + (Path(d) / "table1.md").read_text())
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from sonar_proposals.runtime.png import write_png
 from sonar_proposals.runtime.synth import synth_frame
-from sonar_proposals.trainer.evaluate import main
+from sonar_proposals.trainer.eval.evaluate import main
 
 pytest.importorskip("matplotlib")
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .baselines_common import as_gray, empty, finish, import_cv2
+from .common import as_gray, empty, finish, import_cv2
 
 
 class EdgeBoxes:

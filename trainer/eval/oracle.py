@@ -13,9 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..runtime.boxes import box_iou
-from ..runtime.windows import WindowConfig
-from .errors import DataError
+from ...runtime.argtypes import unit_float
+from ...runtime.boxes import box_iou
+from ...runtime.errors import ConfigError, ImageError, ModelError
+from ...runtime.windows import WindowConfig
+from ..data import load_split, resolve_root
+from ..errors import CheckpointError, DataError
+from ..windowsets import resolve_windows
 
 
 @dataclass(frozen=True)
@@ -56,24 +60,26 @@ def main(argv=None) -> int:
     p.add_argument("--data", help="watertank data folder (default: $SONAR_DATA or ../shared/data/watertank)")
     p.add_argument("--split", default="val")
     p.add_argument("--windows", default="grid21", help="window preset, .json, or a .pt/.onnx model")
-    p.add_argument("--iou", type=float, nargs="+", default=[0.5, 0.7])
+    p.add_argument("--iou", type=unit_float, nargs="+", default=[0.5, 0.7])
     a = p.parse_args(argv)
     cfg = OracleConfig(a.data, a.split, a.windows, tuple(a.iou))
-    from .data import load_split, resolve_root
-    from .windowsets import resolve_windows
-
     try:
         windows = resolve_windows(cfg.windows)
         samples = load_split(resolve_root(cfg.data), cfg.split)
-    except (DataError, ValueError) as exc:
-        print(f"sonar-oracle: {exc}", file=sys.stderr)
+    except (DataError, ConfigError, ModelError, ImageError, CheckpointError, OSError) as exc:
+        print(f"sonar-oracle: error: {exc}", file=sys.stderr)
+        return 2
+    if not samples:
+        print(f"sonar-oracle: error: split {cfg.split} lists no frames", file=sys.stderr)
         return 2
     table = oracle_table(samples, windows, cfg.iou)
     h, w = samples[0].image.shape
     n_boxes = sum(s.boxes.shape[0] for s in samples)
-    print(f"window set: {windows.num_shapes} shapes x {len(windows.scales)} levels, "
-          f"{windows.all_windows(h, w).shape[0]} windows per {w}x{h} frame; "
-          f"{len(samples)} frames, {n_boxes} boxes of split {cfg.split}")  # fmt: skip
+    print(
+        f"window set: {windows.num_shapes} shapes x {len(windows.scales)} levels, "
+        f"{windows.all_windows(h, w).shape[0]} windows per {w}x{h} frame; "
+        f"{len(samples)} frames, {n_boxes} boxes of split {cfg.split}"
+    )
     print("| class | " + " | ".join(f"oracle recall @IoU {t}" for t in cfg.iou) + " |")
     print("|---|" + "---|" * len(cfg.iou))
     for name, row in table.items():

@@ -1,5 +1,5 @@
 import numpy as np
-from sonar_proposals.trainer.metrics import (
+from sonar_proposals.trainer.eval.metrics import (
     NEVER,
     first_hit,
     hit_scores,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -13,7 +14,9 @@ pytest.importorskip("cv2")
 
 from sonar_proposals.runtime.errors import ImageError  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
-from sonar_proposals.trainer.baselines import (  # noqa: E402
+from sonar_proposals.trainer.data import Sample  # noqa: E402
+from sonar_proposals.trainer.errors import DataError  # noqa: E402
+from sonar_proposals.trainer.eval.baselines import (  # noqa: E402
     BASELINES,
     EdgeBoxes,
     ProposalMethod,
@@ -21,7 +24,7 @@ from sonar_proposals.trainer.baselines import (  # noqa: E402
     TemplateMatching,
     make_baseline,
 )
-from sonar_proposals.trainer.data import Sample  # noqa: E402
+from sonar_proposals.trainer.eval.baselines.selective import seed_c_rand  # noqa: E402
 
 SMALL = dict(sizes=(24, 48, 96), aspects=(0.5, 1.0, 2.0))  # 9 window shapes: fast enough for tests
 
@@ -147,11 +150,15 @@ def test_edgeboxes_orientation_is_edge_normal():
 
 
 def test_selective_search_is_repeatable_and_scaled():
+    assert seed_c_rand(0), "C's srand must be reachable, or the ranking is not repeatable"
     img = synth_frame(10).image
     ss = SelectiveSearch("fast")
     b1, s1 = ss.propose(img)
     b2, s2 = ss.propose(img)
     assert np.array_equal(b1, b2) and np.array_equal(s1, s2)
+    with ThreadPoolExecutor(3) as pool:  # OpenCV releases the GIL: concurrent calls share C's rand()
+        for b, s in pool.map(ss.propose, [img] * 3):
+            assert np.array_equal(b, b1) and np.array_equal(s, s1)
     assert s1[0] == 1.0
     small = SelectiveSearch("fast", scale=0.5, max_boxes=30)
     boxes, scores = small.propose(img)
@@ -170,6 +177,11 @@ def test_inputs_and_factory_errors(methods, train):
         make_baseline("nope")
     with pytest.raises(ValueError, match="train_samples"):
         make_baseline("template")
+    blank = [
+        Sample("blank", np.full((64, 64), 7, np.uint8), np.array([[8, 8, 40, 40]], np.float32), ("obj",))
+    ]
+    with pytest.raises(DataError, match="no usable ground-truth box"):
+        make_baseline("template", blank)  # a constant crop would match blank areas perfectly
     with pytest.raises(ValueError):
         SelectiveSearch("medium")
     tm = make_baseline("template", templates=methods["template"].templates, **SMALL)
@@ -177,7 +189,7 @@ def test_inputs_and_factory_errors(methods, train):
 
 
 def test_import_does_not_load_cv2():
-    code = "import sys, json, sonar_proposals.trainer.baselines; print(json.dumps('cv2' in sys.modules))"
+    code = "import sys, json, sonar_proposals.trainer.eval.baselines; print(json.dumps('cv2' in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) is False
 

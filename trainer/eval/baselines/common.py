@@ -12,7 +12,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ..runtime.errors import ImageError
+from ....runtime.errors import ImageError
 
 
 @runtime_checkable

@@ -15,11 +15,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from ..runtime.argtypes import non_negative_int
-from ..runtime.boxes import nms, xywh_to_xyxy
-from .errors import DataError
+from ...runtime.argtypes import non_negative_int, positive_int, unit_float
+from ...runtime.boxes import nms, xywh_to_xyxy
+from ...runtime.engine import Engine
+from ...runtime.errors import ConfigError, ImageError, ModelError
+from ..data import load_split, resolve_root
+from ..errors import CheckpointError, DataError
+from .baselines import make_baseline
 from .metrics import first_hit, hit_scores
+from .report import combine, write_report
+
+TEMPLATE_NMS = 0.8  # the template baseline's own NMS (the paper's T_s), unless --nms is given
 
 
 @dataclass(frozen=True)
@@ -30,9 +38,9 @@ class EvalConfig:
     baselines: tuple[str, ...] = ()
     detections: tuple[str, ...] = ()  # LABEL=FILE.jsonl
     iou: float = 0.5
-    nms: float = 0.8
+    nms: float | None = None  # NMS IoU (None: each model's own default; TEMPLATE_NMS for template)
     kmax: int = 1000
-    pre_nms: int = 20000
+    pre_nms: int | None = None  # candidates entering NMS (None: the model's default)
     rescore: int | None = None  # proposals re-ranked by the model's rescorer (None: the model's default)
     max_frames: int = 0
     threads: int = 1
@@ -47,20 +55,27 @@ class MethodResult:
     hits: list = field(default_factory=list)  # per frame (G,) best hitting score
     scores: list = field(default_factory=list)  # per frame (P,) kept scores
     seconds: list = field(default_factory=list)
+    settings: str = ""  # the ranking settings it ran with, for the report
 
 
 def _split_label(spec: str, default: str) -> tuple[str, str]:
     return tuple(spec.split("=", 1)) if "=" in spec else (default, spec)  # type: ignore[return-value]
 
 
+def model_config(engine: Engine, cfg: EvalConfig):
+    """The ProposalConfig sonar-eval ranks a model with: the model's defaults (its metadata), then the
+    flags that were given; always the first ``kmax`` proposals."""
+    return engine.default_config(top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=cfg.rescore)
+
+
 class _ModelMethod:
     def __init__(self, path: str | None, cfg: EvalConfig):
-        from ..runtime.engine import Engine, ProposalConfig
-
         self.engine = Engine(path or None, threads=cfg.threads)
         # The engine's own ranking path: the best pre_nms windows, NMS, the first kmax kept.
-        rescore = cfg.rescore if cfg.rescore is not None else int(self.engine.info.defaults.get("rescore", 0))
-        self.proposal = ProposalConfig(top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=rescore)
+        self.proposal = model_config(self.engine, cfg)
+        p = self.proposal
+        rescore = p.rescore if self.engine.rescorer is not None else 0
+        self.settings = f"NMS {p.nms_iou}, pre-NMS {p.pre_nms}, rescore {rescore}"
 
     def __call__(self, image):
         p = self.engine.propose(image, self.proposal)
@@ -69,18 +84,18 @@ class _ModelMethod:
 
 class _BaselineMethod:
     def __init__(self, name: str, train, cfg: EvalConfig):
-        from .baselines import make_baseline
-
         self.method = make_baseline(name, train_samples=train)
-        self.window_scorer = name == "template"  # scores every window: same NMS as the CNN
-        self.cfg = cfg
+        # Template matching scores every window, so it gets NMS like the CNN: its own 0.8 unless --nms.
+        self.nms = (TEMPLATE_NMS if cfg.nms is None else cfg.nms) if name == "template" else None
+        self.kmax = cfg.kmax
+        self.settings = f"NMS {self.nms}" if self.nms is not None else "its own ranking, no NMS"
 
     def __call__(self, image):
         boxes, scores = self.method.propose(image)
-        if self.window_scorer:
-            keep = nms(boxes, scores, self.cfg.nms, max_output=self.cfg.kmax)
+        if self.nms is not None:
+            keep = nms(boxes, scores, self.nms, max_output=self.kmax)
             return boxes[keep], scores[keep]
-        return boxes[: self.cfg.kmax], scores[: self.cfg.kmax]
+        return boxes[: self.kmax], scores[: self.kmax]
 
 
 def _read_detections(path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -90,6 +105,8 @@ def _read_detections(path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
             continue
         try:
             rec = json.loads(line)
+            if not isinstance(rec, dict) or not isinstance(rec.get("image"), str):
+                raise TypeError("no image name")
             props = np.asarray(rec.get("proposals", []), np.float32).reshape(-1, 5)
         except (ValueError, TypeError) as exc:
             raise DataError(f"{path}:{n}: not a sonar-detect line ({exc})") from None
@@ -97,11 +114,7 @@ def _read_detections(path: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def evaluate(cfg: EvalConfig) -> dict[str, MethodResult]:
-    from tqdm import tqdm
-
-    from .data import load_split, resolve_root
-
+def evaluate(cfg: EvalConfig) -> tuple[dict[str, MethodResult], list]:
     root = resolve_root(cfg.data)
     samples = load_split(root, cfg.split, progress=True)
     if cfg.max_frames:
@@ -121,7 +134,7 @@ def evaluate(cfg: EvalConfig) -> dict[str, MethodResult]:
         methods[label] = ("detections", dets)
     results = {}
     for label, method in methods.items():
-        res = MethodResult(label)
+        res = MethodResult(label, settings=getattr(method, "settings", "read from file"))
         for s in tqdm(samples, desc=label, leave=False, disable=None):
             gt = s.boxes if not cfg.classes else s.boxes[[lab in cfg.classes for lab in s.labels]]
             t = time.perf_counter()
@@ -159,17 +172,21 @@ def parse_args(argv=None) -> EvalConfig:
         choices=("template", "edgeboxes", "ss-fast", "ss-quality"),
     )
     p.add_argument("--detections", action="append", default=[], help="LABEL=FILE.jsonl from sonar-detect")
-    p.add_argument("--iou", type=float, default=d.iou)
-    p.add_argument("--nms", type=float, default=d.nms, help="NMS IoU for window scorers (paper: 0.8)")
-    p.add_argument("--kmax", type=int, default=d.kmax)
-    p.add_argument("--pre-nms", type=int, default=d.pre_nms)
+    p.add_argument("--iou", type=unit_float, default=d.iou)
+    p.add_argument(
+        "--nms",
+        type=unit_float,
+        help=f"NMS IoU of window scorers (default: each model's own; template {TEMPLATE_NMS}, the paper's)",
+    )
+    p.add_argument("--kmax", type=positive_int, default=d.kmax, help="proposals per frame ranked")
+    p.add_argument("--pre-nms", type=positive_int, help="candidates entering NMS (default: the model's)")
     p.add_argument(
         "--rescore",
         type=non_negative_int,
         help="proposals re-ranked by a model's rescorer (default: its own)",
     )
-    p.add_argument("--max-frames", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--max-frames", type=non_negative_int, default=0, help="first N frames only (0: all)")
+    p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument("--classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
     p.add_argument("--out", default=d.out, help="output folder for CSV, PNG and table1.md")
     a = vars(p.parse_args(argv))
@@ -186,24 +203,19 @@ def main(argv=None) -> int:
         p.add_argument("dirs", nargs="+", help="output folders of earlier sonar-eval runs")
         p.add_argument("--out", required=True)
         a = p.parse_args(argv[1:])
-        from .report import combine
-
         try:
             print(combine(a.dirs, a.out))
-        except (OSError, KeyError, ValueError) as exc:
-            print(f"sonar-eval combine: {exc}", file=sys.stderr)
+        except (DataError, OSError) as exc:
+            print(f"sonar-eval combine: error: {exc}", file=sys.stderr)
             return 2
         return 0
     cfg = parse_args(argv)
-    from ..runtime.errors import ModelError
-    from .report import write_report
-
     try:
         results, samples = evaluate(cfg)
-    except (DataError, ModelError, ValueError) as exc:
-        print(f"sonar-eval: {exc}", file=sys.stderr)
+        table = write_report(results, samples, cfg)
+    except (DataError, ModelError, ImageError, ConfigError, CheckpointError, OSError) as exc:
+        print(f"sonar-eval: error: {exc}", file=sys.stderr)
         return 2
-    table = write_report(results, samples, cfg)
     print(table)
     return 0
 
