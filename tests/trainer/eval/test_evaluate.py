@@ -1,11 +1,14 @@
 import csv
 import json
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.model import read_metadata
 from sonar_proposals.runtime.png import write_png
 from sonar_proposals.runtime.synth import synth_frame
-from sonar_proposals.trainer.eval.evaluate import main
+from sonar_proposals.trainer.eval.evaluate import main, model_config, parse_args
 
 pytest.importorskip("matplotlib")
 
@@ -51,8 +54,6 @@ def test_eval_writes_csv_plot_and_table(synth_data, tmp_path, capsys):
 
 def test_eval_of_detections_matches_hand_made(synth_data, tmp_path):
     """A sonar-detect file with the ground truth itself as the first proposal gives recall 1 at k=1."""
-    import xml.etree.ElementTree as ET
-
     det = tmp_path / "gt.jsonl"
     with open(det, "w") as fh:
         for i in range(3):
@@ -65,3 +66,31 @@ def test_eval_of_detections_matches_hand_made(synth_data, tmp_path):
     )
     rows = list(csv.DictReader(open(out / "recall_k_GT.csv")))
     assert float(rows[-1]["meanRecall"]) == 1.0
+
+
+def test_defaults_come_from_the_model():
+    """No flags: the bundled model's metadata (NMS 0.5, pre-NMS 20000, rescore 100), kmax proposals."""
+    engine = Engine()
+    meta = read_metadata(engine.info.path).defaults
+    assert meta == {"top_k": 100, "nms_iou": 0.5, "pre_nms": 20000, "rescore": 100}
+    cfg = model_config(engine, parse_args([]))
+    assert cfg == engine.default_config(top_k=1000)
+    assert (cfg.top_k, cfg.nms_iou, cfg.pre_nms, cfg.rescore, cfg.threshold) == (1000, 0.5, 20000, 100, None)
+    flags = model_config(
+        engine, parse_args(["--nms", "0.8", "--pre-nms", "6000", "--rescore", "0", "--kmax", "50"])
+    )
+    assert (flags.top_k, flags.nms_iou, flags.pre_nms, flags.rescore) == (50, 0.8, 6000, 0)
+
+
+def test_table_names_the_settings_and_errors_are_one_line(synth_data, tmp_path, capsys):
+    out = tmp_path / "ev3"
+    assert main(["--data", str(synth_data), "--out", str(out), "--kmax", "20", "--max-frames", "1"]) == 0
+    assert "FCN: NMS 0.5, pre-NMS 20000, rescore 100" in (out / "table1.md").read_text()
+    capsys.readouterr()
+    assert main(["--data", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("sonar-eval: error: ") and err.count("\n") == 1
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"proposals": []}\n')
+    assert main(["--data", str(synth_data), "--detections", f"X={bad}", "--out", str(out)]) == 2
+    assert "bad.jsonl:1: not a sonar-detect line" in capsys.readouterr().err
