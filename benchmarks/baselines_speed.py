@@ -14,10 +14,11 @@ import argparse
 import time
 
 import numpy as np
+from sonar_proposals.runtime.listfile import read_stems
 from sonar_proposals.runtime.synth import synth_frame
-from sonar_proposals.trainer.eval.baselines import BASELINES, make_baseline
-from sonar_proposals.trainer.data import Sample, load_sample, read_split, resolve_root
+from sonar_proposals.trainer.data import Sample, load_sample, resolve_root
 from sonar_proposals.trainer.errors import DataError
+from sonar_proposals.trainer.eval.baselines import BASELINES, make_baseline
 
 
 def frames(args) -> tuple[str, list[Sample], list[Sample]]:
@@ -30,8 +31,8 @@ def frames(args) -> tuple[str, list[Sample], list[Sample]]:
             f = synth_frame(s)
             synth.append(Sample(f"synth{s}", f.image, f.boxes, ("obj",) * len(f.boxes)))
         return "synthetic", synth[args.frames :], synth[: args.frames]
-    train = [load_sample(root, n) for n in read_split(root, "train")[: args.train_frames]]
-    val = [load_sample(root, n) for n in read_split(root, "val")[: args.frames]]
+    train = [load_sample(root, n) for n in read_stems(root / "splits" / "train.txt")[: args.train_frames]]
+    val = [load_sample(root, n) for n in read_stems(root / "splits" / "val.txt")[: args.frames]]
     return f"{root} (val)", train, val
 
 
