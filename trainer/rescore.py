@@ -111,7 +111,7 @@ def rerank_recall(
     ``nms_iou`` when given."""
     from ..runtime.rescore import refine_boxes
     from ..runtime.rescore import rerank as rerank_head
-    from .metrics import first_hit, recall_at_k
+    from .eval.metrics import first_hit, recall_at_k
 
     ranks = []
     for f, (b, g) in enumerate(zip(props, gts)):
