@@ -1,0 +1,73 @@
+"""The bundled models' output, pinned: the same proposals, bit for bit, on every frame of splits/val.txt.
+
+The fingerprint of a model is the SHA-256 over, frame by frame in split order, the float32 bytes of its
+boxes (N, 4) and then of its scores (N,), at the model's default settings (``Engine.default_config()``).
+The pinned values were computed before the issue-11 refactor of the stages; a change of any bit of any
+proposal changes them. The recall test checks the figures of runtime/models/MODEL_CARD.md with the
+project's own metric code (trainer/metrics.py).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.model import bundled_models
+from sonar_proposals.runtime.png import read_png
+from sonar_proposals.trainer.data import read_boxes, read_split
+from sonar_proposals.trainer.metrics import first_hit, recall_at_k
+
+pytestmark = pytest.mark.data
+
+PINNED = {
+    "fast": "10db8c9b654c1dc8749d7e88ffa27071de600c83747837f44f8696907315e749",
+    "tiny": "9da342369026753991d30036e9b0aa40ad7ddb390a4dfa2bfa4fbbc82013fa66",
+}
+CARD = Path(bundled_models()["fast"]).with_name("MODEL_CARD.md")
+KS = (10, 50, 100, 300)
+
+
+@pytest.fixture(scope="module")
+def val(data_root):
+    names = read_split(data_root, "val")
+    frames = [read_png(data_root / "images" / f"{n}.png") for n in names]
+    gts = [read_boxes(data_root / "boxes" / f"{n}.xml")[0] for n in names]
+    return frames, gts
+
+
+def card_recall() -> dict[str, tuple[float, ...]]:
+    """The card's "val recall @10/@50/@100/@300" row: per model (fast, tiny) the four figures."""
+    row = next(ln for ln in CARD.read_text().splitlines() if ln.startswith("| val recall @10/@50/@100/@300"))
+    cells = [c.strip() for c in row.strip("|").split("|")][1:]
+    figures = [tuple(float(x) for x in re.findall(r"\d\.\d{3}", c)) for c in cells]
+    assert all(len(f) == 4 for f in figures), row
+    return dict(zip(("fast", "tiny"), figures))
+
+
+@pytest.mark.parametrize("name", sorted(PINNED))
+def test_bundled_model_fingerprint(val, name):
+    frames, _ = val
+    engine = Engine(name)
+    cfg = engine.default_config()
+    digest = hashlib.sha256()
+    for frame in frames:
+        p = engine.propose(frame, cfg)
+        assert p.boxes.dtype == np.float32 and p.scores.dtype == np.float32
+        digest.update(p.boxes.tobytes())
+        digest.update(p.scores.tobytes())
+    assert len(frames) == 249
+    assert digest.hexdigest() == PINNED[name]
+
+
+@pytest.mark.parametrize("name", sorted(PINNED))
+def test_bundled_model_recall_matches_card(val, name):
+    frames, gts = val
+    engine = Engine(name)
+    cfg = engine.default_config(top_k=max(KS))
+    ranks = np.concatenate([first_hit(g, engine.propose(f, cfg).boxes, 0.5) for f, g in zip(frames, gts)])
+    got = tuple(round(float(r), 3) for r in recall_at_k(ranks, KS))
+    assert got == card_recall()[name]
