@@ -68,8 +68,14 @@ def bench_model(path: Path, frames, repeats: int, **overrides) -> dict:
     net = time_calls(engine._run, frames, repeats)  # the onnxruntime part alone
     n = np.mean([len(engine.propose(f, cfg)) for f in frames[:3]])
     kib = (path.stat().st_size + (engine.info.rescorer.stat().st_size if engine.rescorer else 0)) / 1024
-    return {"ms": total.mean() * 1000, "median": np.median(total) * 1000, "net_ms": net.mean() * 1000,
-            "proposals": n, "cfg": cfg, "kib": kib}  # fmt: skip
+    return {
+        "ms": total.mean() * 1000,
+        "median": np.median(total) * 1000,
+        "net_ms": net.mean() * 1000,
+        "proposals": n,
+        "cfg": cfg,
+        "kib": kib,
+    }
 
 
 def main(argv=None) -> None:
@@ -93,18 +99,23 @@ def main(argv=None) -> None:
     fp32 = Path(args.model) if args.model else default_model_path()
     int8 = Path(args.int8) if args.int8 else fp32.with_name(fp32.stem + ".int8.onnx")
     h, w = frames[0].shape
-    print(f"{len(frames)} frames {w}x{h} from {source}; {pinned}; onnxruntime 1 intra-op thread; "
-          f"best of {args.repeats} passes per frame")  # fmt: skip
+    print(
+        f"{len(frames)} frames {w}x{h} from {source}; {pinned}; onnxruntime 1 intra-op thread; "
+        f"best of {args.repeats} passes per frame"
+    )
     rows = [("fp32", fp32)] + ([("int8", int8)] if int8.is_file() else [])
     results = {}
     for label, path in rows:
-        r = results[label] = bench_model(path, frames, args.repeats, top_k=args.top_k, pre_nms=args.pre_nms,
-                                         rescore=args.rescore)  # fmt: skip
+        r = results[label] = bench_model(
+            path, frames, args.repeats, top_k=args.top_k, pre_nms=args.pre_nms, rescore=args.rescore
+        )
         c = r["cfg"]
-        print(f"{label}: {path} ({r['kib']:.0f} KiB): {r['ms']:.1f} ms/frame (median {r['median']:.1f}), "
-              f"{1000 / r['ms']:.1f} frames/s; network {r['net_ms']:.1f} ms, rest {r['ms'] - r['net_ms']:.1f} ms; "
-              f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms} rescore={c.rescore}, "
-              f"{r['proposals']:.0f} proposals (KiB: model + rescorer)")  # fmt: skip
+        print(
+            f"{label}: {path} ({r['kib']:.0f} KiB): {r['ms']:.1f} ms/frame (median {r['median']:.1f}), "
+            f"{1000 / r['ms']:.1f} frames/s; network {r['net_ms']:.1f} ms, rest {r['ms'] - r['net_ms']:.1f} ms; "
+            f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms} rescore={c.rescore}, "
+            f"{r['proposals']:.0f} proposals (KiB: model + rescorer)"
+        )
     if args.edgeboxes:
         from sonar_proposals.trainer.baselines import make_baseline
 

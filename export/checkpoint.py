@@ -8,6 +8,7 @@ from pathlib import Path
 
 import torch
 
+from ..runtime.errors import ConfigError
 from ..runtime.windows import WindowConfig
 from .errors import CheckpointError
 from .model import ModelConfig, build_model
@@ -16,11 +17,26 @@ FORMAT = "sonar-proposals-checkpoint"
 VERSION = 1
 
 
-def save_checkpoint(path: str | Path, model, model_cfg: ModelConfig, window_cfg: WindowConfig,
-                    normalization: dict, training: dict, metrics: dict, model_id: str,
-                    extra: dict | None = None) -> None:  # fmt: skip
+def check_geometry(model_cfg: ModelConfig, window_cfg: WindowConfig, what: str) -> None:
+    """ConfigError naming both unless the model's input size and downsampling are the windows'
+    receptive size and stride."""
+    window_cfg.check_model(model_cfg.input_size, model_cfg.stride, what)
+
+
+def save_checkpoint(
+    path: str | Path,
+    model,
+    model_cfg: ModelConfig,
+    window_cfg: WindowConfig,
+    normalization: dict,
+    training: dict,
+    metrics: dict,
+    model_id: str,
+    extra: dict | None = None,
+) -> None:
     """Write atomically (temp file + rename) so a full disk or a kill never leaves half a file."""
     path = Path(path)
+    check_geometry(model_cfg, window_cfg, str(path))
     blob = {
         "format": FORMAT,
         "version": VERSION,
@@ -75,8 +91,12 @@ def load_checkpoint(path: str | Path):
         window_cfg = WindowConfig.from_json(blob["window_config"])
         model = build_model(model_cfg)
         model.load_state_dict(blob["state_dict"])
-    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
+    except (TypeError, ValueError, RuntimeError, KeyError, ConfigError) as exc:
         raise CheckpointError(f"{path}: inconsistent checkpoint ({str(exc).splitlines()[0][:200]})") from None
+    try:
+        check_geometry(model_cfg, window_cfg, str(path))
+    except ConfigError as exc:
+        raise CheckpointError(str(exc)) from None
     if model_cfg.num_outputs != window_cfg.num_shapes:
         raise CheckpointError(
             f"{path}: model has {model_cfg.num_outputs} outputs but {window_cfg.num_shapes} window shapes"

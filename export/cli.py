@@ -8,6 +8,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..runtime.argtypes import non_negative_int, positive_int, top_k, unit_float
+from ..runtime.errors import SonarRuntimeError
 from .errors import CheckpointError, ExportError
 
 TOLERANCE = 1e-5
@@ -35,19 +37,23 @@ def parse_args(argv=None) -> ExportConfig:
     p.add_argument("-o", "--output", help="ONNX file (default: the checkpoint's name with .onnx)")
     p.add_argument("--int8", action="store_true", help="also write a static int8 (QDQ) model, NAME.int8.onnx")
     p.add_argument("--calibration", help="folder of PNG frames for int8 calibration (default: synthetic)")
-    p.add_argument("--calibration-frames", type=int, default=32)
+    p.add_argument("--calibration-frames", type=positive_int, default=32)
     p.add_argument("--calibration-list", help="file of frame names to calibrate on (e.g. splits/train.txt)")
     p.add_argument("--no-check", dest="check", action="store_false", help="skip the exactness checks")
-    p.add_argument("--default-top-k", type=int, help="recommended proposals per frame, stored in the model")
-    p.add_argument("--default-nms", type=float, help="recommended NMS IoU, stored in the model")
+    p.add_argument("--default-top-k", type=top_k, help="recommended proposals per frame, stored in the model")
+    p.add_argument("--default-nms", type=unit_float, help="recommended NMS IoU, stored in the model")
     p.add_argument(
-        "--default-pre-nms", type=int, help="recommended candidates entering NMS, stored in the model"
+        "--default-pre-nms",
+        type=positive_int,
+        help="recommended candidates entering NMS, stored in the model",
     )
     p.add_argument(
         "--rescorer", help="rescorer checkpoint (sonar-train-rescore), written as NAME.rescore.onnx"
     )
     p.add_argument(
-        "--default-rescore", type=int, help="recommended proposals to re-rank, stored in the model"
+        "--default-rescore",
+        type=non_negative_int,
+        help="recommended proposals to re-rank, stored in the model",
     )
     return ExportConfig(**vars(p.parse_args(argv)))
 
@@ -57,12 +63,16 @@ def run(cfg: ExportConfig) -> int:
     from .onnx_export import build_net, check_export, export_onnx, metadata
 
     if cfg.default_rescore is not None and cfg.default_rescore < 0:
-        raise ValueError(f"--default-rescore must be >= 0, got {cfg.default_rescore}")
+        raise ExportError(f"--default-rescore must be >= 0, got {cfg.default_rescore}")
     model, _mcfg, windows, blob = load_checkpoint(cfg.checkpoint)
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
     net = build_net(model, windows, blob["normalization"])
-    pairs = (("top_k", cfg.default_top_k), ("nms_iou", cfg.default_nms), ("pre_nms", cfg.default_pre_nms),
-             ("rescore", cfg.default_rescore))  # fmt: skip
+    pairs = (
+        ("top_k", cfg.default_top_k),
+        ("nms_iou", cfg.default_nms),
+        ("pre_nms", cfg.default_pre_nms),
+        ("rescore", cfg.default_rescore),
+    )
     defaults = {k: v for k, v in pairs if v is not None}
     meta = metadata(blob, windows, defaults)
     if cfg.rescorer:  # written first: a model never names a rescorer file that is not there
@@ -71,13 +81,15 @@ def run(cfg: ExportConfig) -> int:
         rnet, rblob = load_rescorer(cfg.rescorer)
         rpath = out.with_name(out.stem + ".rescore.onnx")
         err = export_rescorer(rblob, rnet, rpath)
-        print(f"wrote {rpath} ({rpath.stat().st_size / 1024:.1f} KiB, rescorer {rblob['model_id']}); "
-              f"onnxruntime vs torch: max abs diff {err:.3g}")  # fmt: skip
+        print(
+            f"wrote {rpath} ({rpath.stat().st_size / 1024:.1f} KiB, rescorer {rblob['model_id']}); "
+            f"onnxruntime vs torch: max abs diff {err:.3g}"
+        )
         if err > TOLERANCE:
             raise ExportError(f"rescorer exactness check failed (tolerance {TOLERANCE})")
         meta["rescorer"] = json.dumps({"file": rpath.name, "model_id": str(rblob["model_id"])})
     elif cfg.default_rescore:
-        raise ValueError("--default-rescore needs --rescorer")
+        raise ExportError("--default-rescore needs --rescorer")
     export_onnx(net, windows, meta, out)
     print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {blob['model_id']})")
     if cfg.check:
@@ -93,9 +105,11 @@ def run(cfg: ExportConfig) -> int:
         q = quantize(out, out.with_name(out.stem + ".int8.onnx"), frames)
         r = compare(out, q, frames)
         print(f"wrote {q} ({q.stat().st_size / 1024:.1f} KiB)")
-        print(f"int8 vs fp32 on {r['frames']} calibration frames: objectness mean abs err {r['mean_abs_err']:.4f}, "
-              f"max {r['max_abs_err']:.4f}; one thread: fp32 {r['fp32_ms']:.1f} ms, int8 {r['int8_ms']:.1f} ms "
-              f"per {frames[0].shape[1]}x{frames[0].shape[0]} frame")  # fmt: skip
+        print(
+            f"int8 vs fp32 on {r['frames']} calibration frames: objectness mean abs err {r['mean_abs_err']:.4f}, "
+            f"max {r['max_abs_err']:.4f}; one thread: fp32 {r['fp32_ms']:.1f} ms, int8 {r['int8_ms']:.1f} ms "
+            f"per {frames[0].shape[1]}x{frames[0].shape[0]} frame"
+        )
     return 0
 
 
@@ -106,7 +120,7 @@ def main(argv=None) -> int:
     except CheckpointError as exc:
         print(f"export-onnx: {exc}", file=sys.stderr)
         return 2
-    except (ExportError, ValueError, OSError) as exc:
+    except (ExportError, SonarRuntimeError, OSError) as exc:
         print(f"export-onnx: {exc}", file=sys.stderr)
         return 1
 

@@ -4,9 +4,7 @@ The Tiny model's FC(K) over its ``c3 x 24 x 24`` feature map is the same linear 
 24x24) over the whole feature map, evaluated at every cell: reshaping ``fc.weight`` from
 ``(K, c3*24*24)`` to ``(K, c3, 24, 24)`` is exact because ``flatten`` orders features as (c, y, x).
 For the LeNet model FC(96) becomes a 24x24 convolution and FC(K) a 1x1 convolution. The ``fast`` model
-already stores its head in that convolutional form (24x24 conv, ReLU, 1x1 convs), so it is used as is;
-with box deltas the graph gets one more output per level, ``deltas_l`` (1, 4K, rows, cols), channel
-``j * K + k`` holding delta ``j`` (dx, dy, dw, dh) of shape ``k``.
+already stores its head in that convolutional form (24x24 conv, ReLU, 1x1 conv), so it is used as is.
 """
 
 from __future__ import annotations
@@ -15,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..runtime.contract import objectness_names
 from ..runtime.windows import WindowConfig
 from .model import FastObjectness, LeNetObjectness, TinyObjectness
 
@@ -35,14 +34,8 @@ class FullyConvolutional(nn.Module):
         cfg = model.cfg
         f = cfg.feature_size
         self.features = model.features
-        self.delta = None
         if isinstance(model, FastObjectness):
             self.head = nn.Sequential(model.hidden, nn.ReLU(inplace=False), model.score)
-            if model.delta is not None:  # shared hidden layer; ``head`` stays features -> logits
-                self.hidden = nn.Sequential(model.hidden, nn.ReLU(inplace=False))
-                self.score = model.score
-                self.head = nn.Sequential(self.hidden, self.score)
-                self.delta = model.delta
         elif isinstance(model, TinyObjectness):
             self.head = _conv_from_linear(model.fc, cfg.channels[-1], f)
         elif isinstance(model, LeNetObjectness):
@@ -54,15 +47,8 @@ class FullyConvolutional(nn.Module):
         else:
             raise TypeError(f"no fully convolutional form for {type(model).__name__}")
 
-    def outputs(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Objectness (B, K, R, C) and, for a model with box deltas, deltas (B, 4K, R, C) (else None)."""
-        if self.delta is None:
-            return torch.sigmoid(self.head(self.features(x))), None
-        h = self.hidden(self.features(x))
-        return torch.sigmoid(self.score(h)), self.delta(h)
-
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.outputs(x)[0]  # (B, K, H/4-23, W/4-23)
+        return torch.sigmoid(self.head(self.features(x)))  # (B, K, H/4-23, W/4-23)
 
 
 class ProposalNet(nn.Module):
@@ -82,25 +68,14 @@ class ProposalNet(nn.Module):
         self.inv_std = 1.0 / float(std)
 
     def forward(self, frame: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        outs, deltas = [], []
+        outs = []
         for f in self.factors:
             x = frame if f == 1 else F.avg_pool2d(frame, f)  # (1, 1, H/f, W/f)
             p = self.padding
             x = F.pad(x, (p, p, p, p))  # (1, 1, H/f + 2p, W/f + 2p), zeros = black
-            obj, d = self.fcn.outputs((x - self.mean) * self.inv_std)  # (1, K, rows, cols), (1, 4K, ..)
-            outs.append(obj)
-            if d is not None:
-                deltas.append(d)
-        return tuple(outs + deltas)  # objectness of every level, then deltas of every level
-
-    @property
-    def has_deltas(self) -> bool:
-        return self.fcn.delta is not None
+            outs.append(self.fcn((x - self.mean) * self.inv_std))  # (1, K, rows, cols)
+        return tuple(outs)  # objectness of every level
 
 
 def output_names(windows: WindowConfig) -> list[str]:
-    return [f"objectness_{i}" for i in range(len(windows.scales))]
-
-
-def delta_names(windows: WindowConfig) -> list[str]:
-    return [f"deltas_{i}" for i in range(len(windows.scales))]
+    return objectness_names(len(windows.scales))

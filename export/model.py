@@ -1,7 +1,7 @@
 """The objectness networks: the paper's Tiny module model, the LeNet-style CNN baseline and ``fast``.
 
 ``fast`` is the product's speed design: a Tiny-module backbone, a factorised head FC(hidden) -> ReLU ->
-FC(K) (a 24x24 conv then a 1x1 conv in the exported model) and optionally 4 box deltas per shape.
+FC(K) (a 24x24 conv then a 1x1 conv in the exported model).
 
 Both take a one-channel ``receptive`` x ``receptive`` (96x96) patch and return one objectness in
 [0, 1] per window shape. ``forward`` is the patch (FC) form used for training; the fully
@@ -16,6 +16,10 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from ..runtime.contract import MODEL_STRIDE
+from ..runtime.errors import ConfigError
+from .errors import CheckpointError
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -24,36 +28,37 @@ class ModelConfig:
     input_size: int = 96
     # tiny: Conv(c0,3x3) Conv(c1,1x1) MP2 Conv(c2,3x3) Conv(c3,1x1) MP2 FC(num_outputs)
     # lenet: Conv(c0,5x5) MP2 Conv(c1,5x5) MP2 FC(fc_hidden) FC(num_outputs)
-    # fast: the tiny backbone, FC(fc_hidden) ReLU FC(num_outputs) [+ FC(4 * num_outputs) box deltas]
+    # fast: the tiny backbone, FC(fc_hidden) ReLU FC(num_outputs)
     channels: tuple[int, ...] = (24, 24, 24, 24)
     fc_hidden: int = 96
-    box_deltas: bool = False  # fast only: per shape (dx, dy, dw, dh), see runtime/engine.py
 
     def __post_init__(self) -> None:
         if self.arch not in ("tiny", "lenet", "fast"):
-            raise ValueError(f"unknown arch {self.arch!r} (tiny, lenet or fast)")
-        if self.box_deltas and self.arch != "fast":
-            raise ValueError("box_deltas needs arch 'fast'")
+            raise ConfigError(f"unknown arch {self.arch!r} (tiny, lenet or fast)")
         want = 2 if self.arch == "lenet" else 4
         if len(self.channels) != want or min(self.channels) <= 0:
-            raise ValueError(f"{self.arch} needs {want} positive channel counts, got {self.channels}")
-        if self.input_size % 4 or self.num_outputs <= 0:
-            raise ValueError("input_size must be a multiple of 4 and num_outputs positive")
+            raise ConfigError(f"{self.arch} needs {want} positive channel counts, got {self.channels}")
+        if self.input_size % MODEL_STRIDE or self.num_outputs <= 0:
+            raise ConfigError(f"input_size must be a multiple of {MODEL_STRIDE} and num_outputs positive")
+
+    @property
+    def stride(self) -> int:
+        """The backbone's downsampling: two 2x poolings (runtime/contract.py MODEL_STRIDE)."""
+        return MODEL_STRIDE
 
     @property
     def feature_size(self) -> int:
         """Side of the final feature map for an ``input_size`` patch (two 2x poolings)."""
-        return self.input_size // 4
+        return self.input_size // self.stride
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        if self.arch != "fast":
-            d.pop("box_deltas")  # the paper's models keep their checkpoints' exact config
-        return d
+        return asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
         d = dict(d)
+        if d.pop("box_deltas", False):  # written as False by fast checkpoints before issue 11
+            raise CheckpointError("first-stage box deltas are no longer supported (docs/EXPERIMENTS.md)")
         d["channels"] = tuple(d["channels"])
         return cls(**d)
 
@@ -66,13 +71,17 @@ class TinyObjectness(nn.Module):
         c0, c1, c2, c3 = cfg.channels
         self.cfg = cfg
         self.features = nn.Sequential(
-            nn.Conv2d(1, c0, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(c0, c1, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(1, c0, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c0, c1, 1),
+            nn.ReLU(inplace=True),
             nn.MaxPool2d(2),
-            nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(c2, c3, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(c1, c2, 3, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c2, c3, 1),
+            nn.ReLU(inplace=True),
             nn.MaxPool2d(2),
-        )  # fmt: skip
+        )
         f = cfg.feature_size
         self.fc = nn.Linear(c3 * f * f, cfg.num_outputs)
 
@@ -95,11 +104,13 @@ class LeNetObjectness(nn.Module):
         c0, c1 = cfg.channels
         self.cfg = cfg
         self.features = nn.Sequential(
-            nn.Conv2d(1, c0, 5, padding=2), nn.ReLU(inplace=True),
+            nn.Conv2d(1, c0, 5, padding=2),
+            nn.ReLU(inplace=True),
             nn.MaxPool2d(2),
-            nn.Conv2d(c0, c1, 5, padding=2), nn.ReLU(inplace=True),
+            nn.Conv2d(c0, c1, 5, padding=2),
+            nn.ReLU(inplace=True),
             nn.MaxPool2d(2),
-        )  # fmt: skip
+        )
         f = cfg.feature_size
         self.fc1 = nn.Linear(c1 * f * f, cfg.fc_hidden)
         self.fc = nn.Linear(cfg.fc_hidden, cfg.num_outputs)
@@ -117,18 +128,22 @@ class LeNetObjectness(nn.Module):
 
 def _tiny_features(c0: int, c1: int, c2: int, c3: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Conv2d(1, c0, 3, padding=1), nn.ReLU(),
-        nn.Conv2d(c0, c1, 1), nn.ReLU(),
+        nn.Conv2d(1, c0, 3, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(c0, c1, 1),
+        nn.ReLU(),
         nn.MaxPool2d(2),
-        nn.Conv2d(c1, c2, 3, padding=1), nn.ReLU(),
-        nn.Conv2d(c2, c3, 1), nn.ReLU(),
+        nn.Conv2d(c1, c2, 3, padding=1),
+        nn.ReLU(),
+        nn.Conv2d(c2, c3, 1),
+        nn.ReLU(),
         nn.MaxPool2d(2),
-    )  # fmt: skip
+    )
 
 
 class FastObjectness(nn.Module):
     """Tiny backbone + factorised head, stored in its convolutional form: ``hidden`` is a Conv(H, 24x24)
-    (an FC over the 24x24 feature map), ``score`` and ``delta`` are 1x1 convs (FCs over the hidden layer).
+    (an FC over the 24x24 feature map), ``score`` is a 1x1 conv (an FC over the hidden layer).
     On a 96x96 patch every map is 1x1, so ``forward`` is the patch (FC) model; ``dense`` runs the same
     weights over a whole padded level, which is what the exported model computes."""
 
@@ -139,7 +154,6 @@ class FastObjectness(nn.Module):
         self.features = _tiny_features(*cfg.channels)
         self.hidden = nn.Conv2d(c3, hid, f)
         self.score = nn.Conv2d(hid, k, 1)
-        self.delta = nn.Conv2d(hid, 4 * k, 1) if cfg.box_deltas else None
 
     def _hidden_flat(self, flat: torch.Tensor) -> torch.Tensor:
         w = self.hidden.weight
@@ -149,14 +163,8 @@ class FastObjectness(nn.Module):
         h = self._hidden_flat(flat)
         return nn.functional.linear(h, self.score.weight.flatten(1), self.score.bias)  # (B, K)
 
-    def head_deltas(self, flat: torch.Tensor) -> torch.Tensor:
-        if self.delta is None:
-            raise ValueError("this model has no box deltas")
-        h = self._hidden_flat(flat)
-        return nn.functional.linear(h, self.delta.weight.flatten(1), self.delta.bias)  # (B, 4K)
-
-    def dense(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Whole padded level (B, 1, Hp, Wp) -> logits (B, K, R, C) and deltas (B, 4K, R, C) or None."""
+    def dense(self, x: torch.Tensor) -> torch.Tensor:
+        """Whole padded level (B, 1, Hp, Wp) -> logits (B, K, R, C)."""
         z = self.features(x)  # (B, c3, Hf, Wf)
         f = self.cfg.feature_size
         rows, cols = z.shape[2] - f + 1, z.shape[3] - f + 1
@@ -165,12 +173,8 @@ class FastObjectness(nn.Module):
         w = self.hidden.weight
         h = w.view(w.shape[0], -1) @ nn.functional.unfold(z, f) + self.hidden.bias[:, None]  # (B, H, R*C)
         h = torch.relu(h)
-
-        def one_by_one(conv: nn.Conv2d) -> torch.Tensor:  # 1x1 conv as a matmul, (B, out, R, C)
-            y = conv.weight.flatten(1) @ h + conv.bias[:, None]
-            return y.view(z.shape[0], -1, rows, cols)
-
-        return one_by_one(self.score), (one_by_one(self.delta) if self.delta is not None else None)
+        y = self.score.weight.flatten(1) @ h + self.score.bias[:, None]  # the 1x1 conv as a matmul
+        return y.view(z.shape[0], -1, rows, cols)
 
     def logits(self, x: torch.Tensor) -> torch.Tensor:
         return self.head_logits(self.features(x).flatten(1))
@@ -209,8 +213,9 @@ FAST_HIDDEN = 16
 
 def default_config(arch: str, num_outputs: int) -> ModelConfig:
     if arch == "fast":
-        return ModelConfig(arch="fast", num_outputs=num_outputs, channels=FAST_CHANNELS,
-                           fc_hidden=FAST_HIDDEN, box_deltas=True)  # fmt: skip
+        return ModelConfig(
+            arch="fast", num_outputs=num_outputs, channels=FAST_CHANNELS, fc_hidden=FAST_HIDDEN
+        )
     if arch == "lenet":
         return ModelConfig(arch="lenet", num_outputs=num_outputs, channels=(32, 32), fc_hidden=96)
     return ModelConfig(arch="tiny", num_outputs=num_outputs)

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..runtime.model import DELTA_SCALE, METADATA_FORMAT, METADATA_VERSION
+from ..runtime.contract import DEFAULTS_KEY, FRAME_INPUT, METADATA_FORMAT, METADATA_VERSION
 from ..runtime.synth import SynthConfig, synth_frame
 from ..runtime.windows import WindowConfig, padded_levels
-from .fcn import FullyConvolutional, ProposalNet, delta_names, output_names
+from .fcn import FullyConvolutional, ProposalNet, output_names
 
 OPSET = 17
 CHECK_SIZES = ((480, 320), (211, 257), (193, 200), (600, 800))  # each level must fit one window
@@ -28,28 +28,21 @@ def metadata(blob: dict, windows: WindowConfig, defaults: dict | None = None) ->
     """Everything the runtime needs, as ONNX string metadata (the runtime duplicates none of it).
     ``defaults``: recommended proposal settings (top_k, nms_iou) the runtime uses unless told otherwise."""
     metrics = {k: v for k, v in blob.get("metrics", {}).items() if k != "history"}
-    extra = {}
-    if blob["model_config"].get("box_deltas"):
-        extra["box_deltas"] = json.dumps(
-            {"outputs": delta_names(windows), "encoding": "center-log", "scale": list(DELTA_SCALE),
-             "layout": "channel j*K + k: delta j (dx, dy, dw, dh) of window shape k"}
-        )  # fmt: skip
     return {
-        **extra,
-        "defaults": json.dumps(defaults or {}),
+        DEFAULTS_KEY: json.dumps(defaults or {}),
         "sonar_proposals.format": METADATA_FORMAT,
         "sonar_proposals.version": str(METADATA_VERSION),
         "model_id": str(blob["model_id"]),
         "window_config": windows.to_json(),
         "input": json.dumps(
             {
-                "name": "frame",
+                "name": FRAME_INPUT,
                 "layout": "NCHW",
                 "batch": 1,
                 "channels": 1,
                 "units": "raw pixel values (0..255 for 8-bit frames)",
             }
-        ),  # fmt: skip
+        ),
         "normalization": json.dumps(
             {**blob["normalization"], "applied": "in graph, after padding: (x - mean) / std"}
         ),
@@ -66,14 +59,20 @@ def export_onnx(net: ProposalNet, windows: WindowConfig, meta: dict[str, str], p
 
     path = Path(path)
     dummy = torch.zeros(1, 1, 480, 320)
-    names = output_names(windows) + (delta_names(windows) if net.has_deltas else [])
+    names = output_names(windows)
     buf = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation and constant-folding notes
         torch.onnx.export(
-            net, (dummy,), buf, input_names=["frame"], output_names=names,
-            dynamic_axes={"frame": {2: "height", 3: "width"}}, opset_version=OPSET, dynamo=False,
-        )  # fmt: skip
+            net,
+            (dummy,),
+            buf,
+            input_names=[FRAME_INPUT],
+            output_names=names,
+            dynamic_axes={FRAME_INPUT: {2: "height", 3: "width"}},
+            opset_version=OPSET,
+            dynamo=False,
+        )
     proto = onnx.load_from_string(buf.getvalue())
     proto.doc_string = (
         "sonar-proposals objectness network: raw frame in, one objectness map per pyramid level out"
@@ -117,8 +116,9 @@ class Checks:
         ]
 
 
-def check_export(model, net: ProposalNet, windows: WindowConfig, normalization: dict, onnx_path,
-                 seed: int = 0) -> Checks:  # fmt: skip
+def check_export(
+    model, net: ProposalNet, windows: WindowConfig, normalization: dict, onnx_path, seed: int = 0
+) -> Checks:
     """Run the three checks of exactness; raises nothing, returns the figures."""
     import onnxruntime as ort
 
@@ -142,7 +142,7 @@ def check_export(model, net: ProposalNet, windows: WindowConfig, normalization: 
         for h, w in CHECK_SIZES:
             frame = torch.rand(1, 1, h, w, generator=gen) * 255
             ref = net(frame)
-            got = sess.run(None, {"frame": frame.numpy()})
+            got = sess.run(None, {FRAME_INPUT: frame.numpy()})
             b = max([b] + [float(np.abs(g - r.numpy()).max()) if g.size else 0.0 for g, r in zip(got, ref)])
         # (c) every cell of a small synthetic frame, every level, against the patch model on its crop.
         img = synth_frame(seed, SynthConfig(width=200, height=240)).image.astype(np.float32)

@@ -7,23 +7,25 @@ from pathlib import Path
 
 import numpy as np
 
+from ..runtime.contract import FRAME_INPUT
+from ..runtime.listfile import read_stems
+from ..runtime.png import read_png
+from ..runtime.synth import synth_frame
+from .errors import ExportError
+
 
 def calibration_frames(folder: str | None, count: int = 32, names: str | None = None) -> list[np.ndarray]:
     """Up to ``count`` PNG frames from ``folder`` (those listed in the ``names`` file, else all, sorted
     by name), else synthetic frames. Calibrate on training frames, never on the evaluation split."""
     if folder:
-        from ..runtime.png import read_png
-
         if names:
-            stems = [n.strip() for n in Path(names).read_text().split() if n.strip()]
+            stems = read_stems(names)
             files = [Path(folder) / f"{n}.png" for n in stems][:count]
         else:
             files = sorted(Path(folder).glob("*.png"))[:count]
         if not files:
-            raise ValueError(f"{folder}: no PNG frames for calibration")
+            raise ExportError(f"{folder}: no PNG frames for calibration")
         return [read_png(f).astype(np.float32) for f in files]
-    from ..runtime.synth import synth_frame
-
     return [synth_frame(10_000 + i).image.astype(np.float32) for i in range(count)]
 
 
@@ -37,15 +39,20 @@ def quantize(fp32_path: Path, int8_path: Path, frames: list[np.ndarray]) -> Path
 
         def get_next(self):
             f = next(self.it, None)
-            return None if f is None else {"frame": f[None, None]}  # (1, 1, H, W)
+            return None if f is None else {FRAME_INPUT: f[None, None]}  # (1, 1, H, W)
 
     pre = int8_path.with_name(int8_path.stem + ".pre.onnx")
     try:
         quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
         quantize_static(
-            str(pre), str(int8_path), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
-            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-        )  # fmt: skip
+            str(pre),
+            str(int8_path),
+            Reader(),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+        )
     finally:
         pre.unlink(missing_ok=True)
     _copy_metadata(fp32_path, int8_path)
@@ -76,10 +83,10 @@ def compare(fp32_path: Path, int8_path: Path, frames: list[np.ndarray], repeats:
     s32, s8 = session(fp32_path), session(int8_path)
     errs = []
     for f in frames:
-        x = {"frame": f[None, None]}
+        x = {FRAME_INPUT: f[None, None]}
         errs += [np.abs(a - b).ravel() for a, b in zip(s32.run(None, x), s8.run(None, x)) if a.size]
     err = np.concatenate(errs)
-    x = {"frame": frames[0][None, None]}
+    x = {FRAME_INPUT: frames[0][None, None]}
 
     def timed(s):
         s.run(None, x)
@@ -88,5 +95,10 @@ def compare(fp32_path: Path, int8_path: Path, frames: list[np.ndarray], repeats:
             s.run(None, x)
         return (time.perf_counter() - t) / repeats * 1000
 
-    return {"fp32_ms": timed(s32), "int8_ms": timed(s8), "mean_abs_err": float(err.mean()),
-            "max_abs_err": float(err.max()), "frames": len(frames)}  # fmt: skip
+    return {
+        "fp32_ms": timed(s32),
+        "int8_ms": timed(s8),
+        "mean_abs_err": float(err.mean()),
+        "max_abs_err": float(err.max()),
+        "frames": len(frames),
+    }

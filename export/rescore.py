@@ -9,10 +9,37 @@ is cropped as its box grown by ``context``, resampled to ``size x size`` (runtim
 
 from __future__ import annotations
 
+import io
+import json
+import warnings
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
+
+from ..runtime.contract import (
+    BOX_DELTAS_KEY,
+    CROP_CONTEXT_KEY,
+    CROP_SIZE_KEY,
+    CROPS_INPUT,
+    DELTAS_OUTPUT,
+    EXTRAS_DESCRIPTION,
+    EXTRAS_INPUT,
+    NUM_EXTRAS,
+    RESCORE_CHECKPOINT_FORMAT,
+    RESCORE_CHECKPOINT_VERSION,
+    RESCORE_CONFIG_KEY,
+    RESCORE_FORMAT,
+    RESCORE_INPUTS,
+    RESCORE_VERSION,
+    SCORE_OUTPUT,
+)
+from ..runtime.errors import ConfigError
+from .checkpoint import torch_load
+from .errors import CheckpointError
+from .onnx_export import write_onnx
 
 
 @dataclass(frozen=True)
@@ -21,25 +48,24 @@ class RescoreConfig:
     context: float = 1.5  # crop = box grown by this factor about its centre
     channels: tuple[int, ...] = (8, 16, 16)  # Conv(c, 3x3) ReLU MaxPool2, per stage
     hidden: int = 16
-    box_deltas: bool = True  # also predict 4 box deltas (runtime/engine.decode_deltas) per proposal
+    box_deltas: bool = True  # also predict 4 box deltas (runtime/boxes.py decode_deltas) per proposal
 
     def __post_init__(self) -> None:
-        if self.size % (2 ** len(self.channels)) != 0:
-            raise ValueError(f"crop size {self.size} must be divisible by 2^{len(self.channels)}")
-        if self.context <= 0 or self.hidden < 1 or not self.channels:
-            raise ValueError(f"invalid rescoring config {self}")
+        if not self.channels or self.size % (2 ** len(self.channels)) != 0:
+            raise ConfigError(f"crop size {self.size} must be divisible by 2^{len(self.channels)}")
+        if self.context <= 0 or self.hidden < 1:
+            raise ConfigError(f"invalid rescoring config {self}")
 
     def to_dict(self) -> dict:
+        """The configuration as stored (runtime/contract.py names the keys the runtime reads)."""
         d = asdict(self)
         d["channels"] = list(self.channels)
+        assert {CROP_SIZE_KEY, CROP_CONTEXT_KEY, BOX_DELTAS_KEY} <= d.keys()
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> RescoreConfig:
         return cls(**{**d, "channels": tuple(d["channels"])})
-
-
-NUM_EXTRAS = 3  # log(w / 96), log(h / 96), first-stage logit
 
 
 class RescoreNet(nn.Module):
@@ -80,19 +106,21 @@ class RescoreGraph(nn.Module):
         return torch.sigmoid(logit) if deltas is None else (torch.sigmoid(logit), deltas)
 
 
-RESCORE_CHECKPOINT = "sonar-proposals-rescore-checkpoint"
-
-
 def save_rescorer(
     path, net: RescoreNet, normalization: dict, training: dict, metrics: dict, model_id: str
 ) -> None:
     """Write a rescorer checkpoint atomically (temp file + rename)."""
-    from pathlib import Path
-
     path = Path(path)
-    blob = {"format": RESCORE_CHECKPOINT, "version": 1, "model_id": model_id, "config": net.cfg.to_dict(),
-            "normalization": dict(normalization), "training": dict(training), "metrics": dict(metrics),
-            "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()}}  # fmt: skip
+    blob = {
+        "format": RESCORE_CHECKPOINT_FORMAT,
+        "version": RESCORE_CHECKPOINT_VERSION,
+        "model_id": model_id,
+        "config": net.cfg.to_dict(),
+        "normalization": dict(normalization),
+        "training": dict(training),
+        "metrics": dict(metrics),
+        "state_dict": {k: v.detach().cpu() for k, v in net.state_dict().items()},
+    }
     tmp = path.with_name(path.name + ".tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save(blob, tmp)
@@ -101,21 +129,21 @@ def save_rescorer(
 
 def load_rescorer(path) -> tuple[RescoreNet, dict]:
     """Return ``(net in eval mode, blob)``; CheckpointError with a one-line reason otherwise."""
-    from pathlib import Path
-
-    from .checkpoint import torch_load
-    from .errors import CheckpointError
-
     path = Path(path)
     blob = torch_load(path, "no such rescorer checkpoint")
-    if not isinstance(blob, dict) or blob.get("format") != RESCORE_CHECKPOINT:
+    if not isinstance(blob, dict) or blob.get("format") != RESCORE_CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a sonar-proposals rescorer checkpoint")
+    if blob.get("version") != RESCORE_CHECKPOINT_VERSION:
+        raise CheckpointError(
+            f"{path}: rescorer checkpoint version {blob.get('version')!r} "
+            f"(this build reads {RESCORE_CHECKPOINT_VERSION})"
+        )
     try:
         net = RescoreNet(RescoreConfig.from_dict(blob["config"]))
         net.load_state_dict(blob["state_dict"])
         for key in ("mean", "std"):  # numbers, or the checkpoint is inconsistent
             float(blob["normalization"][key])
-    except (TypeError, ValueError, RuntimeError, KeyError) as exc:
+    except (TypeError, ValueError, RuntimeError, KeyError, ConfigError) as exc:
         raise CheckpointError(
             f"{path}: inconsistent rescorer checkpoint ({str(exc).splitlines()[0][:200]})"
         ) from None
@@ -126,17 +154,8 @@ def export_rescorer(blob: dict, net: RescoreNet, path, opset: int = 17) -> float
     """Write the rescorer as ONNX (inputs ``crops`` (N, 1, S, S) raw pixels and ``extras`` (N, 3),
     output ``score`` (N,)) with its metadata, atomically; returns max |onnxruntime - torch| on random
     inputs of three batch sizes, relative to max(1, |value|) (the exactness check)."""
-    import io
-    import json
-    import warnings
-    from pathlib import Path
-
-    import numpy as np
     import onnx
     import onnxruntime as ort
-
-    from ..runtime.rescore import DELTAS, INPUTS, OUTPUT, RESCORE_FORMAT, RESCORE_VERSION
-    from .onnx_export import write_onnx
 
     path = Path(path)
     norm = blob["normalization"]
@@ -146,23 +165,31 @@ def export_rescorer(blob: dict, net: RescoreNet, path, opset: int = 17) -> float
     buf = io.BytesIO()
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        outs = [OUTPUT, DELTAS] if net.cfg.box_deltas else [OUTPUT]
-        torch.onnx.export(graph, dummy, buf, input_names=list(INPUTS), output_names=outs,
-                          dynamic_axes={"crops": {0: "n"}, "extras": {0: "n"}, **{o: {0: "n"} for o in outs}},
-                          opset_version=opset, dynamo=False)  # fmt: skip
+        outs = [SCORE_OUTPUT, DELTAS_OUTPUT] if net.cfg.box_deltas else [SCORE_OUTPUT]
+        axes = {name: {0: "n"} for name in [*RESCORE_INPUTS, *outs]}
+        torch.onnx.export(
+            graph,
+            dummy,
+            buf,
+            input_names=list(RESCORE_INPUTS),
+            output_names=outs,
+            dynamic_axes=axes,
+            opset_version=opset,
+            dynamo=False,
+        )
     proto = onnx.load_from_string(buf.getvalue())
     proto.doc_string = "sonar-proposals rescorer: proposal crops in, predicted IoU-objectness out"
     meta = {
         "sonar_proposals.format": RESCORE_FORMAT,
         "sonar_proposals.version": str(RESCORE_VERSION),
         "model_id": str(blob["model_id"]),
-        "rescore_config": json.dumps(net.cfg.to_dict()),
+        RESCORE_CONFIG_KEY: json.dumps(net.cfg.to_dict()),
         "inputs": json.dumps(
             {
-                "crops": "raw pixels, box grown by context, size x size (runtime/crops.py)",
-                "extras": "log(w/96), log(h/96), first-stage logit",
+                CROPS_INPUT: "raw pixels, box grown by context, size x size (runtime/crops.py)",
+                EXTRAS_INPUT: EXTRAS_DESCRIPTION,
             }
-        ),  # fmt: skip
+        ),
         "normalization": json.dumps({**norm, "applied": "in graph: (crops - mean) / std"}),
         "training": json.dumps(blob.get("training", {}), default=str),
         "metrics": json.dumps(
@@ -176,10 +203,13 @@ def export_rescorer(blob: dict, net: RescoreNet, path, opset: int = 17) -> float
     with torch.no_grad():
         for n in (1, 7, 100):
             c, e = torch.rand(n, 1, s, s, generator=gen) * 255, torch.randn(n, NUM_EXTRAS, generator=gen)
-            got = sess.run(outs, {"crops": c.numpy(), "extras": e.numpy()})
+            got = sess.run(outs, {CROPS_INPUT: c.numpy(), EXTRAS_INPUT: e.numpy()})
             ref = graph(c, e)
             ref = ref if isinstance(ref, tuple) else (ref,)
             # relative to the size of the values (deltas are not bounded like the scores)
-            worst = max([worst] + [float((np.abs(g - r.numpy()) / np.maximum(1.0, np.abs(r.numpy()))).max())
-                                   for g, r in zip(got, ref)])  # fmt: skip
+            rel = [
+                float((np.abs(g - r.numpy()) / np.maximum(1.0, np.abs(r.numpy()))).max())
+                for g, r in zip(got, ref)
+            ]
+            worst = max([worst, *rel])
     return worst

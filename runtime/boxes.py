@@ -1,4 +1,4 @@
-"""The box convention, stated once.
+"""The box convention, stated once (and the one box-delta encoding, :func:`encode_deltas`).
 
 Internally every box is float32 ``(N, 4)`` ``[x1, y1, x2, y2]`` in pixels of the frame, x to the right,
 y down; a box covers ``x1 <= x < x2``. External JSON results use COCO ``[x, y, w, h]`` (see
@@ -8,6 +8,8 @@ y down; a box covers ``x1 <= x < x2``. External JSON results use COCO ``[x, y, w
 from __future__ import annotations
 
 import numpy as np
+
+from .contract import DELTA_SCALE, MAX_LOG_SCALE
 
 
 def as_boxes(boxes) -> np.ndarray:
@@ -124,3 +126,52 @@ def xywh_to_xyxy(boxes) -> np.ndarray:
     b = as_boxes(boxes).copy()
     b[:, 2:] += b[:, :2]
     return b
+
+
+def box_anchors(boxes) -> np.ndarray:
+    """(N, 4) xyxy -> float32 (4, N) rows cx, cy, w, h, sides at least 1 pixel: what deltas refer to."""
+    b = as_boxes(boxes)
+    w, h = np.maximum(b[:, 2] - b[:, 0], 1.0), np.maximum(b[:, 3] - b[:, 1], 1.0)
+    return np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2, w, h])
+
+
+def encode_deltas(anchors: np.ndarray, boxes, scale=DELTA_SCALE) -> np.ndarray:
+    """Inverse of :func:`decode_deltas` (without clipping): the network targets for ``boxes`` (M, 4)
+    xyxy relative to ``anchors`` (4, M) cx, cy, w, h: float32 (4, M)."""
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    bw, bh = b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]
+    bx, by = b[:, 0] + bw / 2, b[:, 1] + bh / 2
+    cx, cy, w, h = anchors
+    sc = np.asarray(scale, np.float32)[:, None]
+    d = np.stack([(bx - cx) / w, (by - cy) / h, np.log(bw / w), np.log(bh / h)])
+    return (d / sc).astype(np.float32)
+
+
+def decode_deltas(
+    anchors: np.ndarray,
+    deltas: np.ndarray,
+    scale,
+    frame: tuple[int, int],
+    fallback: np.ndarray | None = None,
+) -> np.ndarray:
+    """Refined boxes: float32 (M, 4) xyxy clipped to ``frame = (H, W)``, from ``anchors`` (4, M) cx, cy,
+    w, h and network ``deltas`` (4, M): ``cx' = cx + dx*sx*w``, ``w' = w * exp(dw*sw)`` (log-scale
+    clamped to +-MAX_LOG_SCALE), likewise y and h. A refined box that is empty after clipping is replaced
+    by its row of ``fallback`` (the unrefined box) when given."""
+    cx, cy, w, h = anchors
+    sx, sy, sw, sh = (np.float32(v) for v in scale)
+    lim = np.float32(MAX_LOG_SCALE)
+    nx = cx + deltas[0] * sx * w
+    ny = cy + deltas[1] * sy * h
+    hw = w * np.exp(np.clip(deltas[2] * sw, -lim, lim)) / 2
+    hh = h * np.exp(np.clip(deltas[3] * sh, -lim, lim)) / 2
+    out = np.empty((cx.shape[0], 4), np.float32)
+    out[:, 0] = np.clip(nx - hw, 0, frame[1])
+    out[:, 1] = np.clip(ny - hh, 0, frame[0])
+    out[:, 2] = np.clip(nx + hw, 0, frame[1])
+    out[:, 3] = np.clip(ny + hh, 0, frame[0])
+    if fallback is not None:
+        bad = (out[:, 2] - out[:, 0] < 1) | (out[:, 3] - out[:, 1] < 1)
+        if bad.any():
+            out[bad] = fallback[bad]
+    return out

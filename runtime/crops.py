@@ -1,4 +1,5 @@
-"""Fixed-size crops of boxes, in numpy: what the rescoring stage sees of each proposal.
+"""Fixed-size crops of boxes, in numpy: what the rescoring stage sees of each proposal
+(its other inputs: runtime/contract.py :func:`~.contract.rescore_extras`).
 
 A crop is the box grown by ``context`` about its centre (so the network sees the object's edges and
 some of what surrounds it), resampled to ``size x size`` by averaging a 2x2 grid of nearest pixels
@@ -46,20 +47,3 @@ def crop_canvas(canvas: np.ndarray, boxes: np.ndarray, size: int = 24, context: 
     fine = np.take(canvas.ravel(), flat)  # (N, 2S, 2S)
     # 2x2 means by strided sums (far faster than a reshape-mean over two axes)
     return (fine[:, 0::2, 0::2] + fine[:, 1::2, 0::2] + fine[:, 0::2, 1::2] + fine[:, 1::2, 1::2]) * 0.25
-
-
-NORMAL_SIDE = 96.0  # box sides are given to the rescorer as log(side / 96)
-
-
-def rescore_extras(boxes: np.ndarray, scores: np.ndarray) -> np.ndarray:
-    """The rescorer's per-box inputs besides the crop: float32 (N, 3) = log(w / 96), log(h / 96) and
-    the first stage's logit (its objectness clipped to [1e-4, 1 - 1e-4])."""
-    b = np.asarray(boxes, np.float32).reshape(-1, 4)
-    p = np.clip(np.asarray(scores, np.float32).reshape(-1), 1e-4, 1 - 1e-4)
-    if p.shape[0] != b.shape[0]:
-        raise ValueError(f"{b.shape[0]} boxes but {p.shape[0]} scores")
-    out = np.empty((b.shape[0], 3), np.float32)
-    out[:, 0] = np.log(np.maximum(b[:, 2] - b[:, 0], 1.0) / NORMAL_SIDE)
-    out[:, 1] = np.log(np.maximum(b[:, 3] - b[:, 1], 1.0) / NORMAL_SIDE)
-    out[:, 2] = np.log(p / (1 - p))
-    return out

@@ -17,9 +17,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .argtypes import non_negative_int
-from .engine import DEFAULT_NMS, DEFAULT_TOP_K, Engine
-from .errors import ImageError, ModelError
+from .argtypes import non_negative_int, positive_int, top_k, unit_float
+from .contract import DEFAULT_NMS, DEFAULT_TOP_K
+from .engine import Engine
+from .errors import ImageError, SonarRuntimeError
+from .listfile import read_stems
 from .png import read_png
 
 
@@ -43,15 +45,15 @@ def parse_args(argv=None) -> DetectConfig:
     p.add_argument("--model", help="exported ONNX model (default: the bundled one, or $SONAR_MODEL)")
     p.add_argument(
         "--top-k",
-        type=int,
+        type=top_k,
         help=f"proposals per frame, ranked (default {DEFAULT_TOP_K} unless --threshold is given)",
     )
-    p.add_argument("--threshold", type=float, help="keep windows with objectness >= T (no top-k limit)")
+    p.add_argument("--threshold", type=unit_float, help="keep windows with objectness >= T (no top-k limit)")
     p.add_argument(
-        "--nms", type=float, help=f"NMS IoU (default: the model's recommendation, else {DEFAULT_NMS})"
+        "--nms", type=unit_float, help=f"NMS IoU (default: the model's recommendation, else {DEFAULT_NMS})"
     )
     p.add_argument("--out", help="output file (default: stdout)")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=positive_int, default=1)
     p.add_argument(
         "--rescore", type=non_negative_int, help="best proposals re-ranked by the model's rescorer (0: off)"
     )
@@ -61,24 +63,28 @@ def parse_args(argv=None) -> DetectConfig:
 
 def image_paths(folder: Path, list_file: str | None) -> list[Path]:
     if list_file:
-        names = [n.strip() for n in Path(list_file).read_text().splitlines() if n.strip()]
-        return [folder / (n if n.endswith(".png") else f"{n}.png") for n in names]
+        return [folder / f"{n}.png" for n in read_stems(list_file)]
     return sorted(folder.glob("*.png"))
 
 
 def proposals_json(stem: str, width: int, height: int, boxes, scores) -> str:
     props = [
-        [round(float(b[0]), 2), round(float(b[1]), 2), round(float(b[2] - b[0]), 2),
-         round(float(b[3] - b[1]), 2), round(float(s), 5)]
+        [
+            round(float(b[0]), 2),
+            round(float(b[1]), 2),
+            round(float(b[2] - b[0]), 2),
+            round(float(b[3] - b[1]), 2),
+            round(float(s), 5),
+        ]
         for b, s in zip(boxes, scores)
-    ]  # fmt: skip
+    ]
     return json.dumps({"image": stem, "width": width, "height": height, "proposals": props})
 
 
 def run(cfg: DetectConfig) -> int:
     folder = Path(cfg.images)
     if not folder.is_dir():
-        print(f"sonar-detect: {folder}: not a folder", file=sys.stderr)
+        print(f"sonar-detect: error: {folder}: not a folder", file=sys.stderr)
         return 2
     try:
         paths = image_paths(folder, cfg.list)
@@ -86,10 +92,14 @@ def run(cfg: DetectConfig) -> int:
         pcfg = engine.default_config(
             top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms, rescore=cfg.rescore
         )
-    except (ModelError, ValueError, OSError) as exc:
-        print(f"sonar-detect: {exc}", file=sys.stderr)
+    except SonarRuntimeError as exc:
+        print(f"sonar-detect: error: {exc}", file=sys.stderr)
         return 2
-    out = open(cfg.out, "w") if cfg.out else sys.stdout
+    try:
+        out = open(cfg.out, "w") if cfg.out else sys.stdout
+    except OSError as exc:
+        print(f"sonar-detect: error: {cfg.out}: cannot write ({exc.strerror or exc})", file=sys.stderr)
+        return 2
     failed, t0 = 0, time.perf_counter()
     try:
         for path in paths:
@@ -107,8 +117,11 @@ def run(cfg: DetectConfig) -> int:
         if out is not sys.stdout:
             out.close()
     secs = time.perf_counter() - t0
-    print(f"sonar-detect: {len(paths) - failed} frames, {failed} failed, "
-          f"{secs / max(len(paths), 1) * 1000:.1f} ms per frame ({engine.model_id})", file=sys.stderr)  # fmt: skip
+    print(
+        f"sonar-detect: {len(paths) - failed} frames, {failed} failed, "
+        f"{secs / max(len(paths), 1) * 1000:.1f} ms per frame ({engine.model_id})",
+        file=sys.stderr,
+    )
     return 1 if failed else 0
 
 

@@ -7,16 +7,20 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import ModelError
+from .contract import (
+    DEFAULT_KEYS,
+    DEFAULTS_KEY,
+    FRAME_INPUT,
+    METADATA_FORMAT,
+    METADATA_VERSION,
+    MODEL_STRIDE,
+    objectness_names,
+)
+from .errors import ConfigError, ModelError
 from .windows import WindowConfig
 
-METADATA_FORMAT = "sonar-proposals-onnx"
-METADATA_VERSION = 1
 BUNDLED_MODEL = Path(__file__).with_name("models") / "fast.onnx"
 ENV_MODEL = "SONAR_MODEL"
-# Box deltas (optional ``box_deltas`` metadata): the network's outputs times these are
-# (dx / w, dy / h, log(w' / w), log(h' / h)) relative to the unclipped window (see engine.decode_deltas).
-DELTA_SCALE = (0.1, 0.1, 0.2, 0.2)
 
 
 @dataclass(frozen=True)
@@ -27,8 +31,6 @@ class ModelInfo:
     input_name: str
     output_names: tuple[str, ...]
     metadata: dict
-    delta_names: tuple[str, ...] = ()  # one per level when the model refines its windows, else empty
-    delta_scale: tuple[float, ...] = DELTA_SCALE
     rescorer: Path | None = None  # the rescoring stage's ONNX file (metadata ``rescorer``), if any
 
     @property
@@ -40,10 +42,10 @@ class ModelInfo:
         """Recommended proposal settings stored at export (``top_k``, ``nms_iou``, ``pre_nms``,
         ``rescore``); may be empty."""
         try:
-            d = json.loads(self.metadata.get("defaults", "{}"))
+            d = json.loads(self.metadata.get(DEFAULTS_KEY, "{}"))
         except ValueError:
             return {}
-        return {k: d[k] for k in ("top_k", "nms_iou", "pre_nms", "rescore") if k in d}
+        return {k: d[k] for k in DEFAULT_KEYS if k in d}
 
 
 def default_model_path() -> Path:
@@ -76,29 +78,20 @@ def parse_metadata(path: Path, meta: dict) -> tuple[str, WindowConfig, tuple[str
         windows = WindowConfig.from_json(meta["window_config"])
         outputs = tuple(json.loads(meta["outputs"]))
         model_id = meta["model_id"]
-    except (KeyError, ValueError, TypeError) as exc:
+        model_cfg = json.loads(meta.get("model_config", "{}"))
+        input_size = int(model_cfg.get("input_size", windows.receptive))
+    except (KeyError, ValueError, TypeError, ConfigError) as exc:
         raise ModelError(f"{path}: incomplete model metadata ({exc})") from None
-    if len(outputs) != len(windows.scales):
-        raise ModelError(f"{path}: {len(outputs)} outputs for {len(windows.scales)} pyramid levels")
-    return model_id, windows, outputs
-
-
-def parse_deltas(path: Path, meta: dict, levels: int) -> tuple[tuple[str, ...], tuple[float, ...]]:
-    """The optional ``box_deltas`` metadata: (output names, scale); ``((), DELTA_SCALE)`` when absent."""
-    text = meta.get("box_deltas")
-    if not text:
-        return (), DELTA_SCALE
+    if outputs != tuple(objectness_names(len(windows.scales))):
+        raise ModelError(
+            f"{path}: outputs {list(outputs)} for {len(windows.scales)} pyramid levels, expected "
+            f"{objectness_names(len(windows.scales))}"
+        )
     try:
-        d = json.loads(text)
-        names = tuple(str(n) for n in d["outputs"])
-        scale = tuple(float(x) for x in d.get("scale", DELTA_SCALE))
-        if d.get("encoding", "center-log") != "center-log" or len(scale) != 4:
-            raise ValueError(f"unsupported box delta encoding {d.get('encoding')!r}")
-    except (KeyError, ValueError, TypeError) as exc:
-        raise ModelError(f"{path}: invalid box_deltas metadata ({exc})") from None
-    if len(names) != levels:
-        raise ModelError(f"{path}: {len(names)} delta outputs for {levels} pyramid levels")
-    return names, scale
+        windows.check_model(input_size, MODEL_STRIDE, str(path))
+    except ConfigError as exc:
+        raise ModelError(str(exc)) from None
+    return model_id, windows, outputs
 
 
 def parse_rescorer(path: Path, meta: dict) -> Path | None:
@@ -127,7 +120,7 @@ def new_session(p: Path, threads: int, what: str = "model"):
     import onnxruntime as ort
 
     if threads < 1:
-        raise ValueError(f"threads must be >= 1, got {threads}")
+        raise ConfigError(f"threads must be >= 1, got {threads}")
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
@@ -139,7 +132,7 @@ def new_session(p: Path, threads: int, what: str = "model"):
         raise ModelError(f"{p}: cannot load {what} ({first_line(exc)})") from None
 
 
-def open_session(path: str | os.PathLike | None = None, threads: int = 1):
+def load_model(path: str | os.PathLike | None = None, threads: int = 1):
     """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
     p = resolve_model_path(path)
     if not p.is_file():
@@ -147,19 +140,17 @@ def open_session(path: str | os.PathLike | None = None, threads: int = 1):
     sess = new_session(p, threads, "model")
     meta = dict(sess.get_modelmeta().custom_metadata_map)
     model_id, windows, outputs = parse_metadata(p, meta)
-    deltas, scale = parse_deltas(p, meta, len(outputs))
     inputs = sess.get_inputs()
     have = tuple(o.name for o in sess.get_outputs())
-    if len(inputs) != 1 or have != outputs + deltas:
+    if [i.name for i in inputs] != [FRAME_INPUT] or have != outputs:
         raise ModelError(
-            f"{p}: graph inputs/outputs {[i.name for i in inputs]}/{list(have)} do not match metadata"
+            f"{p}: graph inputs/outputs {[i.name for i in inputs]}/{list(have)} do not match metadata "
+            f"({[FRAME_INPUT]}/{list(outputs)})"
         )
-    info = ModelInfo(
-        p, model_id, windows, inputs[0].name, outputs, meta, deltas, scale, parse_rescorer(p, meta)
-    )
+    info = ModelInfo(p, model_id, windows, inputs[0].name, outputs, meta, parse_rescorer(p, meta))
     return sess, info
 
 
 def read_metadata(path: str | os.PathLike) -> ModelInfo:
     """Model info without keeping a session (reads the file through onnxruntime)."""
-    return open_session(path)[1]
+    return load_model(path)[1]

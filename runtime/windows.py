@@ -17,6 +17,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .errors import ConfigError
+
 
 @dataclass(frozen=True)
 class WindowConfig:
@@ -28,15 +30,17 @@ class WindowConfig:
 
     def __post_init__(self) -> None:
         if self.receptive <= 0 or self.stride <= 0 or self.padding < 0:
-            raise ValueError("receptive and stride must be positive, padding >= 0")
+            raise ConfigError("receptive and stride must be positive, padding >= 0")
+        if self.receptive % self.stride:
+            raise ConfigError(f"receptive {self.receptive} must be a multiple of stride {self.stride}")
         if not self.scales or not self.shapes:
-            raise ValueError("a window configuration needs at least one scale and one shape")
+            raise ConfigError("a window configuration needs at least one scale and one shape")
         for s in self.scales:
             if not (0 < s <= 1) or abs(math.log2(s) - round(math.log2(s))) > 1e-9:
-                raise ValueError(f"scales must be powers of two <= 1, got {s}")
+                raise ConfigError(f"scales must be powers of two <= 1, got {s}")
         for w, h in self.shapes:
             if w <= 0 or h <= 0:
-                raise ValueError(f"window shapes must be positive, got {(w, h)}")
+                raise ConfigError(f"window shapes must be positive, got {(w, h)}")
 
     @property
     def num_shapes(self) -> int:
@@ -68,7 +72,16 @@ class WindowConfig:
         try:
             return cls.from_dict(json.loads(text))
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"invalid window configuration: {exc}") from None
+            raise ConfigError(f"invalid window configuration: {exc}") from None
+
+    def check_model(self, input_size: int, stride: int, what: str) -> None:
+        """ConfigError naming both unless a network with ``input_size`` x ``input_size`` patches and
+        ``stride`` (its downsampling) computes these windows: receptive == input_size, stride == stride."""
+        if (self.receptive, self.stride) != (input_size, stride):
+            raise ConfigError(
+                f"{what}: window configuration (receptive {self.receptive}, stride {self.stride}) does "
+                f"not match the model (input size {input_size}, downsampling {stride})"
+            )
 
     # -- geometry -------------------------------------------------------------------------------
     def level_size(self, height: int, width: int, level: int) -> tuple[int, int]:
@@ -79,9 +92,9 @@ class WindowConfig:
     def map_size(self, height: int, width: int, level: int) -> tuple[int, int]:
         """Output map size (rows, cols) of level ``level``; zero where the level is too small."""
         lh, lw = self.level_size(height, width, level)
-        cells = self.receptive // 4  # the head kernel: 96 px seen through two 2x poolings
-        rows = (lh + 2 * self.padding) // 4 - cells + 1
-        cols = (lw + 2 * self.padding) // 4 - cells + 1
+        cells = self.receptive // self.stride  # the head kernel: the receptive field in feature cells
+        rows = (lh + 2 * self.padding) // self.stride - cells + 1
+        cols = (lw + 2 * self.padding) // self.stride - cells + 1
         return max(rows, 0), max(cols, 0)
 
     def centres(self, n: int, level: int) -> np.ndarray:

@@ -16,12 +16,22 @@ import numpy as np
 
 from ..runtime.errors import ImageError
 from ..runtime.png import read_png
+from ..runtime.synth import synth_frame
 from .errors import DataError
 
 CLASSES = (
-    "Bottle", "Can", "Chain", "Drink-carton", "Hook", "Propeller",
-    "Shampoo-bottle", "Standing-bottle", "Tire", "Valve", "Wall",
-)  # fmt: skip
+    "Bottle",
+    "Can",
+    "Chain",
+    "Drink-carton",
+    "Hook",
+    "Propeller",
+    "Shampoo-bottle",
+    "Standing-bottle",
+    "Tire",
+    "Valve",
+    "Wall",
+)
 ENV_VAR = "SONAR_DATA"
 
 
@@ -110,3 +120,48 @@ def load_split(root: Path, split: str, progress: bool = False) -> list[Sample]:
 
         names = tqdm(names, desc=f"read {split}", leave=False, disable=None)
     return [load_sample(root, n) for n in names]
+
+
+Frames = list[tuple[np.ndarray, np.ndarray]]  # (image (H, W) uint8, boxes (N, 4) float32 xyxy) per frame
+
+
+def training_frames(
+    data: str | os.PathLike | None,
+    train_split: str,
+    val_split: str,
+    synthetic: int = 0,
+    seed: int = 0,
+    max_frames: int = 0,
+    exclude_classes: tuple[str, ...] = (),
+) -> tuple[Frames, Frames, dict]:
+    """Training and validation frames as lists of (image, boxes), and a description of the data.
+
+    ``synthetic`` > 0: that many synthetic frames (seeded by ``seed``; val: a quarter as many, at least
+    2) instead of the data folder. ``max_frames`` > 0 keeps the first N training frames; boxes of
+    ``exclude_classes`` are removed from the training frames."""
+    if synthetic > 0:
+        tr = [synth_frame(seed * 100_003 + i) for i in range(synthetic)]
+        va = [synth_frame(10**9 + seed * 100_003 + i) for i in range(max(synthetic // 4, 2))]
+        desc = {"source": "synthetic", "train_frames": len(tr), "val_frames": len(va)}
+        return [(f.image, f.boxes) for f in tr], [(f.image, f.boxes) for f in va], desc
+    root = resolve_root(data)
+    train = load_split(root, train_split, progress=True)
+    if max_frames:
+        train = train[:max_frames]
+    val = load_split(root, val_split, progress=True)
+    drop = set(exclude_classes)
+    tr = []
+    for s in train:
+        keep = np.array([lab not in drop for lab in s.labels], bool)
+        tr.append((s.image, s.boxes[keep] if keep.size else s.boxes))
+    desc = {
+        "source": "watertank",
+        "root": root.name,
+        "train_split": train_split,
+        "val_split": val_split,
+        "train_frames": len(tr),
+        "train_boxes": int(sum(b.shape[0] for _, b in tr)),
+        "val_frames": len(val),
+        "excluded_classes": sorted(drop),
+    }
+    return tr, [(s.image, s.boxes) for s in val], desc

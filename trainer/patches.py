@@ -48,8 +48,16 @@ def frame_patches(image, boxes, cfg: WindowConfig, rng, num_negatives=10, max_po
     return out, cells.target, cells.positive
 
 
-def build_patches(frames, cfg: WindowConfig, rng: np.random.Generator, num_negatives=10,
-                  max_positives=None, flip=False, gain=0.0, progress=None) -> PatchSet:  # fmt: skip
+def build_patches(
+    frames,
+    cfg: WindowConfig,
+    rng: np.random.Generator,
+    num_negatives=10,
+    max_positives=None,
+    flip=False,
+    gain=0.0,
+    progress=None,
+) -> PatchSet:
     """``frames``: iterable of (image uint8 (H, W), boxes (N, 4)). ``flip`` mirrors half the frames,
     ``gain`` scales each frame's intensity by exp(U(-gain, gain))."""
     ps, ts, pos = [], [], []

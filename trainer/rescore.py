@@ -18,7 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
+from ..export.rescore import RescoreConfig, RescoreNet, save_rescorer
+from ..runtime.boxes import box_anchors, box_iou, encode_deltas
+from ..runtime.contract import DELTA_SCALE, NUM_EXTRAS, rescore_extras
+from ..runtime.crops import crop_boxes
+from ..runtime.engine import Engine, ProposalConfig
+from ..runtime.errors import SonarRuntimeError
+from ..runtime.rescore import refine_boxes
+from ..runtime.rescore import rerank as rerank_head
+from .data import training_frames
 from .errors import CheckpointError, DataError
+from .metrics import first_hit, recall_at_k
+from .patches import flip_lr
 
 
 @dataclass(frozen=True)
@@ -69,13 +80,6 @@ def parse_args(argv=None) -> RescoreTrainConfig:
 def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None):
     """Crops (M, S, S) float16, extras (M, 3), target IoU (M,), delta targets (M, 4) towards each
     proposal's best box, frame index (M,), and per frame the proposals (P, 4) and boxes (G, 4)."""
-    from ..runtime.boxes import box_iou
-    from ..runtime.crops import crop_boxes, rescore_extras
-    from ..runtime.engine import ProposalConfig, encode_deltas
-    from ..runtime.model import DELTA_SCALE
-    from ..runtime.rescore import box_anchors
-    from .patches import flip_lr
-
     pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
     crops, extras, ious, deltas, index, props, gts = [], [], [], [], [], [], []
     for image, boxes in frames:
@@ -99,8 +103,15 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
             progress.update(1)
     k = cfg.size
     cat = lambda xs, shape: np.concatenate(xs) if xs else np.zeros(shape, np.float32)  # noqa: E731
-    return (cat(crops, (0, k, k)), cat(extras, (0, 3)), cat(ious, (0,)).astype(np.float32),
-            cat(deltas, (0, 4)).astype(np.float32), cat(index, (0,)).astype(np.int64), props, gts)  # fmt: skip
+    return (
+        cat(crops, (0, k, k)),
+        cat(extras, (0, NUM_EXTRAS)),
+        cat(ious, (0,)).astype(np.float32),
+        cat(deltas, (0, 4)).astype(np.float32),
+        cat(index, (0,)).astype(np.int64),
+        props,
+        gts,
+    )
 
 
 def rerank_recall(
@@ -109,10 +120,6 @@ def rerank_recall(
     """Recall at ``ks`` when each frame's first ``rerank`` proposals are re-ranked as the engine does
     (runtime/rescore.rerank): by ``scores``, refined by ``deltas`` (M, 4) and suppressed again at
     ``nms_iou`` when given."""
-    from ..runtime.rescore import refine_boxes
-    from ..runtime.rescore import rerank as rerank_head
-    from .metrics import first_hit, recall_at_k
-
     ranks = []
     for f, (b, g) in enumerate(zip(props, gts)):
         sel = index == f
@@ -131,19 +138,15 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     import torch
     from tqdm import tqdm
 
-    from ..export.rescore import RescoreConfig, RescoreNet, save_rescorer
-    from ..runtime.engine import Engine
-    from .train import TrainConfig, _frames
-
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     engine = Engine(cfg.model, threads=cfg.threads)
-    tcfg = TrainConfig(data=cfg.data, train_split=cfg.train_split, val_split=cfg.val_split,
-                       synthetic=cfg.synthetic, max_frames=cfg.max_frames, seed=cfg.seed)  # fmt: skip
-    train_frames, val_frames, desc = _frames(tcfg)
+    train_frames, val_frames, desc = training_frames(
+        cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
+    )
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
         tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar)
         vc, ve, vy, _, vi, vp, vg = proposal_crops(engine, val_frames, cfg, False, bar)
@@ -178,8 +181,11 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         return float(-(y * np.log(p) + (1 - y) * np.log(1 - p)).mean()) if len(y) else float("nan")
 
     before = rerank_recall(ve[:, 2], vi, vp, vg, cfg.rerank)  # the first stage's own order
-    print(f"rescorer: {sum(p.numel() for p in net.parameters())} parameters, {len(ty)} train / {len(vy)} "
-          f"val proposals; first stage val recall @10/@50 {before[0]:.3f}/{before[1]:.3f}", file=sys.stderr)  # fmt: skip
+    print(
+        f"rescorer: {sum(p.numel() for p in net.parameters())} parameters, {len(ty)} train / {len(vy)} "
+        f"val proposals; first stage val recall @10/@50 {before[0]:.3f}/{before[1]:.3f}",
+        file=sys.stderr,
+    )
     history, best = [], float("inf")
     model_id = cfg.model_id or f"rescore-{engine.model_id}-s{cfg.seed}"
     for epoch in range(cfg.epochs):
@@ -202,11 +208,20 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             run += float(loss.detach()) * len(j)
         pv, dv = predict(vc, ve)
         val, rec = bce(pv, vy), rerank_recall(pv, vi, vp, vg, cfg.rerank, deltas=dv, nms_iou=cfg.nms)
-        h = {"epoch": epoch + 1, "train_loss": run / len(ty), "val_loss": val, "val_recall_10": rec[0],
-             "val_recall_50": rec[1], "seconds": time.perf_counter() - t0}  # fmt: skip
+        h = {
+            "epoch": epoch + 1,
+            "train_loss": run / len(ty),
+            "val_loss": val,
+            "val_recall_10": rec[0],
+            "val_recall_50": rec[1],
+            "seconds": time.perf_counter() - t0,
+        }
         history.append(h)
-        print(f"epoch {epoch + 1}: train {h['train_loss']:.4f} val {val:.4f} recall@10 {rec[0]:.3f} "
-              f"@50 {rec[1]:.3f} ({h['seconds']:.0f} s)", file=sys.stderr)  # fmt: skip
+        print(
+            f"epoch {epoch + 1}: train {h['train_loss']:.4f} val {val:.4f} recall@10 {rec[0]:.3f} "
+            f"@50 {rec[1]:.3f} ({h['seconds']:.0f} s)",
+            file=sys.stderr,
+        )
         metrics = {"val_loss": min(best, val), "history": history, "first_stage_recall": before}
         training = {**desc, "proposal_model": engine.model_id, "config": asdict(cfg)}
         if val < best:
@@ -214,18 +229,20 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             save_rescorer(out / "best.pt", net, norm, training, metrics, model_id)
         save_rescorer(out / "last.pt", net, norm, training, metrics, model_id)
     (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
-    return {"best_val_loss": best, "first_stage_recall": before, "epochs": len(history),
-            "checkpoint": str(out / "best.pt")}  # fmt: skip
+    return {
+        "best_val_loss": best,
+        "first_stage_recall": before,
+        "epochs": len(history),
+        "checkpoint": str(out / "best.pt"),
+    }
 
 
 def main(argv=None) -> int:
-    from ..runtime.errors import ModelError
-
     cfg = parse_args(argv)
     try:
         result = train_rescorer(cfg)
-    except (DataError, CheckpointError, ModelError, ValueError) as exc:
-        print(f"sonar-train-rescore: {exc}", file=sys.stderr)
+    except (DataError, CheckpointError, SonarRuntimeError, OSError) as exc:
+        print(f"sonar-train-rescore: error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(result))
     return 0

@@ -17,7 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ..export.checkpoint import check_geometry, read_checkpoint, save_checkpoint
+from ..export.model import ModelConfig, build_model, count_parameters, default_config, feature_cell_logits
+from ..runtime.errors import ConfigError, SonarRuntimeError
+from ..runtime.windows import padded_levels
+from .data import training_frames
 from .errors import CheckpointError, DataError
+from .hard import hard_cells, target_maps
+from .patches import augment, build_patches
+from .targets import frame_ious, sample_cells
+from .windowsets import resolve_windows
 
 
 @dataclass(frozen=True)
@@ -30,12 +39,7 @@ class TrainConfig:
     channels: tuple[int, ...] | None = None  # override the architecture's widths
     windows: str = "grid21"  # preset, JSON file or model carrying a window configuration
     input: str = "frames"  # "frames": backbone over whole levels, loss at sampled cells; "crops": 96x96 crops
-    # "dense": every window of every frame (trainer/dense.py; needs --arch fast)
     hidden: int | None = None  # fast: the head's hidden size (default FAST_HIDDEN)
-    box_deltas: bool = True  # fast: learn 4 box deltas per window shape
-    pos_weight: float = 5.0  # dense: BCE weight of windows with IoU >= 0.5
-    reg_weight: float = 1.0  # dense: weight of the smooth-L1 box delta loss
-    hard_negatives: int = 0  # dense: >0 balanced loss with this many hardest negatives per frame
     hard_cells: int = 0  # frames, arch fast: also train the N cells with the largest error (trainer/hard.py)
     init: str | None = None  # start from this checkpoint's weights (a warm start with a fresh optimiser)
     keep_epochs: bool = False  # also save every epoch's weights as epoch<N>.pt
@@ -66,16 +70,10 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--synthetic", type=int, default=d.synthetic, help="train on N synthetic frames")
     p.add_argument("--arch", choices=("tiny", "lenet", "fast"), default=d.arch)
     p.add_argument("--hidden", type=int, default=d.hidden, help="fast: hidden size of the head")
-    p.add_argument("--no-box-deltas", dest="box_deltas", action="store_false", help="fast: objectness only")
     p.add_argument(
-        "--pos-weight", type=float, default=d.pos_weight, help="dense: weight of IoU >= 0.5 windows"
-    )
-    p.add_argument("--reg-weight", type=float, default=d.reg_weight, help="dense: weight of the box loss")
-    p.add_argument(
-        "--hard-negatives",
-        type=int,
-        default=d.hard_negatives,
-        help="dense: balanced loss, N hardest negatives",
+        "--no-box-deltas",
+        action="store_true",
+        help="accepted for old command lines: first-stage box deltas no longer exist (docs/EXPERIMENTS.md)",
     )
     p.add_argument(
         "--hard-cells", type=int, default=d.hard_cells, help="frames: also train the N worst cells per frame"
@@ -86,11 +84,10 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--windows", default=d.windows, help="window preset, .json, .pt or .onnx")
     p.add_argument(
         "--input",
-        choices=("frames", "crops", "dense"),
+        choices=("frames", "crops"),
         default=d.input,
         help="frames: run the backbone over whole pyramid levels and train the sampled cells "
-        "(fast, the runtime's computation); crops: the paper's 96x96 crops; dense: every window of "
-        "every frame, BCE + box deltas (arch fast)",
+        "(fast, the runtime's computation); crops: the paper's 96x96 crops",
     )
     p.add_argument("--frames-per-step", type=int, default=d.frames_per_step)
     p.add_argument("--epochs", type=int, default=d.epochs)
@@ -108,49 +105,14 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--out", default=d.out, help="output folder (best.pt, last.pt, history.csv)")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--model-id", default=d.model_id)
-    return TrainConfig(**vars(p.parse_args(argv)))
-
-
-def _frames(cfg: TrainConfig):
-    """Training and validation frames as lists of (image, boxes), and a description of the data."""
-    if cfg.synthetic > 0:
-        from ..runtime.synth import synth_frame
-
-        tr = [synth_frame(cfg.seed * 100_003 + i) for i in range(cfg.synthetic)]
-        va = [synth_frame(10**9 + cfg.seed * 100_003 + i) for i in range(max(cfg.synthetic // 4, 2))]
-        desc = {"source": "synthetic", "train_frames": len(tr), "val_frames": len(va)}
-        return [(f.image, f.boxes) for f in tr], [(f.image, f.boxes) for f in va], desc
-    from .data import load_split, resolve_root
-
-    root = resolve_root(cfg.data)
-    train = load_split(root, cfg.train_split, progress=True)
-    if cfg.max_frames:
-        train = train[: cfg.max_frames]
-    val = load_split(root, cfg.val_split, progress=True)
-    drop = set(cfg.exclude_classes)
-    tr = []
-    for s in train:
-        keep = np.array([lab not in drop for lab in s.labels], bool)
-        tr.append((s.image, s.boxes[keep] if keep.size else s.boxes))
-    desc = {
-        "source": "watertank", "root": root.name, "train_split": cfg.train_split, "val_split": cfg.val_split,
-        "train_frames": len(tr), "train_boxes": int(sum(b.shape[0] for _, b in tr)),
-        "val_frames": len(val), "excluded_classes": sorted(drop),
-    }  # fmt: skip
-    return tr, [(s.image, s.boxes) for s in val], desc
+    a = vars(p.parse_args(argv))
+    a.pop("no_box_deltas")
+    return TrainConfig(**a)
 
 
 def train(cfg: TrainConfig) -> dict:
     import torch
     from tqdm import tqdm
-
-    from ..export.checkpoint import read_checkpoint, save_checkpoint
-    from ..export.model import ModelConfig, build_model, count_parameters, default_config, feature_cell_logits
-    from ..runtime.windows import padded_levels
-    from .hard import hard_cells, target_maps
-    from .patches import augment, build_patches
-    from .targets import frame_ious, sample_cells
-    from .windowsets import resolve_windows
 
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
@@ -162,31 +124,25 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.channels:
         mcfg = dataclasses.replace(mcfg, channels=tuple(cfg.channels))
     if cfg.arch == "fast":
-        mcfg = dataclasses.replace(mcfg, box_deltas=cfg.box_deltas, fc_hidden=cfg.hidden or mcfg.fc_hidden)
-    if cfg.input == "dense" and cfg.arch != "fast":
-        raise ValueError("--input dense goes with --arch fast")
-    if cfg.arch == "fast" and cfg.input != "dense" and cfg.box_deltas:
-        raise ValueError("box deltas are trained only with --input dense (or pass --no-box-deltas)")
+        mcfg = dataclasses.replace(mcfg, fc_hidden=cfg.hidden or mcfg.fc_hidden)
     if cfg.hard_cells and (cfg.input != "frames" or cfg.arch != "fast"):
-        raise ValueError("--hard-cells goes with --input frames --arch fast")
+        raise ConfigError("--hard-cells goes with --input frames --arch fast")
     mcfg = ModelConfig.from_dict(mcfg.to_dict())
-    train_frames, val_frames, desc = _frames(cfg)
+    check_geometry(mcfg, wcfg, f"--arch {cfg.arch} with --windows {cfg.windows}")
+    train_frames, val_frames, desc = training_frames(
+        cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames, cfg.exclude_classes
+    )
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
     norm = {"mean": float(pix.mean()), "std": float(pix.std() + 1e-6)}
-    if cfg.input == "dense":
-        from .dense import train_dense
-
-        model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
-        return train_dense(
-            cfg, build_model(mcfg), mcfg, wcfg, train_frames, val_frames, desc, norm, out, model_id
-        )
     vrng = np.random.default_rng(12345)
     if cfg.input == "crops":
         val = build_patches(val_frames, wcfg, vrng, cfg.num_negatives, cfg.max_positives)
         n_val = len(val)
     else:
-        val = [(im, sample_cells(b, im.shape[0], im.shape[1], wcfg, vrng, cfg.num_negatives, cfg.max_positives))
-               for im, b in val_frames]  # fmt: skip
+        val = [
+            (im, sample_cells(b, im.shape[0], im.shape[1], wcfg, vrng, cfg.num_negatives, cfg.max_positives))
+            for im, b in val_frames
+        ]
         n_val = sum(len(c.level) for _, c in val)
     model = build_model(mcfg)
     if cfg.init and not (cfg.resume and (out / "last.pt").is_file()):
@@ -269,8 +225,16 @@ def train(cfg: TrainConfig) -> dict:
         for k, i in enumerate(rng.permutation(len(train_frames))):
             img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
-            cells = sample_cells(boxes, img.shape[0], img.shape[1], wcfg, rng, cfg.num_negatives,
-                                 cfg.max_positives, per_level=ious)  # fmt: skip
+            cells = sample_cells(
+                boxes,
+                img.shape[0],
+                img.shape[1],
+                wcfg,
+                rng,
+                cfg.num_negatives,
+                cfg.max_positives,
+                per_level=ious,
+            )
             if len(cells.level) == 0:
                 continue
             sse, count = frame_sse(img, cells, target_maps(ious) if cfg.hard_cells else None)
@@ -286,8 +250,11 @@ def train(cfg: TrainConfig) -> dict:
         return run, seen
 
     params = count_parameters(model)
-    print(f"{mcfg.arch}: {params} parameters, {wcfg.num_shapes} window shapes, "
-          f"{len(train_frames)} train / {len(val_frames)} val frames, {n_val} val cells", file=sys.stderr)  # fmt: skip
+    print(
+        f"{mcfg.arch}: {params} parameters, {wcfg.num_shapes} window shapes, "
+        f"{len(train_frames)} train / {len(val_frames)} val frames, {n_val} val cells",
+        file=sys.stderr,
+    )
     initial = evaluate(val) if start == 0 else float("nan")
     if start == 0:
         print(f"epoch 0: val {initial:.5f} (untrained)", file=sys.stderr)
@@ -301,8 +268,9 @@ def train(cfg: TrainConfig) -> dict:
             with tqdm(
                 total=len(train_frames), desc=f"epoch {epoch + 1} sample", leave=False, disable=None
             ) as bar:
-                ps = build_patches(train_frames, wcfg, rng, cfg.num_negatives, cfg.max_positives,
-                                   cfg.flip, cfg.gain, bar)  # fmt: skip
+                ps = build_patches(
+                    train_frames, wcfg, rng, cfg.num_negatives, cfg.max_positives, cfg.flip, cfg.gain, bar
+                )
             model.train()
             run, seen, n_cells = 0.0, 0, len(ps)
             bar = tqdm(
@@ -322,14 +290,33 @@ def train(cfg: TrainConfig) -> dict:
                 bar.set_postfix(loss=f"{run / seen:.4f}")
         val_loss = evaluate(val)
         secs = time.perf_counter() - t0
-        history.append({"epoch": epoch + 1, "train_loss": run / max(seen, 1), "val_loss": val_loss,
-                        "cells": n_cells, "seconds": secs})  # fmt: skip
-        print(f"epoch {epoch + 1}: train {run / max(seen, 1):.5f} val {val_loss:.5f} "
-              f"({n_cells} cells, {secs:.0f} s)", file=sys.stderr)  # fmt: skip
-        metrics = {"val_loss": min(best, val_loss), "best_epoch": best_epoch, "history": history,
-                   "parameters": params}  # fmt: skip
-        common = dict(model_cfg=mcfg, window_cfg=wcfg, normalization=norm,
-                      training={**desc, "config": dataclasses.asdict(cfg)}, model_id=model_id)  # fmt: skip
+        history.append(
+            {
+                "epoch": epoch + 1,
+                "train_loss": run / max(seen, 1),
+                "val_loss": val_loss,
+                "cells": n_cells,
+                "seconds": secs,
+            }
+        )
+        print(
+            f"epoch {epoch + 1}: train {run / max(seen, 1):.5f} val {val_loss:.5f} "
+            f"({n_cells} cells, {secs:.0f} s)",
+            file=sys.stderr,
+        )
+        metrics = {
+            "val_loss": min(best, val_loss),
+            "best_epoch": best_epoch,
+            "history": history,
+            "parameters": params,
+        }
+        common = dict(
+            model_cfg=mcfg,
+            window_cfg=wcfg,
+            normalization=norm,
+            training={**desc, "config": dataclasses.asdict(cfg)},
+            model_id=model_id,
+        )
         if val_loss < best:
             best, best_epoch, bad = val_loss, epoch + 1, 0
             metrics["best_epoch"] = best_epoch
@@ -338,22 +325,40 @@ def train(cfg: TrainConfig) -> dict:
             bad += 1
         if cfg.keep_epochs:
             save_checkpoint(out / f"epoch{epoch + 1}.pt", model, metrics=metrics, **common)
-        state = {"epoch": epoch + 1, "best": best, "best_epoch": best_epoch, "bad": bad,
-                 "history": history, "rng": rng.bit_generator.state}  # fmt: skip
-        save_checkpoint(last, model, metrics=metrics, **common,
-                        extra={"optimizer": opt.state_dict(), "train_state": state, "torch_rng": torch.get_rng_state()})  # fmt: skip
+        state = {
+            "epoch": epoch + 1,
+            "best": best,
+            "best_epoch": best_epoch,
+            "bad": bad,
+            "history": history,
+            "rng": rng.bit_generator.state,
+        }
+        save_checkpoint(
+            last,
+            model,
+            metrics=metrics,
+            **common,
+            extra={"optimizer": opt.state_dict(), "train_state": state, "torch_rng": torch.get_rng_state()},
+        )
         _write_history(out / "history.csv", history)
         if bad >= cfg.patience:
             print(f"early stop: no val improvement for {cfg.patience} epochs", file=sys.stderr)
             break
-    return {"initial_val_loss": initial, "best_val_loss": best, "best_epoch": best_epoch, "epochs": len(history), "history": history,
-            "checkpoint": str(out / "best.pt")}  # fmt: skip
+    return {
+        "initial_val_loss": initial,
+        "best_val_loss": best,
+        "best_epoch": best_epoch,
+        "epochs": len(history),
+        "history": history,
+        "checkpoint": str(out / "best.pt"),
+    }
 
 
 def _write_history(path: Path, history: list[dict]) -> None:
     cols = ["epoch", "train_loss", "val_loss", "cells", "seconds"]
-    lines = [",".join(cols)] + [",".join(f"{h[c]:.6g}" if isinstance(h[c], float) else str(h[c]) for c in cols)
-                                for h in history]  # fmt: skip
+    lines = [",".join(cols)] + [
+        ",".join(f"{h[c]:.6g}" if isinstance(h[c], float) else str(h[c]) for c in cols) for h in history
+    ]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -361,8 +366,8 @@ def main(argv=None) -> int:
     cfg = parse_args(argv)
     try:
         result = train(cfg)
-    except (DataError, CheckpointError, ValueError) as exc:
-        print(f"sonar-train: {exc}", file=sys.stderr)
+    except (DataError, CheckpointError, SonarRuntimeError, OSError) as exc:
+        print(f"sonar-train: error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps({k: v for k, v in result.items() if k != "history"}))
     return 0

@@ -19,7 +19,8 @@ from sonar_proposals.export.rescore import (  # noqa: E402
     save_rescorer,
 )
 from sonar_proposals.runtime.boxes import nms  # noqa: E402
-from sonar_proposals.runtime.crops import crop_boxes, rescore_extras  # noqa: E402
+from sonar_proposals.runtime.contract import rescore_extras
+from sonar_proposals.runtime.crops import crop_boxes  # noqa: E402
 from sonar_proposals.runtime.engine import Engine, ProposalConfig  # noqa: E402
 from sonar_proposals.runtime.errors import ModelError  # noqa: E402
 from sonar_proposals.runtime.model import bundled_models  # noqa: E402

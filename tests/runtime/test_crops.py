@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from sonar_proposals.runtime.crops import crop_boxes, rescore_extras
+from sonar_proposals.runtime.contract import rescore_extras
+from sonar_proposals.runtime.crops import crop_boxes
 from sonar_proposals.runtime.rescore import rerank
 
 

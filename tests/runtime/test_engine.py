@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from sonar_proposals.runtime.boxes import box_iou
 from sonar_proposals.runtime.engine import Engine, ProposalConfig, check_image, select
-from sonar_proposals.runtime.errors import ImageError, ModelError
+from sonar_proposals.runtime.errors import ConfigError, ImageError, ModelError
 from sonar_proposals.runtime.synth import synth_frame
 
 
@@ -70,11 +70,11 @@ def test_bad_frames(image, match):
 
 
 def test_bad_configs():
-    with pytest.raises(ValueError, match="top_k must be >= 1"):
+    with pytest.raises(ConfigError, match="top_k must be >= 1"):
         ProposalConfig(top_k=0)
-    with pytest.raises(ValueError, match=r"threshold must be in \[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"threshold must be in \[0, 1\]"):
         ProposalConfig(threshold=2.0)
-    with pytest.raises(ValueError, match=r"nms_iou must be in \[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"nms_iou must be in \[0, 1\]"):
         ProposalConfig(nms_iou=-0.1)
 
 

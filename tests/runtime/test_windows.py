@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from sonar_proposals.runtime.errors import ConfigError
 from sonar_proposals.runtime.windows import WindowConfig, downscale, padded_levels
 
 
@@ -18,20 +19,48 @@ def test_geometry_hand_computed():
 
 
 def test_all_windows_order_and_count():
-    cfg = WindowConfig.grid(sizes=(24,), aspects=(1.0, 2.0))
-    n = sum(np.prod(cfg.map_size(300, 200, lv)) * 2 for lv in range(3))
-    assert cfg.all_windows(300, 200).shape == (n, 4)
+    cfg = WindowConfig.grid(sizes=(24,), aspects=(1.0, 2.0))  # receptive 96, stride 4, padding 24
+    # 300x200 frame: level 0 (348//4 - 23, 248//4 - 23) = 64 x 39 cells, level 1 (150x100 padded to
+    # 198x148) 26 x 14, level 2 (75x50 -> 123x98) 7 x 1; two shapes each: 2 * (2496 + 364 + 7)
+    assert [cfg.map_size(300, 200, lv) for lv in range(3)] == [(64, 39), (26, 14), (7, 1)]
+    win = cfg.all_windows(300, 200)
+    assert win.shape == (5734, 4)
+    # network order (K, rows, cols) per level: shape 0 of cell (0, 0) centred at (24, 24), then (0, 1)
+    np.testing.assert_allclose(win[0], [12, 12, 36, 36])
+    np.testing.assert_allclose(win[1], [16, 12, 40, 36])
+    np.testing.assert_allclose(win[64 * 39], [24 - 16.9705, 24 - 8.4855, 24 + 16.9705, 24 + 8.4855], atol=1e-3)
     assert cfg.all_windows(20, 20).shape == (0, 4)
+
+
+def test_stride_8_windows_sit_on_the_cells():
+    cfg = WindowConfig(receptive=96, stride=8, padding=0, scales=(1.0,), shapes=((96.0, 96.0),))
+    # 96 px seen through stride 8 = 12 cells: a 200x120 frame has 200//8 - 11 = 14 rows, 120//8 - 11 = 4 cols
+    assert cfg.map_size(200, 120, 0) == (14, 4)
+    np.testing.assert_allclose(cfg.centres(4, 0), [48, 56, 64, 72])  # 8 * i + 96 / 2
+    win = cfg.all_windows(200, 120)
+    assert win.shape == (56, 4)
+    np.testing.assert_allclose(win[1 * 4 + 2], [16, 8, 112, 104])  # row 1, col 2: centre (64, 56)
+    np.testing.assert_allclose(win[-1], [24, 104, 120, 200])  # row 13, col 3: centre (72, 152)
+
+
+def test_window_config_checked_against_the_model():
+    WindowConfig().check_model(96, 4, "m.pt")
+    with pytest.raises(ConfigError, match=r"m.pt: .*receptive 96, stride 8.*input size 96, downsampling 4"):
+        WindowConfig(stride=8).check_model(96, 4, "m.pt")
+    with pytest.raises(ConfigError, match=r"receptive 64, stride 4.*input size 96"):
+        WindowConfig(receptive=64).check_model(96, 4, "m.pt")
+    with pytest.raises(ConfigError, match="multiple of stride"):
+        WindowConfig(receptive=90, stride=4)
 
 
 def test_json_round_trip_and_validation():
     cfg = WindowConfig.grid()
     assert WindowConfig.from_json(cfg.to_json()) == cfg
-    with pytest.raises(ValueError, match="powers of two"):
+    with pytest.raises(ConfigError, match="powers of two"):
         WindowConfig(scales=(0.3,))
-    with pytest.raises(ValueError, match="at least one"):
+    with pytest.raises(ConfigError, match="at least one"):
         WindowConfig(shapes=())
-    with pytest.raises(ValueError, match="invalid window configuration"):
+    with pytest.raises(ConfigError, match="invalid window configuration"):
         WindowConfig.from_json('{"stride": 4}')
 
 

@@ -1,0 +1,71 @@
+"""The contract between export/, trainer/ and runtime/: what an exported file holds and how it is read.
+
+Everything a producer (the exporter, the trainers) and the consumer (the engine) must agree on is
+stated here once: the metadata format and version of both networks, their input and output names, the
+rescorer's per-box "extras" (:func:`rescore_extras`), its crop keys, the box-delta scale and encoding
+(encode/decode: runtime/boxes.py), the rescorer checkpoint's format and version, the network's
+downsampling, and the proposal settings used when a model recommends none. numpy only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# -- the proposal network (first stage) ----------------------------------------------------------
+METADATA_FORMAT = "sonar-proposals-onnx"
+METADATA_VERSION = 1
+FRAME_INPUT = "frame"  # float32 (1, 1, H, W), raw pixel units
+MODEL_STRIDE = 4  # the backbone's downsampling: two 2x poolings; the window stride must equal it
+
+
+def objectness_names(levels: int) -> list[str]:
+    """Output names of the proposal network, one (1, K, rows, cols) map per pyramid level."""
+    return [f"objectness_{i}" for i in range(levels)]
+
+
+# -- the rescorer (second stage) -----------------------------------------------------------------
+RESCORE_FORMAT = "sonar-proposals-rescore"
+RESCORE_VERSION = 1
+RESCORE_CONFIG_KEY = "rescore_config"  # metadata key of the rescorer's JSON configuration
+CROP_SIZE_KEY = "size"  # crop side in pixels (in the configuration)
+CROP_CONTEXT_KEY = "context"  # crop = box grown by this factor about its centre
+BOX_DELTAS_KEY = "box_deltas"  # the rescorer also predicts 4 box deltas per proposal
+CROPS_INPUT = "crops"  # float32 (N, 1, S, S), raw pixel units
+EXTRAS_INPUT = "extras"  # float32 (N, NUM_EXTRAS), :func:`rescore_extras`
+RESCORE_INPUTS = (CROPS_INPUT, EXTRAS_INPUT)
+SCORE_OUTPUT = "score"  # (N,) predicted IoU-objectness in [0, 1]
+DELTAS_OUTPUT = "deltas"  # optional (N, 4) box deltas relative to each proposal
+RESCORE_CHECKPOINT_FORMAT = "sonar-proposals-rescore-checkpoint"
+RESCORE_CHECKPOINT_VERSION = 1
+
+NORMAL_SIDE = 96.0  # box sides are given to the rescorer as log(side / 96)
+NUM_EXTRAS = 3
+EXTRAS_DESCRIPTION = "log(w/96), log(h/96), first-stage logit"
+
+
+def rescore_extras(boxes: np.ndarray, scores: np.ndarray) -> np.ndarray:
+    """The rescorer's per-box inputs besides the crop: float32 (N, 3) = log(w / 96), log(h / 96) and
+    the first stage's logit (its objectness clipped to [1e-4, 1 - 1e-4])."""
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    p = np.clip(np.asarray(scores, np.float32).reshape(-1), 1e-4, 1 - 1e-4)
+    if p.shape[0] != b.shape[0]:
+        raise ValueError(f"{b.shape[0]} boxes but {p.shape[0]} scores")
+    out = np.empty((b.shape[0], NUM_EXTRAS), np.float32)
+    out[:, 0] = np.log(np.maximum(b[:, 2] - b[:, 0], 1.0) / NORMAL_SIDE)
+    out[:, 1] = np.log(np.maximum(b[:, 3] - b[:, 1], 1.0) / NORMAL_SIDE)
+    out[:, 2] = np.log(p / (1 - p))
+    return out
+
+
+# -- box deltas (the rescorer's refinement; encode/decode in runtime/boxes.py) ---------------------
+DELTA_ENCODING = "center-log"  # (dx / w, dy / h, log(w' / w), log(h' / h)) relative to the box
+DELTA_SCALE = (0.1, 0.1, 0.2, 0.2)  # network output times these = the encoded delta
+MAX_LOG_SCALE = 2.0  # a refined side is at most e^2 (7.4x) or at least e^-2 of the original
+
+# -- proposal settings when a model's metadata recommends none (``defaults`` metadata) --------------
+DEFAULTS_KEY = "defaults"
+DEFAULT_TOP_K = 100
+DEFAULT_NMS = 0.8  # the paper's T_s
+DEFAULT_PRE_NMS = 6000
+DEFAULT_RESCORE = 0
+DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore")
