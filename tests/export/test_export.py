@@ -116,10 +116,10 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
     ma, mb = dict(a.model.metadata), dict(b.model.metadata)
     if "rescorer" in ma:  # the file name differs (re.rescore.onnx); the rescorer itself must not
         assert json.loads(ma.pop("rescorer"))["model_id"] == json.loads(mb.pop("rescorer"))["model_id"]
-        assert a.rescorer.info.metadata == b.rescorer.info.metadata
-        crops = np.random.default_rng(1).uniform(0, 255, (6, 1, a.rescorer.info.size, a.rescorer.info.size))
+        assert a.second.info.metadata == b.second.info.metadata
+        crops = np.random.default_rng(1).uniform(0, 255, (6, 1, a.second.info.size, a.second.info.size))
         feeds = {"crops": crops.astype(np.float32), "extras": np.zeros((6, 3), np.float32)}
-        for x, y in zip(a.rescorer.session.run(None, feeds), b.rescorer.session.run(None, feeds)):
+        for x, y in zip(a.second.session.run(None, feeds), b.second.session.run(None, feeds)):
             np.testing.assert_allclose(x, y, atol=1e-6)
     assert ma == mb
     frame = np.random.default_rng(0).integers(0, 256, (480, 320)).astype(np.uint8)

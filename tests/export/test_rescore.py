@@ -19,10 +19,10 @@ from sonar_proposals.export.rescore import (  # noqa: E402
     save_rescorer,
 )
 from sonar_proposals.runtime.boxes import nms  # noqa: E402
-from sonar_proposals.runtime.contract import rescore_extras
+from sonar_proposals.runtime.contract import rescore_extras  # noqa: E402
 from sonar_proposals.runtime.crops import crop_boxes  # noqa: E402
 from sonar_proposals.runtime.engine import Engine, ProposalConfig  # noqa: E402
-from sonar_proposals.runtime.errors import ModelError  # noqa: E402
+from sonar_proposals.runtime.errors import ConfigError, ModelError  # noqa: E402
 from sonar_proposals.runtime.model import bundled_models  # noqa: E402
 from sonar_proposals.runtime.rescore import refine_boxes  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
@@ -34,9 +34,7 @@ NORM = {"mean": 40.0, "std": 25.0}
 
 def _pair(tmp_path, rescore_default=8, box_deltas=True):
     torch.manual_seed(0)
-    cfg = ModelConfig(
-        arch="fast", num_outputs=WIN.num_shapes, channels=(6, 6, 8, 4), fc_hidden=8, box_deltas=False
-    )
+    cfg = ModelConfig(arch="fast", num_outputs=WIN.num_shapes, channels=(6, 6, 8, 4), fc_hidden=8)
     save_checkpoint(tmp_path / "s1.pt", build_model(cfg), cfg, WIN, NORM, {"source": "test"}, {}, "test-s1")
     net = RescoreNet(RescoreConfig(size=8, channels=(4, 4), hidden=6, box_deltas=box_deltas))
     with torch.no_grad():
@@ -56,7 +54,7 @@ def test_export_writes_the_rescorer_beside_the_model(tmp_path, capsys):
     err = float(text.split("onnxruntime vs torch: max abs diff ")[1].split()[0])
     assert err < 1e-5
     engine = Engine(out)
-    assert engine.rescorer is not None and engine.rescorer.info.size == 8
+    assert engine.second is not None and engine.second.info.size == 8
     assert json.loads(engine.model.metadata["rescorer"])["file"] == "m.rescore.onnx"
     assert engine.default_config().rescore == 8
 
@@ -119,18 +117,16 @@ def test_rescorer_checkpoint_errors(tmp_path):
 
 def test_default_rescore_needs_a_rescorer(tmp_path, capsys):
     torch.manual_seed(0)
-    cfg = ModelConfig(
-        arch="fast", num_outputs=WIN.num_shapes, channels=(6, 6, 8, 4), fc_hidden=8, box_deltas=False
-    )
+    cfg = ModelConfig(arch="fast", num_outputs=WIN.num_shapes, channels=(6, 6, 8, 4), fc_hidden=8)
     save_checkpoint(tmp_path / "s1.pt", build_model(cfg), cfg, WIN, NORM, {}, {}, "t")
     assert main([str(tmp_path / "s1.pt"), "-o", str(tmp_path / "x.onnx"), "--default-rescore", "5"]) == 1
     assert "--default-rescore needs --rescorer" in capsys.readouterr().err
 
 
 def test_config_checks_and_bundled_listing():
-    with pytest.raises(ValueError, match="crop size 10 must be divisible by 2"):
+    with pytest.raises(ConfigError, match="crop size 10 must be divisible by 2"):
         RescoreConfig(size=10, channels=(4, 4))
-    with pytest.raises(ValueError, match="rescore must be >= 0"):
+    with pytest.raises(ConfigError, match="rescore must be >= 0"):
         ProposalConfig(rescore=-1)
     assert all("." not in name for name in bundled_models())  # NAME.rescore.onnx is not a model
 
@@ -152,7 +148,7 @@ def test_bundled_fast_model_and_rescorer_fit_200_kb():
     """Issue 7's size goal: the default model's files together, fp32."""
     models = bundled_models()
     fast = Engine(models["fast"])
-    assert fast.rescorer is not None
+    assert fast.second is not None
     assert models["fast"].stat().st_size + fast.model.rescorer.stat().st_size <= 200_000
     assert fast.model_id == "fast-hard-v2+fast-rescore-v1"
 
@@ -178,8 +174,10 @@ def test_rescorer_with_wrong_crop_metadata_fails_at_load(tmp_path, change, match
 
 
 def test_negative_default_rescore_is_refused(tmp_path, capsys):
-    assert main([str(tmp_path / "none.pt"), "--default-rescore", "-1"]) == 1
-    assert "--default-rescore must be >= 0, got -1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main([str(tmp_path / "none.pt"), "--default-rescore", "-1"])
+    assert exc.value.code == 2
+    assert "--default-rescore: must be >= 0, got -1" in capsys.readouterr().err
 
 
 def test_many_rescored_proposals_go_through_in_chunks(tmp_path):
@@ -189,7 +187,7 @@ def test_many_rescored_proposals_go_through_in_chunks(tmp_path):
     boxes = engine.propose(frame, ProposalConfig(top_k=1200, nms_iou=0.9, rescore=0)).boxes
     scores = np.linspace(0.9, 0.1, len(boxes), dtype=np.float32)
     assert len(boxes) > 1024  # more than two chunks of 512
-    whole, refined = engine.rescorer.score(frame.astype(np.float32), boxes, scores)
-    part, part_refined = engine.rescorer.score(frame.astype(np.float32), boxes[:300], scores[:300])
+    whole, refined = engine.second.score(frame.astype(np.float32), boxes, scores)
+    part, part_refined = engine.second.score(frame.astype(np.float32), boxes[:300], scores[:300])
     np.testing.assert_allclose(whole[:300], part, atol=1e-6)
     np.testing.assert_allclose(refined[:300], part_refined, atol=1e-4)

@@ -28,7 +28,9 @@ def test_all_windows_order_and_count():
     # network order (K, rows, cols) per level: shape 0 of cell (0, 0) centred at (24, 24), then (0, 1)
     np.testing.assert_allclose(win[0], [12, 12, 36, 36])
     np.testing.assert_allclose(win[1], [16, 12, 40, 36])
-    np.testing.assert_allclose(win[64 * 39], [24 - 16.9705, 24 - 8.4855, 24 + 16.9705, 24 + 8.4855], atol=1e-3)
+    np.testing.assert_allclose(
+        win[64 * 39], [24 - 16.9705, 24 - 8.4855, 24 + 16.9705, 24 + 8.4855], atol=1e-3
+    )
     assert cfg.all_windows(20, 20).shape == (0, 4)
 
 

@@ -17,7 +17,7 @@ from sonar_proposals.trainer.train import main  # noqa: E402
 
 def _model(k=3, seed=0):
     torch.manual_seed(seed)
-    cfg = ModelConfig(arch="fast", num_outputs=k, channels=(4, 4, 4, 2), fc_hidden=5, box_deltas=False)
+    cfg = ModelConfig(arch="fast", num_outputs=k, channels=(4, 4, 4, 2), fc_hidden=5)
     return build_model(cfg).eval()
 
 

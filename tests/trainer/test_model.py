@@ -3,6 +3,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from sonar_proposals.export.model import ModelConfig, build_model, count_parameters, default_config  # noqa: E402
+from sonar_proposals.runtime.errors import ConfigError  # noqa: E402
 
 
 def test_parameter_counts():
@@ -17,18 +18,28 @@ def test_parameter_counts():
     )
 
 
-@pytest.mark.parametrize("arch", ["tiny", "lenet"])
-def test_output_range_and_shape(arch):
-    m = build_model(default_config(arch, 5)).eval()
-    x = torch.randn(3, 1, 96, 96) * 50
-    y = m(x)
-    assert y.shape == (3, 5) and float(y.min()) >= 0 and float(y.max()) <= 1
+@pytest.mark.parametrize("arch", ["tiny", "lenet", "fast"])
+def test_output_is_the_sigmoid_of_the_head(arch):
+    """With every weight zero the output is sigmoid(final bias): 0.5, 0.75 and 0.1 for biases 0, ln 3
+    and -ln 9, whatever the patch."""
+    m = build_model(default_config(arch, 3)).eval()
+    with torch.no_grad():
+        for p in m.parameters():
+            p.zero_()
+        final = m.score if arch == "fast" else m.fc
+        final.bias.copy_(
+            torch.tensor([0.0, float(torch.log(torch.tensor(3.0))), -float(torch.log(torch.tensor(9.0)))])
+        )
+        x = torch.randn(2, 1, 96, 96) * 50
+        y = m(x)
+        assert y.shape == (2, 3)
+        torch.testing.assert_close(y, torch.tensor([[0.5, 0.75, 0.1]] * 2), atol=1e-6, rtol=0)
 
 
 def test_config_validation_and_round_trip():
     cfg = ModelConfig(arch="tiny", num_outputs=3, channels=(8, 8, 16, 4))
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
-    with pytest.raises(ValueError, match="unknown arch"):
+    with pytest.raises(ConfigError, match="unknown arch"):
         ModelConfig(arch="resnet")
-    with pytest.raises(ValueError, match="needs 2 positive channel counts"):
+    with pytest.raises(ConfigError, match="needs 2 positive channel counts"):
         ModelConfig(arch="lenet", channels=(1, 2, 3, 4))

@@ -46,3 +46,24 @@ def test_resume_continues_from_last_epoch(tmp_path, capsys):
 def test_bad_data_folder_is_one_line_exit_2(tmp_path, capsys):
     assert main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     assert "not a data folder" in capsys.readouterr().err
+
+
+def test_fast_with_default_flags_trains(tmp_path, capsys):
+    """``sonar-train --arch fast`` with its defaults (input frames) works: one epoch, a few frames."""
+    out = tmp_path / "fast"
+    assert main(["--arch", "fast", "--synthetic", "4", "--epochs", "1", "--out", str(out)]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["epochs"] == 1
+    _, mcfg, wcfg, blob = load_checkpoint(out / "last.pt")
+    assert (mcfg.arch, mcfg.channels, mcfg.fc_hidden, mcfg.num_outputs) == ("fast", (12, 12, 24, 8), 16, 21)
+    assert "box_deltas" not in blob["model_config"] and blob["training"]["config"]["input"] == "frames"
+
+
+def test_window_stride_that_the_model_cannot_compute_is_refused(tmp_path, capsys):
+    win = tmp_path / "w.json"
+    win.write_text('{"receptive": 96, "stride": 8, "padding": 24, "scales": [1.0], "shapes": [[96, 96]]}')
+    args = ["--synthetic", "4", "--epochs", "1", "--windows", str(win), "--out", str(tmp_path / "o")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("sonar-train: error: ") and "stride 8" in err and "downsampling 4" in err
+    assert len(err.splitlines()) == 1
