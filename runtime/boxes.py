@@ -77,9 +77,9 @@ def nms(boxes, scores, iou: float, max_output: int | None = None, block: int = 2
                 continue
             cb, ca = bb[cand], ba[cand]
             over = np.triu(_iou_matrix(cb, ca, cb, ca) > iou, 1)  # (c, c): earlier row suppresses later col
-            keep = np.ones(cand.size, bool)
+            keep: np.ndarray = np.ones(cand.size, bool)
             while True:
-                new = ~(over & keep[:, None]).any(axis=0)
+                new = np.asarray(~(over & keep[:, None]).any(axis=0))
                 if np.array_equal(new, keep):
                     break
                 keep = new
