@@ -67,7 +67,10 @@ def bench_model(path: Path, frames, repeats: int, **overrides) -> dict:
     total = time_calls(lambda f: engine.propose(f, cfg), frames, repeats)
     net = time_calls(engine._run, frames, repeats)  # the onnxruntime part alone
     n = np.mean([len(engine.propose(f, cfg)) for f in frames[:3]])
-    kib = (path.stat().st_size + (engine.info.rescorer.stat().st_size if engine.rescorer else 0)) / 1024
+    kib = (
+        path.stat().st_size
+        + (engine.info.rescorer.stat().st_size if engine.second is not None and engine.info.rescorer else 0)
+    ) / 1024
     return {
         "ms": total.mean() * 1000,
         "median": np.median(total) * 1000,
