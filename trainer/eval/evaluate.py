@@ -74,7 +74,7 @@ class _ModelMethod:
         # The engine's own ranking path: the best pre_nms windows, NMS, the first kmax kept.
         self.proposal = model_config(self.engine, cfg)
         p = self.proposal
-        rescore = p.rescore if self.engine.rescorer is not None else 0
+        rescore = p.rescore if self.engine.second is not None else 0
         self.settings = f"NMS {p.nms_iou}, pre-NMS {p.pre_nms}, rescore {rescore}"
 
     def __call__(self, image):
