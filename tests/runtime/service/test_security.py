@@ -32,6 +32,7 @@ REPLAY = "sonar_proposals.runtime.replay"
 DOCS = Path(__file__).resolve().parents[3] / "docs" / "zenoh"
 SERVICE = "svc-secure"
 SIZE = (192, 240)  # width, height: small frames, so the engine is quick
+CERT_KEYS = (("certificate", "pem"), ("private_key", "key"))  # connect_certificate, connect_private_key
 CLIENTS = ("proposald", "sonar-driver", "viewer")  # common names of the client certificates
 
 pytestmark = [pytest.mark.zenoh, pytest.mark.timeout(60)]
@@ -92,7 +93,7 @@ def example(name: str, port: int, cert: str | None = None, **tls: object):
     router = json.loads(conf.get_json("mode")) == "router"
     conf.insert_json5("listen/endpoints" if router else "connect/endpoints", json.dumps([endpoint(port)]))
     if cert is not None:
-        tls.update(connect_certificate=f"tls/{cert}.pem", connect_private_key=f"tls/{cert}.key")
+        tls.update({f"connect_{k}": f"tls/{cert}.{ext}" for k, ext in CERT_KEYS})
     for key, value in tls.items():
         conf.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
     return conf
@@ -200,33 +201,10 @@ def test_mtls_client_without_certificate_is_refused(certs, svc_spawn, zopen):
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zopen(example("service-tls.json5", port))
     # sonar-replay with the sonar driver's certificate, as in the docs, is served.
-    cfg = [
-        f'transport/link/tls/connect_{k}:"tls/sonar-driver.{e}"'
-        for k, e in [("certificate", "pem"), ("private_key", "key")]
-    ]
-    replay = svc_spawn.python(
-        REPLAY,
-        "--synthetic",
-        "3",
-        "--size",
-        f"{SIZE[0]}x{SIZE[1]}",
-        "--rate",
-        "5",
-        "--sonar",
-        "fls1",
-        "-c",
-        str(DOCS / "service-mtls.json5"),
-        "--cfg",
-        cfg[0],
-        "--cfg",
-        cfg[1],
-        "-e",
-        endpoint(port),
-        "--wait-subscriber",
-        "20",
-        "-q",
-        name="replay",
-    )
+    driver_cert = [f'transport/link/tls/connect_{k}:"tls/sonar-driver.{e}"' for k, e in CERT_KEYS]
+    args = f"--synthetic 3 --size {SIZE[0]}x{SIZE[1]} --rate 5 --sonar fls1 -e {endpoint(port)}".split()
+    args += ["-c", str(DOCS / "service-mtls.json5"), "--cfg", driver_cert[0], "--cfg", driver_cert[1]]
+    replay = svc_spawn.python(REPLAY, *args, "--wait-subscriber", "20", "-q", name="replay")
     assert replay.wait(40) == 0, replay.err()
     assert "published 3 frames" in replay.out()
     assert watch.answer("fls1", 2).sonar_id == "fls1"  # the last frame is always answered
