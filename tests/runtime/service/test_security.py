@@ -27,7 +27,7 @@ from sonar_proposals.protocol import (
     frame_key,
 )
 
-DAEMON = "sonar_proposals.runtime.daemon"  # the service's module (python -m DAEMON)
+DAEMON = "sonar_proposals.runtime.service"  # the service's module (python -m DAEMON)
 REPLAY = "sonar_proposals.runtime.replay"
 DOCS = Path(__file__).resolve().parents[3] / "docs" / "zenoh"
 SERVICE = "svc-secure"
