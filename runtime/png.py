@@ -134,7 +134,7 @@ class _Inflater:
 
     def __init__(self, size: int, name: str):
         self.buf = np.empty(size, np.uint8)
-        self._mem = memoryview(self.buf)
+        self._mem = self.buf.data
         self.got = 0
         self.name = name
         self._z = zlib.decompressobj()

@@ -102,7 +102,7 @@ def _wavefront(src: np.ndarray, kinds: np.ndarray, prev: np.ndarray, width: int,
         a = o[d + 1, lo + bpp : hi + bpp]  # (r, x-1)
         b = o[d + 1, lo:hi]  # (r-1, x)
         c = o[d, lo:hi]  # (r-1, x-1)
-        if uniform is None:
+        if masks is not None:
             pred = (
                 (b & masks[0][lo:hi])
                 | (_average(a, b) & masks[1][lo:hi])

@@ -87,7 +87,7 @@ def encode_detections(
     detections = []
     for i in range(b.shape[0]):
         x1, y1, x2, y2 = (float(v) for v in b[i])
-        if r is None:
+        if r is None or g is None:
             position, covariance = point_t(x=0.0, y=0.0, z=0.0), _UNKNOWN_COVARIANCE
         else:
             rng, bearing = float(r[i]), math.radians(float(g[i]))

@@ -41,7 +41,7 @@ __all__ = [
     "encode_sonar_image",
 ]
 
-IMAGE_ENCODINGS = {
+IMAGE_ENCODINGS: dict[str, np.dtype] = {
     "mono8": np.dtype(np.uint8),
     "8UC1": np.dtype(np.uint8),
     "mono16": np.dtype(np.uint16),
@@ -50,7 +50,11 @@ IMAGE_ENCODINGS = {
 }
 """sensor_msgs/msg/Image encodings accepted, and the array dtype of each."""
 
-_ENCODING_OF = {np.dtype(np.uint8): "mono8", np.dtype(np.uint16): "mono16", np.dtype(np.float32): "32FC1"}
+_ENCODING_OF: dict[np.dtype, str] = {
+    np.dtype(np.uint8): "mono8",
+    np.dtype(np.uint16): "mono16",
+    np.dtype(np.float32): "32FC1",
+}
 
 SONAR_DTYPES = tuple(
     np.dtype(t)

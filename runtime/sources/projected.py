@@ -23,7 +23,7 @@ from .fan import fan_map
 
 __all__ = ["SAMPLE_DTYPES", "beam_bearings_deg", "projected_fan"]
 
-SAMPLE_DTYPES = {
+SAMPLE_DTYPES: dict[np.dtype, np.dtype] = {
     np.dtype(np.uint8): np.dtype(np.uint8),
     np.dtype(np.uint16): np.dtype(np.uint16),
     np.dtype(np.float32): np.dtype(np.float32),
