@@ -196,7 +196,7 @@ def test_frame_publisher_to_raw_subscriber(sessions):
     seqs = [decode_frame(p).seq for _, p in got]
     assert seqs == sorted(seqs)  # auto seq counts up from 0 (early sets may precede the route)
     sub.undeclare()
-    with FramePublisher(a, "nobody") as lonely:
+    with FramePublisher(a, "nobody", prefix="unheard") as lonely:  # no subscriber under this prefix
         stop = threading.Event()
         t0 = time.monotonic()
         assert not lonely.wait_for_subscriber(0.3) and time.monotonic() - t0 >= 0.3
