@@ -1,11 +1,19 @@
-"""``sonar-detect``: proposals for a folder of PNG frames, as JSON lines (the offline interface).
+"""``sonar-detect``: proposals for PNG frames, an ARIS recording or a ROS bag, as JSON lines (offline).
 
-One line per image, best proposal first::
+    sonar-detect --images DIR [--list FILE]    # PNG files, named by their stem
+    sonar-detect --aris FILE.aris               # frames named <file stem>#<frame index>
+    sonar-detect --bag PATH --topic TOPIC       # messages named <bag stem>#<message index>
 
-    {"image": "<file stem>", "width": W, "height": H, "proposals": [[x, y, w, h, score], ...]}
+One line per frame, best proposal first::
 
-x, y is the top-left corner in pixels (COCO results convention). An image that cannot be read gives
-``{"image": "<stem>", "error": "<reason>"}`` instead, a message on stderr, and exit code 1 at the end.
+    {"image": "<name>", "width": W, "height": H, "proposals": [[x, y, w, h, score], ...]}
+
+x, y is the top-left corner in pixels (COCO results convention). A frame whose fan geometry is
+known (ARIS frames, ProjectedSonarImage messages) also gets ``"range_bearing": [[range_m,
+bearing_deg], ...]``, one pair per proposal (its box centre, FanGeometry.boxes_range_bearing). A
+frame that cannot be read gives ``{"image": "<name>", "error": "<reason>"}`` instead, a message on
+stderr, and exit code 1 at the end; a truncated or corrupt recording ends with such a line for the
+bad frame. Exit code 2: the model, the folder, the recording or the topic cannot be used at all.
 """
 
 from __future__ import annotations
@@ -20,14 +28,14 @@ from pathlib import Path
 from .argtypes import non_negative_int, positive_int, top_k, unit_float
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .engine import Engine
-from .errors import ImageError, SonarRuntimeError
+from .errors import ImageError, SonarRuntimeError, SourceError
 from .listfile import read_stems
-from .png import read_png
+from .sources.frames import ArisFrames, BagFrames, FrameSource, PngFrames
 
 
 @dataclass(frozen=True)
 class DetectConfig:
-    images: str
+    images: str | None = None
     list: str | None = None
     model: str | None = None
     top_k: int | None = None  # None: the model's recommended value (else DEFAULT_TOP_K)
@@ -36,11 +44,20 @@ class DetectConfig:
     out: str | None = None
     threads: int = 1
     rescore: int | None = None  # None: the model's recommended value (0 without a rescorer)
+    aris: str | None = None
+    bag: str | None = None
+    topic: str | None = None
 
 
 def parse_args(argv=None) -> DetectConfig:
     p = argparse.ArgumentParser(prog="sonar-detect", description=__doc__.splitlines()[0])
-    p.add_argument("--images", required=True, help="folder of PNG frames")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--images", help="folder of PNG frames")
+    src.add_argument("--aris", metavar="FILE", help="ARIS recording (.aris)")
+    src.add_argument(
+        "--bag", metavar="PATH", help="ROS 1 .bag, ROS 2 bag folder, .db3 or .mcap (with --topic)"
+    )
+    p.add_argument("--topic", help="with --bag: the topic (sensor_msgs/msg/Image or ProjectedSonarImage)")
     p.add_argument("--list", help="file of image names (stems), one a line; default: every *.png")
     p.add_argument("--model", help="exported ONNX model (default: the bundled one, or $SONAR_MODEL)")
     p.add_argument(
@@ -58,7 +75,24 @@ def parse_args(argv=None) -> DetectConfig:
         "--rescore", type=non_negative_int, help="best proposals re-ranked by the model's rescorer (0: off)"
     )
     a = p.parse_args(argv)
-    return DetectConfig(a.images, a.list, a.model, a.top_k, a.threshold, a.nms, a.out, a.threads, a.rescore)
+    if a.list is not None and a.images is None:
+        p.error("--list needs --images")
+    if (a.topic is None) != (a.bag is None):
+        p.error("--bag and --topic go together")
+    return DetectConfig(
+        a.images,
+        a.list,
+        a.model,
+        a.top_k,
+        a.threshold,
+        a.nms,
+        a.out,
+        a.threads,
+        a.rescore,
+        a.aris,
+        a.bag,
+        a.topic,
+    )
 
 
 def image_paths(folder: Path, list_file: str | None) -> list[Path]:
@@ -67,7 +101,19 @@ def image_paths(folder: Path, list_file: str | None) -> list[Path]:
     return sorted(folder.glob("*.png"))
 
 
-def proposals_json(stem: str, width: int, height: int, boxes, scores) -> str:
+def open_source(cfg: DetectConfig) -> FrameSource:
+    """The frames ``cfg`` names (SourceError / ConfigError when they cannot be opened)."""
+    if cfg.aris is not None:
+        return ArisFrames(cfg.aris)
+    if cfg.bag is not None:
+        return BagFrames(cfg.bag, cfg.topic or "")
+    folder = Path(cfg.images or "")
+    if not folder.is_dir():
+        raise SourceError(f"{folder}: not a folder")
+    return PngFrames(image_paths(folder, cfg.list))
+
+
+def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=None) -> str:
     props = [
         [
             round(float(b[0]), 2),
@@ -78,16 +124,16 @@ def proposals_json(stem: str, width: int, height: int, boxes, scores) -> str:
         ]
         for b, s in zip(boxes, scores)
     ]
-    return json.dumps({"image": stem, "width": width, "height": height, "proposals": props})
+    rec = {"image": stem, "width": width, "height": height, "proposals": props}
+    if geometry is not None:
+        rng, bearing = geometry.boxes_range_bearing(boxes)
+        rec["range_bearing"] = [[round(float(r), 3), round(float(b), 3)] for r, b in zip(rng, bearing)]
+    return json.dumps(rec)
 
 
 def run(cfg: DetectConfig) -> int:
-    folder = Path(cfg.images)
-    if not folder.is_dir():
-        print(f"sonar-detect: error: {folder}: not a folder", file=sys.stderr)
-        return 2
     try:
-        paths = image_paths(folder, cfg.list)
+        source = open_source(cfg)
         engine = Engine(cfg.model, threads=cfg.threads)
         pcfg = engine.default_config(
             top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms, rescore=cfg.rescore
@@ -100,26 +146,30 @@ def run(cfg: DetectConfig) -> int:
     except OSError as exc:
         print(f"sonar-detect: error: {cfg.out}: cannot write ({exc.strerror or exc})", file=sys.stderr)
         return 2
-    failed, t0 = 0, time.perf_counter()
+    frames, failed, t0 = 0, 0, time.perf_counter()
     try:
-        for path in paths:
-            try:
-                image = read_png(path)
-                props = engine.propose(image, pcfg)
-            except ImageError as exc:
+        for frame in source:
+            frames += 1
+            error = frame.error
+            if frame.image is not None:
+                try:
+                    props = engine.propose(frame.image, pcfg)
+                except ImageError as exc:
+                    error = str(exc)
+            if error is not None or frame.image is None:
                 failed += 1
-                print(f"sonar-detect: {exc}", file=sys.stderr)
-                out.write(json.dumps({"image": path.stem, "error": str(exc)}) + "\n")
+                print(f"sonar-detect: {error}", file=sys.stderr)
+                out.write(json.dumps({"image": frame.name, "error": error}) + "\n")
                 continue
-            h, w = image.shape
-            out.write(proposals_json(path.stem, w, h, props.boxes, props.scores) + "\n")
+            h, w = frame.image.shape
+            out.write(proposals_json(frame.name, w, h, props.boxes, props.scores, frame.geometry) + "\n")
     finally:
         if out is not sys.stdout:
             out.close()
     secs = time.perf_counter() - t0
     print(
-        f"sonar-detect: {len(paths) - failed} frames, {failed} failed, "
-        f"{secs / max(len(paths), 1) * 1000:.1f} ms per frame ({engine.model_id})",
+        f"sonar-detect: {frames - failed} frames, {failed} failed, "
+        f"{secs / max(frames, 1) * 1000:.1f} ms per frame ({engine.model_id})",
         file=sys.stderr,
     )
     return 1 if failed else 0

@@ -1,37 +1,53 @@
-"""``sonar-replay``: publish PNG files or synthetic frames as sonar Frames over Zenoh at a fixed rate.
+"""``sonar-replay``: publish sonar frames over Zenoh: PNG files, synthetic frames, ARIS recordings, ROS bags.
 
     sonar-replay --images DIR [--list FILE] [--rate HZ] [--loop] [--sonar ID] [--prefix P] [zenoh flags]
     sonar-replay --synthetic N [--size WxH] ...
+    sonar-replay --aris FILE.aris [--rate HZ] ...
+    sonar-replay --bag PATH --topic TOPIC [--rate HZ] ...
 
-PNG files are taken sorted by name (or in the order of the stems in ``--list``) and decoded with
-runtime/png.py, all before the first frame is sent (``--lazy``: each just before it is sent). A file
-that cannot be decoded is reported by name and skipped. Synthetic frames carry the fan geometry of
-runtime/synth.py; ``--geometry`` sets (or overrides) the geometry sent with every frame.
+Frames come from runtime/sources/frames.py. PNG files are taken sorted by name (or in the order of
+the stems in ``--list``) and decoded with runtime/png.py, all before the first frame is sent
+(``--lazy``: each just before it is sent); a file that cannot be decoded is reported by name and
+skipped. Synthetic frames carry the fan geometry of runtime/synth.py, ARIS frames and
+ProjectedSonarImage messages the geometry of their fan; ``--geometry`` sets (or overrides) the
+geometry sent with every frame. ARIS frames and bag messages are sent with their recorded stamps,
+at the recorded timing (gaps longer than 10 s shortened to 10 s) unless ``--rate`` is given; PNG and
+synthetic frames at 5 Hz by default. A truncated or corrupt recording: the good frames before the
+bad one are sent, then one error line naming the frame, exit 1.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from ..protocol import EncodeError, FanGeometry, ProtocolError, keys
+from ..protocol import EncodeError, ProtocolError, keys
 from ..protocol.session import DEFAULT_CONNECT_RETRY, add_zenoh_arguments, config_from_args
 from . import argtypes
-from .errors import ImageError, SonarRuntimeError, SourceError
+from .errors import SonarRuntimeError, SourceError
 from .listfile import read_stems
-from .png import read_png
-from .synth import SynthConfig, synth_frame
+from .sources.frames import (
+    ArisFrames,
+    BagFrames,
+    FrameSource,
+    PngFrames,
+    SourceFrame,
+    SyntheticFrames,
+    synth_config,
+)
 
-Source = Callable[[], np.ndarray | None]  # returns the image, or None if it cannot be read
+__all__ = ["build_parser", "main", "open_source", "png_source", "publish", "synth_config"]
+
+DEFAULT_RATE = 5.0
+"""Frames per second of sources without recorded timing (PNG, synthetic) when --rate is not given."""
+MAX_GAP_S = 10.0
+"""Longest wait between two recorded frames."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,6 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument(
         "--synthetic", metavar="N", type=argtypes.positive_int, help="publish N synthetic frames"
     )
+    src.add_argument("--aris", metavar="FILE", type=Path, help="ARIS recording (.aris)")
+    src.add_argument(
+        "--bag", metavar="PATH", type=Path, help="ROS 1 .bag, ROS 2 bag folder, .db3 or .mcap (with --topic)"
+    )
+    p.add_argument("--topic", help="with --bag: the topic (sensor_msgs/msg/Image or ProjectedSonarImage)")
     p.add_argument("--list", metavar="FILE", type=Path, help="with --images: only these stems, in this order")
     p.add_argument("--lazy", action="store_true", help="decode each PNG just before sending it")
     p.add_argument(
@@ -48,7 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--seed", type=int, default=0, help="first synthetic seed (frame i uses seed + i)")
     p.add_argument(
-        "--rate", type=argtypes.rate, default=5.0, metavar="HZ", help="frames per second (0: flood)"
+        "--rate",
+        type=argtypes.rate,
+        metavar="HZ",
+        help=f"frames per second (0: flood; default: the recorded timing of --aris/--bag, else {DEFAULT_RATE:g})",
     )
     p.add_argument("--loop", action="store_true", help="start again at the end (until interrupted)")
     p.add_argument(
@@ -76,47 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def synth_config(width: int, height: int) -> SynthConfig:
-    """The default synthetic fan scaled to another frame size."""
-    s = height / 480.0
-    return SynthConfig(
-        width=width,
-        height=height,
-        apex_below=120.0 * s,
-        near_margin=15.0 * s,
-        far_margin=25.0 * s,
-        min_size=max(4.0, 12.0 * s),
-        max_size=max(8.0, min(160.0 * s, 0.5 * width, 0.5 * height)),
-        metres_per_pixel=0.012 / s,
-    )
-
-
-def synthetic_sources(
-    n: int, size: tuple[int, int], seed: int
-) -> tuple[list[tuple[str, Source]], FanGeometry]:
-    """N synthetic frames (made in advance when they fit in 64 MiB, else each when it is sent)."""
-    cfg = synth_config(*size)
-    first = synth_frame(seed, cfg)
-    geom = FanGeometry(first.apex_x, first.apex_y, first.metres_per_pixel)
-    names = [f"synthetic-{seed + i}" for i in range(n)]
-    if n * first.image.nbytes <= 64 << 20:
-        images = [first.image] + [synth_frame(seed + i, cfg).image for i in range(1, n)]
-        return [(name, _const(img)) for name, img in zip(names, images)], geom
-    return [(name, _synthetic(seed + i, cfg)) for i, name in enumerate(names)], geom
-
-
-def _const(image: np.ndarray) -> Source:
-    return lambda: image
-
-
-def _synthetic(seed: int, cfg: SynthConfig) -> Source:
-    return lambda: synth_frame(seed, cfg).image
-
-
-def png_sources(
-    folder: Path, list_file: Path | None, lazy: bool, say: Callable[[str], None]
-) -> list[tuple[str, Source]]:
-    """The PNG files of ``folder`` (or those ``list_file`` names, in its order) as named sources.
+def png_source(folder: Path, list_file: Path | None, lazy: bool, say: Callable[[str], None]) -> PngFrames:
+    """The PNG files of ``folder`` (or those ``list_file`` names, in its order) as a frame source.
 
     SourceError if the folder is not one, ConfigError (from ``read_stems``) if the list is unreadable.
     """
@@ -131,59 +116,62 @@ def png_sources(
         paths = [files[s] for s in stems if s in files]
     else:
         paths = list(files.values())
-
-    def read(path: Path) -> np.ndarray | None:
-        try:
-            return read_png(path)
-        except ImageError as exc:
-            say(f"skipping {path.name}: {exc}")
-            return None
-
-    if lazy:
-        return [(p.name, functools.partial(read, p)) for p in paths]
-    out: list[tuple[str, Source]] = []
-    for p in paths:
-        img = read(p)
-        if img is not None:
-            out.append((p.name, _const(img)))
-    return out
+    return PngFrames(paths, preload=not lazy)
 
 
-def _frames(
-    sources: list[tuple[str, Source]], loop: bool, stop: threading.Event
-) -> Iterator[tuple[str, np.ndarray]]:
+def open_source(args: argparse.Namespace) -> FrameSource:
+    """The frame source the flags name (SourceError / ConfigError when it cannot be opened)."""
+    if args.synthetic is not None:
+        return SyntheticFrames(args.synthetic, args.size, args.seed)
+    if args.aris is not None:
+        return ArisFrames(args.aris)
+    if args.bag is not None:
+        return BagFrames(args.bag, args.topic)
+    return png_source(args.images, args.list, args.lazy, _warn)
+
+
+class Failed:
+    """Set when a source ended with a fatal error (the replay then exits 1)."""
+
+    error: str | None = None
+
+
+def _frames(source: FrameSource, loop: bool, stop: threading.Event, failed: Failed) -> Iterator[SourceFrame]:
+    """The readable frames of ``source`` (looped); unreadable ones reported once and skipped."""
     bad: set[str] = set()
     while not stop.is_set():
         sent = 0
-        for name, src in sources:
-            if stop.is_set() or name in bad:
-                continue
-            img = src()
-            if img is None:
-                bad.add(name)
+        for frame in source:
+            if stop.is_set():
+                return
+            if frame.image is None:
+                if frame.fatal:
+                    failed.error = frame.error
+                    return
+                if frame.name not in bad:
+                    bad.add(frame.name)
+                    _warn(f"skipping {frame.name}: {frame.error}")
                 continue
             sent += 1
-            yield name, img
+            yield frame
         if not loop or sent == 0:
             return
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.list is not None and args.images is None:
-        build_parser().error("--list needs --images")
+        parser.error("--list needs --images")
+    if (args.topic is None) != (args.bag is None):
+        parser.error("--bag and --topic go together")
     say = (lambda _m: None) if args.quiet else (lambda m: print(m, flush=True))
-    geometry = args.geometry
     try:
-        if args.synthetic is not None:
-            sources, synth_geom = synthetic_sources(args.synthetic, args.size, args.seed)
-            geometry = geometry or synth_geom
-        else:
-            sources = png_sources(args.images, args.list, args.lazy, _warn)
+        source = open_source(args)
     except SonarRuntimeError as exc:
         print(f"sonar-replay: error: {exc}", file=sys.stderr)
         return 1
-    if not sources:
+    if isinstance(source, PngFrames) and not source.paths:
         print("sonar-replay: error: no frames to publish", file=sys.stderr)
         return 1
 
@@ -203,48 +191,85 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sonar-replay: error: cannot open the Zenoh session: {exc}", file=sys.stderr)
         return 1
     try:
-        n = publish(session, args, sources, geometry, stop, say)
+        n, error = publish(session, args, source, stop, say)
     finally:
         session.close()
-    return 0 if n else 1
+    if error is not None:
+        print(f"sonar-replay: error: {error}", file=sys.stderr)
+        return 1
+    if n == 0:
+        print("sonar-replay: error: no frames to publish", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _warn(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
 
+def _gaps(
+    frames: Iterable[SourceFrame], rate: float | None, recorded: bool
+) -> Iterator[tuple[SourceFrame, float]]:
+    """Each frame with the seconds to wait after the previous one: ``1 / rate``, or the recorded gap
+    between the stamps (clamped to 0..MAX_GAP_S; a step back, as when a loop starts again, repeats the
+    last gap), or 0 (flood)."""
+    if rate is None and not recorded:
+        rate = DEFAULT_RATE
+    prev: int | None = None
+    last_gap = 0.0
+    for i, frame in enumerate(frames):
+        if rate is not None:
+            gap = 1.0 / rate if rate > 0 and i > 0 else 0.0
+        elif prev is None or frame.stamp_ns is None:
+            gap = 0.0 if prev is None else last_gap
+        else:
+            step = (frame.stamp_ns - prev) / 1e9
+            gap = min(step, MAX_GAP_S) if step > 0 else last_gap
+        if frame.stamp_ns is not None:
+            prev = frame.stamp_ns
+        last_gap = gap
+        yield frame, gap
+
+
 def publish(
     session: Any,
     args: argparse.Namespace,
-    sources: list[tuple[str, Source]],
-    geometry: FanGeometry | None,
+    source: FrameSource | Iterable[SourceFrame],
     stop: threading.Event,
     say: Callable[[str], None],
-) -> int:
-    """Send the frames through the protocol's FramePublisher at ``--rate``; returns how many were sent."""
+) -> tuple[int, str | None]:
+    """Send the frames through the protocol's FramePublisher, paced as described above.
+
+    Each frame goes with its own geometry (``--geometry`` overrides it) and its recorded stamp (none:
+    the time of sending). Returns how many frames were sent, and the error that ended the source
+    early, if one did.
+    """
     from ..protocol.client import FramePublisher
 
+    failed = Failed()
+    recorded = bool(getattr(source, "recorded", False))
     with FramePublisher(session, args.sonar, args.prefix) as pub:
         if not pub.wait_for_subscriber(args.wait_subscriber, stop) and args.wait_subscriber > 0:
             _warn(f"no subscriber on {pub.key} after {args.wait_subscriber:g} s; publishing anyway")
         n, seq, t0 = 0, args.start_seq, time.monotonic()
-        period = 1.0 / args.rate if args.rate > 0 else 0.0
         t_next, last_print = t0, t0
-        for name, image in _frames(sources, args.loop, stop):
-            if period:
+        for frame, gap in _gaps(_frames(source, args.loop, stop, failed), args.rate, recorded):
+            if gap:
+                t_next = max(t_next + gap, time.monotonic() - gap)  # no catch-up burst
                 stop.wait(max(0.0, t_next - time.monotonic()))
-                t_next = max(t_next + period, time.monotonic() - period)  # no catch-up burst
             if stop.is_set():
                 break
+            geometry = args.geometry or frame.geometry
             try:
-                pub.publish(image, seq=seq, geometry=geometry)
+                pub.publish(frame.image, seq=seq, stamp_ns=frame.stamp_ns, geometry=geometry)
             except EncodeError as exc:
-                _warn(f"skipping {name}: {exc}")
+                _warn(f"skipping {frame.name}: {exc}")
                 continue
             n, seq = n + 1, seq + 1
             now = time.monotonic()
             if now - last_print >= 1.0:
-                say(f"published {n} frames on {pub.key} ({n / (now - t0):.1f} Hz), last {name} seq={seq - 1}")
+                rate = n / (now - t0)
+                say(f"published {n} frames on {pub.key} ({rate:.1f} Hz), last {frame.name} seq={seq - 1}")
                 last_print = now
             if args.max_frames is not None and n >= args.max_frames:
                 break
@@ -252,7 +277,7 @@ def publish(
         time.sleep(0.1)  # let the last frames leave before the session closes
         rate = n / dt if dt > 0 else 0.0
         print(f"published {n} frames on {pub.key} in {dt:.2f} s ({rate:.1f} Hz)", flush=True)
-    return n
+    return n, failed.error
 
 
 if __name__ == "__main__":

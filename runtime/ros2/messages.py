@@ -7,6 +7,8 @@
   the samples as a (n_ranges, n_beams) array (SonarImageData is row-major with the beam index varying
   fastest: sample ``(r, b)`` is element ``r * beam_count + b``), the beam directions (n_beams, 3),
   the range of each row in metres, sound speed and frequency.
+- :func:`image_from_msg`, :func:`sonar_image_from_msg`: the same for a message already deserialized
+  (by rosbags' AnyReader from a bag, CDR or ROS 1 serialization).
 - :func:`encode_image`, :func:`encode_sonar_image`: the reverse (replay tools and tests).
 
 Sizes are checked before any array is built (width x height x bytes per pixel against ``step`` and
@@ -37,6 +39,8 @@ __all__ = [
     "ros_header",
     "decode_image",
     "decode_sonar_image",
+    "image_from_msg",
+    "sonar_image_from_msg",
     "encode_image",
     "encode_sonar_image",
 ]
@@ -134,7 +138,11 @@ def _bytes_view(data: Any) -> np.ndarray:
 
 def decode_image(payload: bytes | bytearray | memoryview) -> RosImage:
     """A sensor_msgs/msg/Image CDR payload as a native-byte-order (height, width) array and its header."""
-    msg = deserialize(payload, IMAGE)
+    return image_from_msg(deserialize(payload, IMAGE))
+
+
+def image_from_msg(msg: Any) -> RosImage:
+    """:func:`decode_image` of an already deserialized sensor_msgs/msg/Image (CDR or a ROS 1 bag)."""
     enc = str(msg.encoding)
     dtype = IMAGE_ENCODINGS.get(enc)
     if dtype is None:
@@ -161,7 +169,11 @@ def decode_image(payload: bytes | bytearray | memoryview) -> RosImage:
 
 def decode_sonar_image(payload: bytes | bytearray | memoryview) -> PolarImage:
     """A marine_acoustic_msgs/msg/ProjectedSonarImage CDR payload as polar samples, beams and ranges."""
-    msg = deserialize(payload, PROJECTED_SONAR_IMAGE)
+    return sonar_image_from_msg(deserialize(payload, PROJECTED_SONAR_IMAGE))
+
+
+def sonar_image_from_msg(msg: Any) -> PolarImage:
+    """:func:`decode_sonar_image` of an already deserialized ProjectedSonarImage (CDR or a ROS 1 bag)."""
     img = msg.image
     code, beams, big = int(img.dtype), int(img.beam_count), bool(img.is_bigendian)
     if not 0 <= code < len(SONAR_DTYPES):

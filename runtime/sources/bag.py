@@ -1,0 +1,155 @@
+"""ROS bags as sonar frames: ROS 1 ``.bag`` files and ROS 2 bags (the bag folder ``ros2 bag record``
+writes, with sqlite3 or mcap storage, or one ``.db3`` / ``.mcap`` storage file on its own).
+
+One topic at a time, in the bag's order, as :class:`BagFrame` ``(index, stamp_ns, image, geometry)``:
+
+- ``sensor_msgs/msg/Image`` (``mono8`` / ``8UC1``, ``mono16`` / ``16UC1``, ``32FC1``): the image in
+  its own dtype and scale (uint8, uint16, float32), no geometry;
+- ``marine_acoustic_msgs/msg/ProjectedSonarImage``: the polar samples turned into a fan image by
+  :func:`.projected.projected_fan` (the same conversion as ARIS recordings), with its FanGeometry.
+
+``stamp_ns`` is the message's header stamp, or the bag's receive time where the header stamp is zero.
+Messages are read with rosbags' ``AnyReader`` (the bag's own stored definitions; the shipped ones of
+runtime/ros2/msgtypes.py for a bag that stores none) and converted by runtime/ros2/messages.py.
+``rosbags`` is an extra (``ros2``) imported on first use; without it opening a bag is a one-line
+SourceError saying so. Every problem is a one-line :class:`SourceError` naming the bag: no such topic
+(the available ones listed with their types), a type that is not an image, an unsupported encoding,
+a corrupt message (its index); the good messages before a bad one are yielded first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ...protocol import FanGeometry
+from ..errors import SourceError
+from ..ros2.messages import image_from_msg, sonar_image_from_msg
+from ..ros2.msgtypes import IMAGE, PROJECTED_SONAR_IMAGE, typestore
+from .projected import projected_fan
+
+__all__ = ["SUPPORTED_TYPES", "INSTALL_HINT", "BagFrame", "Bag", "open_bag", "bag_stem"]
+
+SUPPORTED_TYPES = (IMAGE, PROJECTED_SONAR_IMAGE)
+"""Message types a topic may have."""
+
+INSTALL_HINT = "reading bags needs rosbags: install the ros2 extra (pip install 'sonar-proposals[ros2]')"
+
+
+class BagFrame(NamedTuple):
+    """One message of the topic: its 0-based index in the topic, capture time, image and geometry."""
+
+    index: int
+    stamp_ns: int
+    image: np.ndarray
+    geometry: FanGeometry | None
+
+
+def bag_stem(path: str | Path) -> str:
+    """The name frames of a bag are named after: a folder's name, a file's stem."""
+    p = Path(path)
+    return p.name if p.is_dir() else p.stem
+
+
+def _first_line(exc: BaseException) -> str:
+    text = " ".join(str(a) for a in exc.args) if exc.args else ""
+    return (text.strip().splitlines() or [type(exc).__name__])[0]
+
+
+class Bag:
+    """An open bag; use as a context manager. ``topics`` maps each topic to its message type."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            from rosbags.highlevel import AnyReader, AnyReaderError
+            from rosbags.rosbag1 import ReaderError as Reader1Error
+            from rosbags.rosbag2 import ReaderError as Reader2Error
+        except ImportError:
+            raise SourceError(f"{self.path}: {INSTALL_HINT}") from None
+        self._errors: tuple[type[BaseException], ...] = (AnyReaderError, Reader1Error, Reader2Error)
+        if not self.path.exists():
+            raise SourceError(f"{self.path}: no such bag file or folder")
+        try:
+            self._reader: Any = AnyReader([self.path], default_typestore=typestore())
+            self._reader.open()
+        except FileNotFoundError:
+            raise SourceError(f"{self.path}: not a bag (no metadata.yaml in the folder)") from None
+        except self._errors as exc:
+            raise SourceError(f"{self.path}: not a readable bag: {_first_line(exc)}") from None
+        except OSError as exc:
+            raise SourceError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        types: dict[str, set[str]] = {}
+        for c in self._reader.connections:
+            types.setdefault(c.topic, set()).add(c.msgtype)
+        self.topics: dict[str, str] = {t: " | ".join(sorted(m)) for t, m in sorted(types.items())}
+
+    def check_topic(self, topic: str) -> str:
+        """The message type of ``topic``; SourceError if the bag has no such topic or it is not an image."""
+        msgtype = self.topics.get(topic)
+        if msgtype is None:
+            have = ", ".join(f"{t} ({m})" for t, m in self.topics.items()) or "no topics"
+            raise SourceError(f"{self.path}: no topic {topic!r}; the bag has {have}")
+        if msgtype not in SUPPORTED_TYPES:
+            raise SourceError(
+                f"{self.path}: topic {topic} has type {msgtype}, not one of {', '.join(SUPPORTED_TYPES)}"
+            )
+        return msgtype
+
+    def frames(self, topic: str) -> Iterator[BagFrame]:
+        """The messages of ``topic`` as frames, in the bag's order (SourceError as described above)."""
+        msgtype = self.check_topic(topic)
+        conns = [c for c in self._reader.connections if c.topic == topic]
+        index = 0
+        messages = self._reader.messages(connections=conns)
+        while True:
+            try:
+                item = next(messages, None)
+            except self._errors as exc:
+                raise SourceError(
+                    f"{self.path}: {topic} message {index}: cannot read: {_first_line(exc)}"
+                ) from None
+            if item is None:
+                return
+            conn, received_ns, raw = item
+            where = f"{self.path}: {topic} message {index}"
+            try:
+                msg = self._reader.deserialize(raw, conn.msgtype)
+            except self._errors as exc:
+                raise SourceError(f"{where}: corrupt {msgtype}: {_first_line(exc)}") from None
+            yield _frame(msg, msgtype, index, int(received_ns), where)
+            index += 1
+
+    def close(self) -> None:
+        self._reader.close()
+
+    def __enter__(self) -> Bag:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _frame(msg: Any, msgtype: str, index: int, received_ns: int, where: str) -> BagFrame:
+    try:
+        if msgtype == IMAGE:
+            ros = image_from_msg(msg)
+            image, geometry, header = ros.image, None, ros.header
+        else:
+            polar = sonar_image_from_msg(msg)
+            image, geometry = projected_fan(polar.samples, polar.beam_directions, polar.ranges)
+            header = polar.header
+    except SourceError as exc:
+        raise SourceError(f"{where}: {exc}") from None
+    except AttributeError as exc:  # the bag's own definition of the type lacks a field
+        raise SourceError(f"{where}: not a usable {msgtype}: {exc}") from None
+    stamp = header.stamp_ns
+    return BagFrame(index, stamp if stamp > 0 else received_ns, image, geometry)
+
+
+def open_bag(path: str | Path) -> Bag:
+    """Open a ROS 1 ``.bag``, a ROS 2 bag folder, or a ``.db3`` / ``.mcap`` file (SourceError if not one)."""
+    return Bag(path)
