@@ -1,8 +1,15 @@
 import json
+from pathlib import Path
 
 import numpy as np
+import pytest
+from sonar_proposals.protocol import FanGeometry
 from sonar_proposals.runtime.detect import main
 from sonar_proposals.runtime.png import write_png
+from sonar_proposals.runtime.ros2.messages import Header, encode_image
+from sonar_proposals.runtime.ros2.msgtypes import IMAGE, PROJECTED_SONAR_IMAGE
+from sonar_proposals.runtime.sources.aris import aris_fan, open_aris
+from sonar_proposals.runtime.sources.bag_write import STORAGES, aris_sonar_messages, write_bag
 from sonar_proposals.runtime.synth import synth_frame
 
 
@@ -47,3 +54,134 @@ def test_missing_folder_and_model(tmp_path, capsys):
     d = _folder(tmp_path, 1)
     assert main(["--images", str(d), "--model", str(tmp_path / "m.onnx")]) == 2
     assert "model file not found" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ ARIS recordings and ROS bags
+
+REF_ARIS = Path(__file__).resolve().parents[2].parent / "shared" / "ref" / "aris" / "sample.aris"
+
+
+@pytest.fixture(scope="module")
+def aris_sample() -> Path:
+    if not REF_ARIS.is_file():
+        pytest.skip(f"ARIS reference recording not found: {REF_ARIS}")
+    return REF_ARIS
+
+
+def _records(text: str) -> list[dict]:
+    return [json.loads(x) for x in text.splitlines()]
+
+
+def _check_range_bearing(rec: dict, geometry: FanGeometry) -> None:
+    """range_bearing has one [range_m, bearing_deg] per proposal: its box centre through the geometry."""
+    props, rb = np.array(rec["proposals"]), np.array(rec["range_bearing"])
+    assert len(props) > 0 and rb.shape == (len(props), 2)
+    cx, cy = props[:, 0] + props[:, 2] / 2, props[:, 1] + props[:, 3] / 2
+    dx = (cx - geometry.apex_x) * geometry.metres_per_pixel
+    dy = (geometry.apex_y - cy) * geometry.metres_per_pixel
+    np.testing.assert_allclose(rb[:, 0], np.hypot(dx, dy), atol=2e-3)
+    np.testing.assert_allclose(
+        rb[:, 1], np.degrees(np.arctan2(dx, dy)), atol=1e-2
+    )  # boxes rounded to 0.01 px
+
+
+def _aris_geometry(path: Path) -> FanGeometry:
+    with open_aris(path) as f:
+        return aris_fan(f.read_frame(0)).geometry
+
+
+def test_aris_recording_gives_one_line_per_frame_with_range_bearing(aris_sample, capsys):
+    assert main(["--aris", str(aris_sample), "--top-k", "5"]) == 0
+    cap = capsys.readouterr()
+    recs = _records(cap.out)
+    assert [r["image"] for r in recs] == [f"sample#{i}" for i in range(6)]
+    geom = _aris_geometry(aris_sample)
+    for r in recs:
+        assert set(r) == {"image", "width", "height", "proposals", "range_bearing"}
+        assert (r["width"], r["height"]) == (146, 480) and len(r["proposals"]) == 5
+        _check_range_bearing(r, geom)
+    assert "sonar-detect: 6 frames, 0 failed" in cap.err
+
+
+def test_truncated_aris_gives_good_frames_then_an_error_line(aris_sample, tmp_path, capsys):
+    cut = tmp_path / "cut.aris"
+    cut.write_bytes(aris_sample.read_bytes()[: 1024 + 2 * (1024 + 96000) + 100])
+    assert main(["--aris", str(cut), "--top-k", "2"]) == 1
+    cap = capsys.readouterr()
+    recs = _records(cap.out)
+    assert [r["image"] for r in recs] == ["cut#0", "cut#1", "cut#2"]
+    assert "proposals" in recs[1] and recs[2] == {
+        "image": "cut#2",
+        "error": f"{cut}: frame 2 is truncated: 100 of 1024 header bytes",
+    }
+    assert f"sonar-detect: {cut}: frame 2 is truncated" in cap.err
+
+
+@pytest.mark.parametrize("storage", STORAGES)
+def test_bags_of_each_storage(aris_sample, tmp_path, capsys, storage):
+    sonar = tmp_path / ("sonar.bag" if storage == "ros1" else "sonar")
+    write_bag(sonar, "/fls/raw", PROJECTED_SONAR_IMAGE, aris_sonar_messages(aris_sample), storage)
+    assert main(["--bag", str(sonar), "--topic", "/fls/raw", "--top-k", "3"]) == 0
+    recs = _records(capsys.readouterr().out)
+    assert [r["image"] for r in recs] == [f"sonar#{i}" for i in range(6)]
+    geom = _aris_geometry(aris_sample)
+    for r in recs:
+        _check_range_bearing(r, geom)
+    base = [synth_frame(i).image for i in range(2)]
+    native = {  # each encoding in its own dtype and full scale
+        "mono8": base,
+        "mono16": [im.astype(np.uint16) * 257 for im in base],
+        "32FC1": [im.astype(np.float32) / 255 for im in base],
+    }
+    for encoding, images in native.items():
+        path = tmp_path / (f"{encoding}.bag" if storage == "ros1" else encoding)
+        msgs = [(i, encode_image(im, Header(10 + i, 0, "fls"), encoding)) for i, im in enumerate(images)]
+        write_bag(path, "/fls/image", IMAGE, msgs, storage)
+        assert main(["--bag", str(path), "--topic", "/fls/image", "--top-k", "4"]) == 0, encoding
+        recs = _records(capsys.readouterr().out)
+        assert [r["image"] for r in recs] == [f"{encoding}#0", f"{encoding}#1"]
+        assert all(set(r) == {"image", "width", "height", "proposals"} for r in recs)  # no geometry
+        assert all((r["width"], r["height"], len(r["proposals"])) == (320, 480, 4) for r in recs)
+
+
+def test_bag_problems_give_one_line(tmp_path, capsys):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from sonar_proposals.runtime.ros2.messages import ros_header, serialize
+    from sonar_proposals.runtime.ros2.msgtypes import STRING, typestore
+
+    types = typestore().types
+    rgb = types[IMAGE](
+        header=ros_header(Header(1, 0, "cam")),
+        height=1,
+        width=1,
+        encoding="bgr8",
+        is_bigendian=0,
+        step=3,
+        data=np.zeros(3, np.uint8),
+    )
+    path = tmp_path / "cam"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/rgb", IMAGE, typestore=typestore())
+        w.write(c, 1, serialize(rgb, IMAGE))
+        c = w.add_connection("/chat", STRING, typestore=typestore())
+        w.write(c, 2, serialize(types[STRING](data="hi"), STRING))
+    assert main(["--bag", str(path), "--topic", "/none"]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"sonar-detect: error: {path}: no topic '/none'; the bag has /chat (std_msgs/msg/String), "
+        "/rgb (sensor_msgs/msg/Image)\n"
+    )
+    assert main(["--bag", str(path), "--topic", "/chat"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "topic /chat has type std_msgs/msg/String, not one of" in err
+    assert main(["--bag", str(path), "--topic", "/rgb"]) == 1
+    cap = capsys.readouterr()
+    assert cap.err.splitlines()[0] == (
+        f"sonar-detect: {path}: /rgb message 0: sensor_msgs/msg/Image: unsupported encoding 'bgr8' "
+        "(supported: mono8, 8UC1, mono16, 16UC1, 32FC1)"
+    )
+    assert [r["image"] for r in _records(cap.out)] == ["cam#0"]
+    for argv in (["--bag", str(path)], ["--aris", "x.aris", "--topic", "/t"], ["--aris", "x", "--list", "l"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2

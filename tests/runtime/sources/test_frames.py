@@ -1,0 +1,99 @@
+"""runtime/sources/frames.py: every kind of input as one iterator of SourceFrame (real files)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sonar_proposals.runtime.errors import SourceError
+from sonar_proposals.runtime.png import write_png
+from sonar_proposals.runtime.ros2.messages import Header, encode_image
+from sonar_proposals.runtime.ros2.msgtypes import IMAGE
+from sonar_proposals.runtime.sources.aris import aris_fan, open_aris
+from sonar_proposals.runtime.sources.bag_write import write_bag
+from sonar_proposals.runtime.sources.frames import (
+    ArisFrames,
+    BagFrames,
+    PngFrames,
+    SyntheticFrames,
+    synth_config,
+)
+from sonar_proposals.runtime.synth import synth_frame
+
+
+@pytest.mark.parametrize("preload", [False, True])
+def test_png_frames_keep_going_past_a_bad_file(tmp_path, preload):
+    a = np.full((3, 4), 7, np.uint8)
+    write_png(tmp_path / "a.png", a)
+    (tmp_path / "b.png").write_bytes(b"not a png")
+    src = PngFrames([tmp_path / "a.png", tmp_path / "b.png", tmp_path / "c.png"], preload=preload)
+    for _ in range(2):  # iterable again (--loop)
+        frames = list(src)
+        assert [f.name for f in frames] == ["a", "b", "c"] and not src.recorded
+        np.testing.assert_array_equal(frames[0].image, a)
+        assert frames[0].geometry is None and frames[0].stamp_ns is None and frames[0].error is None
+        assert frames[1].image is None and "b.png" in frames[1].error and not frames[1].fatal
+        assert frames[2].image is None and "c.png" in frames[2].error and not frames[2].fatal
+
+
+def test_synthetic_frames_carry_their_geometry():
+    src = SyntheticFrames(3, (64, 96), seed=5)
+    frames = list(src)
+    assert [f.name for f in frames] == ["synthetic-5", "synthetic-6", "synthetic-7"]
+    sf = synth_frame(6, synth_config(64, 96))
+    np.testing.assert_array_equal(frames[1].image, sf.image)
+    assert (
+        frames[1].geometry.apex_x == sf.apex_x and frames[1].geometry.metres_per_pixel == sf.metres_per_pixel
+    )
+
+
+def test_aris_frames_named_by_stem_and_index(aris_sample):
+    src = ArisFrames(aris_sample)
+    assert src.recorded and src.frame_count == 6
+    frames = list(src)
+    assert [f.name for f in frames] == [f"sample#{i}" for i in range(6)]
+    with open_aris(aris_sample) as f:
+        fans = [aris_fan(fr) for fr in f]
+    for got, fan in zip(frames, fans):
+        np.testing.assert_array_equal(got.image, fan.image)
+        assert got.geometry == fan.geometry and got.stamp_ns == fan.stamp_ns
+    assert frames[0].stamp_ns == 1371198079122519000  # the recording PC's FrameTime of frame 0, in ns
+
+
+def test_truncated_aris_gives_the_good_frames_then_a_fatal_one(aris_sample, tmp_path):
+    cut = tmp_path / "cut.aris"
+    frame_size = 1024 + 48 * 2000
+    cut.write_bytes(aris_sample.read_bytes()[: 1024 + 3 * frame_size + 5000])
+    frames = list(ArisFrames(cut))
+    assert [f.name for f in frames] == ["cut#0", "cut#1", "cut#2", "cut#3"]
+    assert all(f.image is not None for f in frames[:3])
+    last = frames[3]
+    assert last.image is None and last.fatal
+    assert last.error == f"{cut}: frame 3 is truncated: 3976 of 96000 sample bytes"
+
+
+def test_opening_problems_raise_before_any_frame(tmp_path):
+    with pytest.raises(SourceError, match="cannot open"):
+        ArisFrames(tmp_path / "none.aris")
+    bag = tmp_path / "bag"
+    write_bag(bag, "/img", IMAGE, [(5, encode_image(np.zeros((2, 2), np.uint8), Header(1, 2, "s")))], "mcap")
+    with pytest.raises(SourceError, match="no topic '/other'; the bag has /img"):
+        BagFrames(bag, "/other")
+    (f,) = BagFrames(bag, "/img")
+    assert f.name == "bag#0" and f.stamp_ns == 1_000_000_002 and f.geometry is None
+
+
+def test_corrupt_bag_message_ends_the_source(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from sonar_proposals.runtime.ros2.msgtypes import typestore
+
+    good = encode_image(np.ones((2, 3), np.uint8), Header(1, 0, "s"))
+    path = tmp_path / "rec"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        c = w.add_connection("/img", IMAGE, typestore=typestore())
+        for i, payload in enumerate([good, b"\x00\x01\x00\x00junk", good]):
+            w.write(c, i, payload)
+    frames = list(BagFrames(path, "/img"))
+    assert [f.name for f in frames] == ["rec#0", "rec#1"]
+    assert frames[1].fatal and frames[1].error.startswith(
+        f"{path}: /img message 1: corrupt sensor_msgs/msg/Image"
+    )
