@@ -136,7 +136,9 @@ class Failed:
     error: str | None = None
 
 
-def _frames(source: FrameSource, loop: bool, stop: threading.Event, failed: Failed) -> Iterator[SourceFrame]:
+def _frames(
+    source: FrameSource | Iterable[SourceFrame], loop: bool, stop: threading.Event, failed: Failed
+) -> Iterator[SourceFrame]:
     """The readable frames of ``source`` (looped); unreadable ones reported once and skipped."""
     bad: set[str] = set()
     while not stop.is_set():

@@ -1,7 +1,7 @@
 """ROS bags as sonar frames: ROS 1 ``.bag`` files and ROS 2 bags (the bag folder ``ros2 bag record``
 writes, with sqlite3 or mcap storage, or one ``.db3`` / ``.mcap`` storage file on its own).
 
-One topic at a time, in the bag's order, as :class:`BagFrame` ``(index, stamp_ns, image, geometry)``:
+One topic at a time, in the bag's order, as :class:`BagFrame` (index, stamp_ns, image, geometry):
 
 - ``sensor_msgs/msg/Image`` (``mono8`` / ``8UC1``, ``mono16`` / ``16UC1``, ``32FC1``): the image in
   its own dtype and scale (uint8, uint16, float32), no geometry;
@@ -20,8 +20,9 @@ a corrupt message (its index); the good messages before a bad one are yielded fi
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +40,8 @@ SUPPORTED_TYPES = (IMAGE, PROJECTED_SONAR_IMAGE)
 INSTALL_HINT = "reading bags needs rosbags: install the ros2 extra (pip install 'sonar-proposals[ros2]')"
 
 
-class BagFrame(NamedTuple):
+@dataclass(frozen=True, eq=False)
+class BagFrame:
     """One message of the topic: its 0-based index in the topic, capture time, image and geometry."""
 
     index: int
