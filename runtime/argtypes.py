@@ -10,6 +10,8 @@ import argparse
 import math
 
 from ..protocol import MAX_HEIGHT, MAX_PROPOSALS, MAX_WIDTH, FanGeometry, keys
+from .errors import ConfigError
+from .ros2 import names as ros_names
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
@@ -145,3 +147,30 @@ def seq(text: str) -> int:
     if not 0 <= v < 2**63:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
     return v
+
+
+def _ros(check, text: str):
+    try:
+        return check(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def ros_domain(text: str) -> int:
+    """A ROS domain id, 0..MAX_DOMAIN."""
+    return _ros(ros_names.validate_domain, int_at_least(0)(text))
+
+
+def ros_topic(text: str) -> str:
+    """An absolute ROS topic name such as ``/sonar/image``."""
+    return _ros(ros_names.validate_topic, text)
+
+
+def ros_node_name(text: str) -> str:
+    """A ROS node name (letters, digits, ``_``; not starting with a digit)."""
+    return _ros(ros_names.validate_node_name, text)
+
+
+def ros_namespace(text: str) -> str:
+    """A ROS namespace: ``/`` or an absolute name such as ``/auv``."""
+    return _ros(ros_names.validate_namespace, text)

@@ -50,6 +50,7 @@ class Service:
         self.publish_lock = threading.Lock()
         self.in_hand = False  # the worker holds a frame (guarded by publish_lock)
         self.abandoned = False  # shutdown gave up on the frame in hand: do not publish it
+        self.ros: Any = None  # the RosBridge under --ros2 (set by main.run): answers frames from ROS
 
     # ------------------------------------------------------------------ zenoh side (callback threads)
 
@@ -146,6 +147,7 @@ class Service:
             except Exception as exc:  # noqa: BLE001 - EncodeError (e.g. a NaN score) or a Zenoh error
                 msg = f"cannot publish proposals for {f.sonar_id}#{f.seq}: {exc!r}"
                 return self.reject(msg, exc_info=True, **fields)
+            self._answer_ros(item, pset, fields)
             latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
             with self.stats.lock:
                 self.stats.processed += 1
@@ -158,6 +160,17 @@ class Service:
             print(f"{f.sonar_id} seq={f.seq} proposals={n} top={top} {ms:.1f} ms", flush=True)
         if self.cfg.max_frames is not None and processed >= self.cfg.max_frames:
             self.stop.set()
+
+    def _answer_ros(self, item: PendingFrame, pset: ProposalSet, fields: dict[str, Any]) -> None:
+        """--ros2: also publish the Detection2DArray of a frame that came from ROS (runtime/service/ros.py).
+        The native answer is out, so a failure here is logged, not counted as a reject."""
+        if self.ros is None:
+            return
+        try:
+            self.ros.answer(item, pset)
+        except Exception as exc:  # noqa: BLE001 - e.g. a Zenoh error; the native answer went out
+            msg = "cannot publish the ROS Detection2DArray"
+            log_event(logger, logging.ERROR, "error", msg, exc_info=True, error=repr(exc), **fields)
 
     # ------------------------------------------------------------------ status (main thread)
 

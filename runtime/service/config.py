@@ -13,16 +13,25 @@ import socket
 from dataclasses import dataclass, fields
 from typing import Any
 
-from ...protocol import keys
+from ...protocol import FanGeometry, keys
 from ...protocol.session import add_zenoh_arguments
 from .. import argtypes
 from ..argtypes import non_negative_int, positive_int
 from ..errors import ConfigError
+from ..ros2.names import validate_domain, validate_namespace, validate_node_name, validate_topic
 
 DEFAULT_STATUS_PERIOD = 1.0
 DEFAULT_DEMO_RATE = 5.0
 DEMO_SONAR = "demo"
 LOG_FORMATS = ("text", "json")
+# --ros2 (runtime/service/ros.py)
+ROS_INPUT_TYPES = (
+    "image",
+    "projected",
+)  # sensor_msgs/msg/Image, marine_acoustic_msgs/msg/ProjectedSonarImage
+DEFAULT_ROS_INPUT = "/sonar/image"
+DEFAULT_ROS_OUTPUT = "/sonar/detections"
+DEFAULT_ROS_NODE = "sonar_proposald"
 
 
 @dataclass(frozen=True)
@@ -53,6 +62,16 @@ class ServiceConfig:
     demo: bool = False
     demo_rate: float = DEFAULT_DEMO_RATE
     max_frames: int | None = None
+    # ROS 2 over rmw_zenoh (runtime/service/ros.py)
+    ros2: bool = False
+    ros_domain: int | None = None  # None: $ROS_DOMAIN_ID, else 0
+    ros_input: str = DEFAULT_ROS_INPUT
+    ros_input_type: str = "image"
+    ros_output: str = DEFAULT_ROS_OUTPUT
+    ros_node: str = DEFAULT_ROS_NODE
+    ros_namespace: str = "/"
+    ros_sonar_id: str | None = None  # None: the input topic, '/' as '.'
+    ros_geometry: FanGeometry | None = None
 
     def __post_init__(self) -> None:
         """Check what the command line checks, for configs built in code (ConfigError naming the field)."""
@@ -68,6 +87,7 @@ class ServiceConfig:
             )
         if self.max_frames is not None and self.max_frames < 1:
             raise ConfigError(f"ServiceConfig.max_frames must be >= 1 or None, got {self.max_frames!r}")
+        _check_ros(self)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ServiceConfig:
@@ -88,6 +108,25 @@ class ServiceConfig:
     @property
     def effective_service_id(self) -> str:
         return self.service_id or default_service_id()
+
+
+def _check_ros(cfg: ServiceConfig) -> None:
+    """The ``--ros-*`` checks of the command line, for configs built in code."""
+    if cfg.ros_input_type not in ROS_INPUT_TYPES:
+        raise ConfigError(
+            f"ServiceConfig.ros_input_type must be one of {ROS_INPUT_TYPES}, got {cfg.ros_input_type!r}"
+        )
+    if cfg.ros_domain is not None:
+        validate_domain(cfg.ros_domain, "ServiceConfig.ros_domain")
+    validate_topic(cfg.ros_input)
+    validate_topic(cfg.ros_output)
+    validate_node_name(cfg.ros_node)
+    validate_namespace(cfg.ros_namespace)
+    if cfg.ros_sonar_id is not None:
+        try:
+            keys.validate_id(cfg.ros_sonar_id, "ServiceConfig.ros_sonar_id")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
 
 
 def default_service_id() -> str:
@@ -182,7 +221,67 @@ def build_parser() -> argparse.ArgumentParser:
         help="demo frame rate",
     )
     b.add_argument("--max-frames", type=positive_int, metavar="N", help="exit after N processed frames")
+    add_ros_arguments(p)
     return p
+
+
+def add_ros_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``--ros2`` group: a ROS 2 node over rmw_zenoh on the same session (docs/SERVICE.md)."""
+    r = p.add_argument_group("ROS 2 (rmw_zenoh, no bridge; needs the ros2 extra)")
+    r.add_argument(
+        "--ros2",
+        action="store_true",
+        help="also be a ROS 2 node: subscribe to --ros-input, publish vision_msgs/msg/Detection2DArray",
+    )
+    r.add_argument(
+        "--ros-domain",
+        type=argtypes.ros_domain,
+        metavar="ID",
+        help="ROS domain id (default: $ROS_DOMAIN_ID or 0)",
+    )
+    r.add_argument(
+        "--ros-input",
+        type=argtypes.ros_topic,
+        default=DEFAULT_ROS_INPUT,
+        metavar="TOPIC",
+        help=f"sonar image topic (default {DEFAULT_ROS_INPUT})",
+    )
+    r.add_argument(
+        "--ros-input-type",
+        choices=ROS_INPUT_TYPES,
+        default="image",
+        help="image: sensor_msgs/msg/Image (mono8, mono16, 32FC1); "
+        "projected: marine_acoustic_msgs/msg/ProjectedSonarImage (default image)",
+    )
+    r.add_argument(
+        "--ros-output",
+        type=argtypes.ros_topic,
+        default=DEFAULT_ROS_OUTPUT,
+        metavar="TOPIC",
+        help=f"Detection2DArray topic (default {DEFAULT_ROS_OUTPUT})",
+    )
+    r.add_argument(
+        "--ros-node", type=argtypes.ros_node_name, default=DEFAULT_ROS_NODE, metavar="NAME", help="node name"
+    )
+    r.add_argument(
+        "--ros-namespace",
+        type=argtypes.ros_namespace,
+        default="/",
+        metavar="NS",
+        help="node namespace (default /)",
+    )
+    r.add_argument(
+        "--ros-sonar-id",
+        type=argtypes.sonar_id,
+        metavar="ID",
+        help="sonar id of ROS frames on the native side (default: the input topic, '/' as '.')",
+    )
+    r.add_argument(
+        "--ros-geometry",
+        type=argtypes.geometry,
+        metavar="AX,AY,MPP[,DEG]",
+        help="fan geometry of Image input (range/bearing of each proposal); projected input has its own",
+    )
 
 
 def parse_config(argv: list[str] | None = None) -> ServiceConfig:

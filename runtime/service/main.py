@@ -22,6 +22,7 @@ from .app import Service
 from .config import ServiceConfig, parse_config
 from .demo import demo_loop
 from .logs import log_event, setup_logging
+from .ros import RosBridge, RosOptions
 
 logger = logging.getLogger(__name__)
 STOP_GRACE_S = 0.5  # how long shutdown waits for the frame in hand before dropping it
@@ -76,6 +77,7 @@ def run(svc: Service) -> int:
         worker.start()
         keys = [frame_key(s, cfg.prefix) for s in cfg.sonars] or [frames_wildcard(cfg.prefix)]
         subs = [session.declare_subscriber(k, svc.on_sample) for k in keys]
+        ros = start_ros(svc, session)
         demo = None
         if cfg.demo:
             demo = threading.Thread(
@@ -96,7 +98,7 @@ def run(svc: Service) -> int:
             zid=str(session.zid()),
         )
         status_loop(svc, session, statuses)
-        return shutdown(svc, session, subs, worker, statuses, proposals, demo)
+        return shutdown(svc, session, subs, worker, statuses, proposals, demo, ros)
     finally:
         for s, h in prev.items():
             signal.signal(s, h)
@@ -136,6 +138,7 @@ def shutdown(
     statuses: Any,
     proposals: Any,
     demo: threading.Thread | None,
+    ros: RosBridge | None = None,
 ) -> int:
     """Stop accepting, finish (or drop) the frame in hand, publish a last Status, close the session."""
     import zenoh
@@ -145,6 +148,8 @@ def shutdown(
             sub.undeclare()
         except zenoh.ZError:  # already gone with the session
             pass
+    if ros is not None:
+        ros.close_input()
     pending = svc.slots.close()
     worker.join(STOP_GRACE_S)
     with svc.publish_lock:
@@ -158,11 +163,24 @@ def shutdown(
     st = svc.publish_status(statuses)
     proposals.close()
     statuses.close()
+    if ros is not None:
+        ros.close()
+        log_event(logger, logging.INFO, "ros", "ROS 2 node closed", **ros.counts())
     time.sleep(0.05)  # let the last Status leave before the session goes
     session.close()
     counts = {f: getattr(st, f) for f in ("frames_in", "processed", "dropped", "rejected")}
     log_event(logger, logging.INFO, "stop", "stopped", **counts)
     return 0
+
+
+def start_ros(svc: Service, session: Any) -> RosBridge | None:
+    """--ros2: declare the ROS node, its subscriber and publisher (runtime/service/ros.py); else None."""
+    if not svc.cfg.ros2:
+        return None
+    ros = RosBridge(svc, session, RosOptions.from_config(svc.cfg))
+    svc.ros = ros
+    log_event(logger, logging.INFO, "ros", ros.describe(), token=ros.node.token)
+    return ros
 
 
 def load_engine(cfg: ServiceConfig) -> Engine:
@@ -188,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sonar-proposald: error: bad Zenoh configuration: {exc}", file=sys.stderr)
         return 2
     try:
+        if cfg.ros2:
+            RosOptions.from_config(cfg)  # a bad $ROS_DOMAIN_ID or a missing ros2 extra: one line, exit 2
         svc = Service(cfg, load_engine(cfg))
     except SonarRuntimeError as exc:
         print(f"sonar-proposald: error: {exc}", file=sys.stderr)
