@@ -214,6 +214,20 @@ class Daemon:
         spawn.wait_for(lambda: self.statuses or not self.proc.alive(), 60, "the daemon's first Status")
         assert self.proc.alive(), self.proc.err()
 
+    def idle_status(self, timeout: float = 30.0) -> Status:
+        """Two Status in a row, published after this call, with every frame received accounted for."""
+        start = len(self.statuses)
+
+        def idle():
+            s = self.statuses[start:][-2:]
+            ok = (
+                len(s) == 2
+                and s[0].frames_in == s[1].frames_in == s[1].processed + s[1].dropped + s[1].rejected
+            )
+            return ok and s[1]
+
+        return _wait(idle, timeout, "an idle Status")
+
     def pset_at(self, sonar: str, stamp_ns: int) -> ProposalSet | None:
         return next((p for p in list(self.psets) if p.sonar_id == sonar and p.stamp_ns == stamp_ns), None)
 
@@ -426,7 +440,7 @@ def test_image_frames_answered_as_detection2darray(image_daemon):
     assert seqs == list(range(1, len(seqs) + 1))
     psets = [p for p in daemon.psets if p.sonar_id == "sonar.image"]
     assert [p.seq for p in psets] == sorted(p.seq for p in psets) and psets[0].seq == 0
-    st = daemon.statuses[-1]
+    st = daemon.idle_status()
     assert st.frames_in >= len(frames) and st.processed >= len(frames) and st.rejected == 0
 
 
@@ -455,7 +469,7 @@ def test_bad_ros_input_is_counted_with_its_reason(image_daemon):
         ),
     ]
     for send, reason in cases:
-        before = daemon.statuses[-1]
+        before = daemon.idle_status()
         send()
 
         def counted(before=before, reason=reason):
