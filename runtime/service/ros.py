@@ -216,10 +216,10 @@ class RosBridge:
 
     # ------------------------------------------------------------------ main thread
 
-    def counts(self) -> dict[str, int]:
+    def counts(self) -> dict[str, Any]:
         """``{'ros_frames': N, 'ros_rejected': M, 'ros_rejected_<reason>': ...}`` for the log."""
         with self._lock:
-            out = {"ros_frames": self.frames, "ros_rejected": sum(self.rejects.values())}
+            out: dict[str, Any] = {"ros_frames": self.frames, "ros_rejected": sum(self.rejects.values())}
             out.update({f"ros_rejected_{k}": v for k, v in sorted(self.rejects.items())})
         return out
 
