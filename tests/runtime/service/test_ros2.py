@@ -255,7 +255,12 @@ def ros_stack(svc_module_spawn):
 @pytest.fixture(scope="module")
 def image_daemon(ros_stack):
     sp, endpoint, session = ros_stack
-    d = Daemon(sp, endpoint, session, "ros-img", [], env={"ROS_DOMAIN_ID": "7"})
+    from sonar_proposals.runtime.replay import synth_config
+    from sonar_proposals.runtime.synth import synth_frame
+
+    sf = synth_frame(7, synth_config(192, 240))
+    flags = ["--ros-geometry", f"{sf.apex_x},{sf.apex_y},{sf.metres_per_pixel}"]  # the synth frames' fan
+    d = Daemon(sp, endpoint, session, "ros-img", flags, env={"ROS_DOMAIN_ID": "7"})
     peer = RosPeer(session, 7, "/sonar/image", IMAGE_T, "/sonar/detections")
     yield d, peer, session
     peer.close()
@@ -282,6 +287,12 @@ def _check_against_native(msg, att, pset: ProposalSet, header_ns: int, gid: byte
     assert scores == sorted(scores, reverse=True)
     assert {d.results[0].hypothesis.class_id for d in dets} == {"object"}
     assert all(d.header.stamp.sec == msg.header.stamp.sec and d.bbox.center.theta == 0.0 for d in dets)
+    assert pset.range_m is not None and (pset.range_m > 0).all()
+    for d, r, g in zip(dets, pset.range_m, pset.bearing_deg):
+        p, a = d.results[0].pose.pose.position, math.radians(float(g))
+        want = (float(r) * math.cos(a), -float(r) * math.sin(a), 0.0)
+        assert (p.x, p.y, p.z) == pytest.approx(want, rel=1e-12, abs=1e-12)
+        assert not d.results[0].pose.covariance.any()
 
 
 # ----------------------------------------------------------------------------- tests without processes
@@ -383,6 +394,7 @@ def test_image_frames_answered_as_detection2darray(image_daemon):
     from sonar_proposals.runtime.synth import synth_frame
 
     daemon, peer, session = image_daemon
+    sf = synth_frame(7, synth_config(192, 240))
     tokens = service_tokens(session, 7, "sonar_proposald")
     assert set(tokens) == {"NN", "MS", "MP"}, tokens
     nn, ms, mp = (tokens[k].split("/") for k in ("NN", "MS", "MP"))
@@ -410,7 +422,7 @@ def test_image_frames_answered_as_detection2darray(image_daemon):
     ]
     gid = _gid(tokens["MP"])
 
-    image = synth_frame(7, synth_config(192, 240)).image
+    image = sf.image
     frames = {  # stamp (s) -> (payload, key); mono8, mono16, 32FC1, and a Humble publisher's key
         101: (peer.image_cdr(image, "mono8", 101, 5), peer.key),
         102: (peer.image_cdr(image.astype(np.uint16) * 257, "mono16", 102, 5), peer.key),
@@ -434,8 +446,11 @@ def test_image_frames_answered_as_detection2darray(image_daemon):
             if m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == stamp
         )
         _check_against_native(msg, att, daemon.pset_at("sonar.image", stamp), stamp, gid)
-        assert daemon.pset_at("sonar.image", stamp).range_m is None  # no --ros-geometry
-        assert msg.detections[0].results[0].pose.covariance[0] == -1.0
+        # --ros-geometry: range and bearing of the box centre (cx, cy), as PROTOCOL.md defines them
+        pset, c = daemon.pset_at("sonar.image", stamp), msg.detections[0].bbox.center.position
+        dx, dy = (c.x - sf.apex_x) * sf.metres_per_pixel, (sf.apex_y - c.y) * sf.metres_per_pixel
+        assert float(pset.range_m[0]) == pytest.approx(math.hypot(dx, dy), rel=1e-5)
+        assert float(pset.bearing_deg[0]) == pytest.approx(math.degrees(math.atan2(dx, dy)), abs=1e-4)
     seqs = [struct.unpack_from("<q", a)[0] for _, a in peer.detections()]
     assert seqs == list(range(1, len(seqs) + 1))
     psets = [p for p in daemon.psets if p.sonar_id == "sonar.image"]
@@ -526,16 +541,7 @@ def test_projected_sonar_image_answered_with_range_and_bearing(ros_stack):
         pset = daemon.pset_at("oculus", stamp)
         msg, att = next((m, a) for m, a in peer.detections() if m.header.stamp.sec == 500)
         _check_against_native(msg, att, pset, stamp, _gid(tokens["MP"]))
-        assert (
-            pset.range_m is not None and (pset.range_m > 0).all() and (np.abs(pset.bearing_deg) <= 21).all()
-        )
-        for d, r, b in zip(msg.detections, pset.range_m, pset.bearing_deg):
-            p = d.results[0].pose.pose.position
-            a = math.radians(float(b))
-            assert (p.x, p.y, p.z) == pytest.approx(
-                (float(r) * math.cos(a), -float(r) * math.sin(a), 0.0), rel=1e-12, abs=1e-12
-            )
-            assert not d.results[0].pose.covariance.any()
+        assert (np.abs(pset.bearing_deg) <= 20.5).all() and (pset.range_m <= 20.1).all()
     finally:
         peer.close()
         daemon.close()
