@@ -453,10 +453,11 @@ def test_image_frames_answered_as_detection2darray(image_daemon):
         assert float(pset.bearing_deg[0]) == pytest.approx(math.degrees(math.atan2(dx, dy)), abs=1e-4)
     seqs = [struct.unpack_from("<q", a)[0] for _, a in peer.detections()]
     assert seqs == list(range(1, len(seqs) + 1))
-    psets = [p for p in daemon.psets if p.sonar_id == "sonar.image"]
-    assert [p.seq for p in psets] == sorted(p.seq for p in psets) and psets[0].seq == 0
     st = daemon.idle_status()
     assert st.frames_in >= len(frames) and st.processed >= len(frames) and st.rejected == 0
+    # seq counts the ROS frames accepted from 0 (some replaced in their slot by a newer one: dropped)
+    seqs = [p.seq for p in daemon.psets if p.sonar_id == "sonar.image"]
+    assert seqs == sorted(set(seqs)) and seqs[-1] == st.frames_in - 1 and len(seqs) == st.processed
 
 
 @pytest.mark.zenoh
