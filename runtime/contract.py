@@ -4,7 +4,8 @@ Everything a producer (the exporter, the trainers) and the consumer (the engine)
 stated here once: the metadata format and version of both networks, their input and output names, the
 rescorer's per-box "extras" (:func:`rescore_extras`), its crop keys, the box-delta scale and encoding
 (encode/decode: runtime/boxes.py), the rescorer checkpoint's format and version, the network's
-downsampling, and the proposal settings used when a model recommends none. numpy only.
+downsampling, the input's full scale, and the proposal settings used when a model recommends none.
+numpy only.
 """
 
 from __future__ import annotations
@@ -14,7 +15,10 @@ import numpy as np
 # -- the proposal network (first stage) ----------------------------------------------------------
 METADATA_FORMAT = "sonar-proposals-onnx"
 METADATA_VERSION = 1
-FRAME_INPUT = "frame"  # float32 (1, 1, H, W), raw pixel units
+FRAME_INPUT = "frame"  # float32 (1, 1, H, W), in the model's units (MODEL_FULL_SCALE)
+INPUT_KEY = "input"  # metadata key of the input's JSON description
+FULL_SCALE_KEY = "full_scale"  # in it: the input value of a full-scale pixel (runtime/pixels.py)
+MODEL_FULL_SCALE = 255.0  # when a model states none: raw 8-bit values, what the bundled models take
 MODEL_STRIDE = 4  # the backbone's downsampling: two 2x poolings; the window stride must equal it
 
 
@@ -30,7 +34,7 @@ RESCORE_CONFIG_KEY = "rescore_config"  # metadata key of the rescorer's JSON con
 CROP_SIZE_KEY = "size"  # crop side in pixels (in the configuration)
 CROP_CONTEXT_KEY = "context"  # crop = box grown by this factor about its centre
 BOX_DELTAS_KEY = "box_deltas"  # the rescorer also predicts 4 box deltas per proposal
-CROPS_INPUT = "crops"  # float32 (N, 1, S, S), raw pixel units
+CROPS_INPUT = "crops"  # float32 (N, 1, S, S), the proposal model's units, from its working frame
 EXTRAS_INPUT = "extras"  # float32 (N, NUM_EXTRAS), :func:`rescore_extras`
 RESCORE_INPUTS = (CROPS_INPUT, EXTRAS_INPUT)
 SCORE_OUTPUT = "score"  # (N,) predicted IoU-objectness in [0, 1]
@@ -68,4 +72,5 @@ DEFAULT_TOP_K = 100
 DEFAULT_NMS = 0.8  # the paper's T_s
 DEFAULT_PRE_NMS = 6000
 DEFAULT_RESCORE = 0
-DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore")
+DEFAULT_MAX_SIDE = 1024  # working size: longer frames are box-averaged to it (benchmarks/frame_sizes.py)
+DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side")

@@ -8,11 +8,27 @@ per-frame work is: validate, one ``session.run``, a top-k or threshold selection
 maps, then NMS over the survivors. The second stage is the one the model names in its metadata
 (runtime/rescore.py :func:`~.rescore.load_second_stage`, the rescorer) unless one is passed in: its
 best ``ProposalConfig.rescore`` proposals are re-ranked ahead of the rest.
+
+Pixel meaning and frame size (runtime/pixels.py; protocol/PROTOCOL.md section 4, "Pixel types"):
+both stages see one *working frame*, float32 in the model's input units. Each pixel type is a
+fraction of its full scale (uint8 255, uint16 65535, float32 1.0, floats clipped to 0.0..1.0),
+mapped onto the model's ``full_scale`` (255 for the bundled models, which take raw 8-bit values), so
+the same scene gives the same proposals, bit for bit, as uint8 ``v``, uint16 ``257 v`` or float32
+``v / 255``. A frame whose longer side exceeds ``ProposalConfig.max_side`` (the model's ``max_side``
+default, else 1024; never below the model's minimum side) is box-averaged by the smallest integer
+factor that brings it within, so the cost of any legal frame stays that of a max_side frame; the
+proposals (and the rescorer's crops, taken from the working frame as in training) come back
+multiplied by that factor, in the frame's own pixels, so range/bearing via its geometry stay right.
+Frames smaller than the model's minimum are zero-padded as before. Memory: one float32 working
+frame per call (conversion in strips when downscaling) and window tables cached up to
+:data:`WINDOW_CACHE_BYTES` in all, least recently used first out.
 """
 
 from __future__ import annotations
 
+import math
 import os
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,12 +38,14 @@ from .boxes import nms
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
 from .model import ModelInfo, load_model
+from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
 
 __all__ = [
     "DEFAULT_NMS",
     "DEFAULT_TOP_K",
+    "WINDOW_CACHE_BYTES",
     "Engine",
     "NetworkStage",
     "ProposalConfig",
@@ -37,12 +55,18 @@ __all__ = [
     "select",
 ]
 
+WINDOW_CACHE_BYTES = 64 << 20  # window tables kept (a 1024 x 1024 frame's: ~26 MB with 21 shapes)
+
 
 @dataclass
 class _SizeCache:
     windows: np.ndarray  # (N, 4) all windows of a (padded) frame, clipped to the real frame
     valid: np.ndarray | None  # (N,) bool: window overlaps the real frame (None: all)
     pad_to: tuple[int, int]
+
+    @property
+    def nbytes(self) -> int:
+        return self.windows.nbytes + (0 if self.valid is None else self.valid.nbytes)
 
 
 def check_image(image) -> np.ndarray:
@@ -59,7 +83,8 @@ def check_image(image) -> np.ndarray:
         )
     if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
         raise ImageError(f"frame dtype {image.dtype} not supported (uint8, uint16, float32)")
-    if image.dtype.kind == "f" and not np.isfinite(image).all():
+    # min and max propagate NaN and reach any infinity: no frame-sized temporary
+    if image.dtype.kind == "f" and not (math.isfinite(image.min()) and math.isfinite(image.max())):
         raise ImageError("frame contains NaN or infinite pixels")
     return image
 
@@ -69,7 +94,7 @@ class NetworkStage:
 
     def __init__(self, model_path: str | os.PathLike | None = None, threads: int = 1):
         self.session, self.info = load_model(model_path, threads)
-        self._cache: dict[tuple[int, int], _SizeCache] = {}
+        self._cache: OrderedDict[tuple[int, int], _SizeCache] = OrderedDict()
 
     @property
     def model_id(self) -> str:
@@ -81,44 +106,53 @@ class NetworkStage:
         side = max(round(1 / s) * max(w.receptive - 2 * w.padding, 1) for s in w.scales)
         return side, side
 
+    def cache_bytes(self) -> int:
+        """Bytes held by the cached window tables (at most :data:`WINDOW_CACHE_BYTES`)."""
+        return sum(c.nbytes for c in self._cache.values())
+
     def _size(self, h: int, w: int) -> _SizeCache:
         c = self._cache.get((h, w))
-        if c is None:
-            mh, mw = self.min_size()
-            ph, pw = max(h, mh), max(w, mw)
-            win = self.info.windows.all_windows(ph, pw)  # (N, 4), clipped to the padded frame
-            valid = None
-            if (ph, pw) != (h, w):  # tiny frame: computed on a zero-padded canvas, clipped back
-                np.clip(win[:, 0::2], 0, w, out=win[:, 0::2])
-                np.clip(win[:, 1::2], 0, h, out=win[:, 1::2])
-                valid = (win[:, 2] - win[:, 0] >= 1) & (win[:, 3] - win[:, 1] >= 1)
-                win = np.ascontiguousarray(win[valid])
-            if len(self._cache) > 16:
-                self._cache.clear()
-            c = self._cache[(h, w)] = _SizeCache(win, valid, (ph, pw))
+        if c is not None:
+            self._cache.move_to_end((h, w))
+            return c
+        mh, mw = self.min_size()
+        ph, pw = max(h, mh), max(w, mw)
+        win = self.info.windows.all_windows(ph, pw)  # (N, 4), clipped to the padded frame
+        valid = None
+        if (ph, pw) != (h, w):  # tiny frame: computed on a zero-padded canvas, clipped back
+            np.clip(win[:, 0::2], 0, w, out=win[:, 0::2])
+            np.clip(win[:, 1::2], 0, h, out=win[:, 1::2])
+            valid = (win[:, 2] - win[:, 0] >= 1) & (win[:, 3] - win[:, 1] >= 1)
+            win = np.ascontiguousarray(win[valid])
+        c = _SizeCache(win, valid, (ph, pw))
+        if c.nbytes <= WINDOW_CACHE_BYTES:  # a larger table is rebuilt per frame, never kept
+            total = self.cache_bytes() + c.nbytes
+            while total > WINDOW_CACHE_BYTES:
+                total -= self._cache.popitem(last=False)[1].nbytes  # least recently used
+            self._cache[(h, w)] = c
         return c
 
-    def _run(self, image: np.ndarray) -> tuple[_SizeCache, list[np.ndarray]]:
-        """One session.run on a validated frame: the size cache and the per-level objectness maps
-        (1, K, rows, cols)."""
-        h, w = image.shape
+    def _run(self, frame: np.ndarray) -> tuple[_SizeCache, list[np.ndarray]]:
+        """One session.run on a working frame (float32, model units): the size cache and the
+        per-level objectness maps (1, K, rows, cols)."""
+        h, w = frame.shape
         c = self._size(h, w)
-        x = image.astype(np.float32, copy=False)
+        x = frame.astype(np.float32, copy=False)
         if c.pad_to != (h, w):
             canvas = np.zeros(c.pad_to, np.float32)
             canvas[:h, :w] = x
             x = canvas
         return c, self.session.run(list(self.info.output_names), {self.info.input_name: x[None, None]})
 
-    def maps(self, image: np.ndarray) -> list[np.ndarray]:
-        """Objectness maps per pyramid level, each float32 (K, rows, cols)."""
-        _, outs = self._run(check_image(image))
+    def maps(self, frame: np.ndarray) -> list[np.ndarray]:
+        """Objectness maps per pyramid level of a working frame, each float32 (K, rows, cols)."""
+        _, outs = self._run(check_image(frame))
         return [o[0] for o in outs]  # (1, K, rows, cols) -> (K, rows, cols)
 
-    def scored_windows(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every window of a validated frame (:func:`check_image`) with its objectness: ((N, 4) boxes,
-        (N,) scores). The boxes are the cached window table: do not write to them."""
-        c, outs = self._run(image)
+    def scored_windows(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every window of a working frame with its objectness: ((N, 4) boxes, (N,) scores). The
+        boxes are the cached window table: do not write to them."""
+        c, outs = self._run(frame)
         scores = np.concatenate([o.reshape(-1) for o in outs])  # (N,) in all_windows order
         if c.valid is not None:
             scores = scores[c.valid]
@@ -126,7 +160,7 @@ class NetworkStage:
 
 
 class Engine:
-    """First stage, candidate selection and NMS, then the second stage (if any)."""
+    """Working frame, first stage, candidate selection and NMS, then the second stage (if any)."""
 
     def __init__(
         self,
@@ -166,41 +200,61 @@ class Engine:
         """Smallest frame (H, W) for which every pyramid level holds at least one window."""
         return self.first.min_size()
 
-    def _run(self, image: np.ndarray):
-        """The first stage's network run alone (for timing, benchmarks/speed.py)."""
-        return self.network._run(check_image(image))
+    def factor(self, height: int, width: int, config: ProposalConfig | None = None) -> int:
+        """The downscale factor of a ``height`` x ``width`` frame (1: the network sees it as it is)."""
+        cfg = config or self.default_config()
+        side = None if cfg.max_side is None else max(cfg.max_side, *self.min_size())
+        return working_factor(height, width, side)
+
+    def working(self, image: np.ndarray, config: ProposalConfig | None = None) -> tuple[np.ndarray, int]:
+        """A validated frame's working frame (float32, model units) and its downscale factor."""
+        f = self.factor(*image.shape, config)
+        return working_frame(image, self.info.full_scale, f), f
+
+    def _run(self, image: np.ndarray, config: ProposalConfig | None = None):
+        """The first stage's network run alone, on the working frame (for timing, benchmarks/speed.py)."""
+        return self.network._run(self.working(check_image(image), config)[0])
 
     def maps(self, image: np.ndarray) -> list[np.ndarray]:
-        """Objectness maps per pyramid level, each float32 (K, rows, cols)."""
-        return self.network.maps(image)
+        """Objectness maps per pyramid level of the frame at its own size (in model units, never
+        downscaled), each float32 (K, rows, cols)."""
+        return self.network.maps(to_units(check_image(image), self.info.full_scale))
 
-    def scored_windows(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every window of the frame with its objectness: ((N, 4) boxes, (N,) scores)."""
-        return self.first.scored_windows(check_image(image))
+    def scored_windows(
+        self, image: np.ndarray, config: ProposalConfig | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Every window of the frame with its objectness: ((N, 4) boxes in the frame's pixels, (N,)
+        scores). The boxes may be a cached table: do not write to them."""
+        x, f = self.working(check_image(image), config)
+        boxes, scores = self.first.scored_windows(x)
+        return to_frame(boxes, f), scores
 
     def propose(self, image: np.ndarray, config: ProposalConfig | None = None) -> Proposals:
         cfg = config or self.default_config()
-        boxes, scores = self.first.scored_windows(check_image(image))
+        x, f = self.working(check_image(image), cfg)
+        boxes, scores = self.first.scored_windows(x)
         idx = candidates(scores, cfg)
         r = cfg.rescore if self.second is not None else 0
         if self.second is None or r == 0:
-            return _suppress(boxes[idx], scores[idx], cfg)
-        # Keep at least the best r for the second stage, which re-ranks them and cuts to top_k.
-        kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)))
-        return self.second.rescore(image, kept, cfg)
+            p = _suppress(boxes[idx], scores[idx], cfg)
+        else:  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
+            kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)))
+            p = self.second.rescore(x, kept, cfg)
+        return p if f == 1 else Proposals(to_frame(p.boxes, f), p.scores)
 
-    def objectness_map(self, image: np.ndarray) -> np.ndarray:
+    def objectness_map(self, image: np.ndarray, config: ProposalConfig | None = None) -> np.ndarray:
         """Per-pixel objectness for display: each level's best shape, upsampled bilinearly to the frame
         (cell centres at their window centres), then the maximum over levels. float32 (H, W)."""
         h, w = check_image(image).shape
+        x, f = self.working(image, config)
         w_cfg = self.info.windows
         out = np.zeros((h, w), np.float32)
-        for lv, m in enumerate(self.maps(image)):
+        for lv, m in enumerate(self.network.maps(x)):
             best = m.max(axis=0)  # (rows, cols)
             if best.size == 0:
                 continue
-            ys = w_cfg.centres(best.shape[0], lv)
-            xs = w_cfg.centres(best.shape[1], lv)
+            ys = w_cfg.centres(best.shape[0], lv) * np.float32(f)
+            xs = w_cfg.centres(best.shape[1], lv) * np.float32(f)
             out = np.maximum(out, _bilinear(best, ys, xs, h, w))
         return out
 

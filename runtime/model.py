@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,8 +12,11 @@ from .contract import (
     DEFAULT_KEYS,
     DEFAULTS_KEY,
     FRAME_INPUT,
+    FULL_SCALE_KEY,
+    INPUT_KEY,
     METADATA_FORMAT,
     METADATA_VERSION,
+    MODEL_FULL_SCALE,
     MODEL_STRIDE,
     objectness_names,
 )
@@ -32,6 +36,7 @@ class ModelInfo:
     output_names: tuple[str, ...]
     metadata: dict
     rescorer: Path | None = None  # the rescoring stage's ONNX file (metadata ``rescorer``), if any
+    full_scale: float = MODEL_FULL_SCALE  # input value of a full-scale pixel (``input`` metadata)
 
     @property
     def training(self) -> dict:
@@ -40,7 +45,7 @@ class ModelInfo:
     @property
     def defaults(self) -> dict:
         """Recommended proposal settings stored at export (``top_k``, ``nms_iou``, ``pre_nms``,
-        ``rescore``); may be empty."""
+        ``rescore``, ``max_side``); may be empty."""
         try:
             d = json.loads(self.metadata.get(DEFAULTS_KEY, "{}"))
         except ValueError:
@@ -92,6 +97,18 @@ def parse_metadata(path: Path, meta: dict) -> tuple[str, WindowConfig, tuple[str
     except ConfigError as exc:
         raise ModelError(str(exc)) from None
     return model_id, windows, outputs
+
+
+def parse_full_scale(path: Path, meta: dict) -> float:
+    """The input's ``full_scale`` (``input`` metadata JSON): what a full-scale pixel is fed as;
+    :data:`~.contract.MODEL_FULL_SCALE` when the model states none."""
+    try:
+        value = float(json.loads(meta.get(INPUT_KEY, "{}")).get(FULL_SCALE_KEY, MODEL_FULL_SCALE))
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise ModelError(f"{path}: invalid input metadata ({exc})") from None
+    if not (math.isfinite(value) and value > 0):
+        raise ModelError(f"{path}: input full_scale must be finite and > 0, got {value}")
+    return value
 
 
 def parse_rescorer(path: Path, meta: dict) -> Path | None:
@@ -147,7 +164,16 @@ def load_model(path: str | os.PathLike | None = None, threads: int = 1):
             f"{p}: graph inputs/outputs {[i.name for i in inputs]}/{list(have)} do not match metadata "
             f"({[FRAME_INPUT]}/{list(outputs)})"
         )
-    info = ModelInfo(p, model_id, windows, inputs[0].name, outputs, meta, parse_rescorer(p, meta))
+    info = ModelInfo(
+        p,
+        model_id,
+        windows,
+        inputs[0].name,
+        outputs,
+        meta,
+        parse_rescorer(p, meta),
+        parse_full_scale(p, meta),
+    )
     return sess, info
 
 

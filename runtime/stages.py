@@ -5,6 +5,10 @@ a frame with its objectness) and an optional :class:`SecondStage` (e.g. the resc
 runtime/rescore.py: re-ranks the best proposals). Either is any object with these members, so a new
 second stage is one new module (or a ``second=`` argument to ``Engine``); the engine never reads a
 stage's internals. The proposal settings and the proposal list both sides exchange are defined here.
+
+Both stages see the engine's *working frame* (runtime/pixels.py): float32 (H, W) in the model's
+input units, already downscaled when the frame is larger than the working size; every box they take
+or return is in that frame's pixels. The engine maps the final list back to the frame's own pixels.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
-from .contract import DEFAULT_NMS, DEFAULT_PRE_NMS, DEFAULT_RESCORE, DEFAULT_TOP_K
+from .contract import DEFAULT_MAX_SIDE, DEFAULT_NMS, DEFAULT_PRE_NMS, DEFAULT_RESCORE, DEFAULT_TOP_K
 from .errors import ConfigError
 
 
@@ -25,6 +29,7 @@ class ProposalConfig:
     nms_iou: float = DEFAULT_NMS  # suppress windows overlapping a better one by more than this
     pre_nms: int = DEFAULT_PRE_NMS  # candidates (best first) that enter NMS when ranking
     rescore: int = DEFAULT_RESCORE  # re-rank this many of the best proposals with the second stage
+    max_side: int | None = DEFAULT_MAX_SIDE  # working size: longer frames are downscaled (None: never)
 
     def __post_init__(self) -> None:
         if self.top_k is not None and self.top_k < 1:
@@ -37,6 +42,8 @@ class ProposalConfig:
             raise ConfigError(f"pre_nms must be >= 1, got {self.pre_nms}")
         if self.rescore < 0:
             raise ConfigError(f"rescore must be >= 0, got {self.rescore}")
+        if self.max_side is not None and self.max_side < 1:
+            raise ConfigError(f"max_side must be >= 1, got {self.max_side}")
 
 
 @dataclass(frozen=True)
@@ -59,8 +66,8 @@ class FirstStage(Protocol):
         ...
 
     def scored_windows(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every window of a validated (H, W) frame: ((N, 4) float32 xyxy boxes, (N,) float32 scores).
-        The boxes may be a cached table: callers must not write to them."""
+        """Every window of a working frame (float32 (H, W), model units): ((N, 4) float32 xyxy boxes,
+        (N,) float32 scores). The boxes may be a cached table: callers must not write to them."""
         ...
 
 
@@ -71,7 +78,8 @@ class SecondStage(Protocol):
     def model_id(self) -> str: ...
 
     def rescore(self, frame: np.ndarray, proposals: Proposals, config: ProposalConfig) -> Proposals:
-        """``proposals``: the first stage's list after NMS, best first, holding at least
+        """``frame``: the working frame the first stage saw (float32, model units); ``proposals``: the
+        first stage's list after NMS in its pixels, best first, holding at least
         ``config.rescore`` entries when the frame has that many; returns the final list, best first,
         at most ``config.top_k`` long."""
         ...

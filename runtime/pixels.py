@@ -1,0 +1,76 @@
+"""What a frame's pixels mean, and the working frame the network sees. numpy only.
+
+Pixel meaning (protocol/PROTOCOL.md section 4, "Pixel types"): a pixel is a fraction of its type's
+full scale, :data:`FULL_SCALE`: uint8 255, uint16 65535, float32 (and float64, API only) 1.0. Float
+values outside 0.0..1.0 are legal and clipped to it (as an integer sensor saturates). The network
+takes its own units, ``full_scale`` of them at full scale (the model's metadata, ``input`` ->
+``full_scale``; runtime/contract.py :data:`~.contract.MODEL_FULL_SCALE` when absent: 255, raw 8-bit
+values). The mapping is exact for the scenes that are the same in every type: uint8 ``v``, uint16
+``257 * v`` and float32 ``float32(v / 255)`` all become ``v`` bit for bit for a 255-unit model.
+
+Working size: a frame whose longer side exceeds ``max_side`` is box-averaged by the smallest integer
+factor ``f`` that brings that side within it (:func:`working_factor`), like the pyramid's own
+AveragePool: the network sees ``(H // f, W // f)`` (trailing rows and columns that do not fill a
+block are dropped) and boxes come back multiplied by ``f``, exactly, in the frame's own pixels. The
+frame is converted and averaged in strips of rows, so no full-size float copy is made when ``f > 1``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+FULL_SCALE = {
+    np.dtype(np.uint8): 255.0,
+    np.dtype(np.uint16): 65535.0,
+    np.dtype(np.float32): 1.0,
+    np.dtype(np.float64): 1.0,
+}
+STRIP_PIXELS = 1 << 20  # frame pixels converted at a time when downscaling (a 4 MiB float32 strip)
+
+
+def working_factor(height: int, width: int, max_side: int | None) -> int:
+    """The smallest integer ``f`` with ``max(height, width) / f <= max_side`` (1 when ``max_side`` is
+    None or the frame fits), never more than the shorter side, so the working frame keeps >= 1 pixel."""
+    if max_side is None or max(height, width) <= max_side:
+        return 1
+    return max(1, min(math.ceil(max(height, width) / max_side), height, width))
+
+
+def to_units(image: np.ndarray, full_scale: float) -> np.ndarray:
+    """A frame (any of :data:`FULL_SCALE`'s dtypes) as a new float32 array in the model's units:
+    ``full_scale`` at the type's full scale; floats clipped to 0.0..1.0 first."""
+    x = image.astype(np.float32)  # always a copy: scaled in place below
+    kind = image.dtype
+    if kind == np.uint8:
+        if full_scale != 255.0:
+            x *= np.float32(full_scale / 255.0)
+    elif kind == np.uint16:
+        x /= np.float32(65535.0 / full_scale)  # 65535 / 255 = 257: 257 * v / 257 is v exactly
+    else:
+        np.clip(x, 0.0, 1.0, out=x)
+        x *= np.float32(full_scale)  # float32(v / 255) * 255 is v exactly for v = 0..255
+    return x
+
+
+def working_frame(image: np.ndarray, full_scale: float, factor: int) -> np.ndarray:
+    """The network's input: float32 ``(H // factor, W // factor)`` in model units, each pixel the mean
+    of a ``factor`` x ``factor`` block of :func:`to_units` (runtime/windows.py ``downscale``)."""
+    if factor == 1:
+        return to_units(image, full_scale)
+    h, w = image.shape[0] // factor, image.shape[1] // factor
+    out = np.empty((h, w), np.float32)
+    rows = max(1, STRIP_PIXELS // max(w * factor * factor, 1))  # output rows per strip
+    for r in range(0, h, rows):
+        n = min(rows, h - r)
+        strip = to_units(image[r * factor : (r + n) * factor, : w * factor], full_scale)
+        out[r : r + n] = strip.reshape(n, factor, w, factor).mean(axis=(1, 3), dtype=np.float32)
+    return out
+
+
+def to_frame(boxes: np.ndarray, factor: int) -> np.ndarray:
+    """Working-frame boxes (N, 4) in the frame's own pixels: times ``factor`` (exact for powers of 2)."""
+    if factor == 1:
+        return boxes
+    return np.ascontiguousarray(boxes * np.float32(factor), dtype=np.float32)
