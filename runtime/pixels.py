@@ -45,7 +45,7 @@ def to_units(image: np.ndarray, full_scale: float) -> np.ndarray:
     kind = image.dtype
     if kind == np.uint8:
         if full_scale != 255.0:
-            x *= np.float32(full_scale / 255.0)
+            x /= np.float32(255.0 / full_scale)
     elif kind == np.uint16:
         x /= np.float32(65535.0 / full_scale)  # 65535 / 255 = 257: 257 * v / 257 is v exactly
     else:

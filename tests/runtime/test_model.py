@@ -1,0 +1,49 @@
+import json
+
+import numpy as np
+import pytest
+from sonar_proposals.runtime.contract import MODEL_FULL_SCALE
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.errors import ModelError
+from sonar_proposals.runtime.model import bundled_models, read_metadata
+
+onnx = pytest.importorskip("onnx")
+
+
+def rewrite(tmp_path, full_scale=None, max_side=None):
+    """The bundled fast model without its rescorer, its ``input`` full_scale / ``max_side`` default set."""
+    proto = onnx.load(str(bundled_models()["fast"]))
+    props = {p.key: p.value for p in proto.metadata_props if p.key != "rescorer"}
+    if full_scale is not None:
+        props["input"] = json.dumps({**json.loads(props["input"]), "full_scale": full_scale})
+    if max_side is not None:
+        props["defaults"] = json.dumps({**json.loads(props["defaults"]), "max_side": max_side})
+    del proto.metadata_props[:]
+    for k, v in props.items():
+        proto.metadata_props.add(key=k, value=v)
+    path = tmp_path / "m.onnx"
+    onnx.save(proto, str(path))
+    return path
+
+
+def test_bundled_models_take_raw_8_bit_values():
+    for path in bundled_models().values():
+        info = read_metadata(path)
+        assert info.full_scale == MODEL_FULL_SCALE == 255.0
+        assert "full_scale" not in json.loads(info.metadata["input"])  # exported before the field
+
+
+def test_full_scale_and_max_side_from_the_metadata(tmp_path):
+    engine = Engine(rewrite(tmp_path, full_scale=65535, max_side=600))
+    assert engine.info.full_scale == 65535.0 and engine.default_config().max_side == 600
+    img = np.random.default_rng(0).integers(0, 65536, (300, 200), dtype=np.uint16)
+    x, f = engine.working(img)
+    assert f == 1
+    np.testing.assert_array_equal(x, img.astype(np.float32))  # a 65535-unit model sees uint16 as is
+    assert engine.factor(1200, 600) == 2
+
+
+@pytest.mark.parametrize("value", [0, -1.0, "x", float("inf")])
+def test_bad_full_scale(tmp_path, value):
+    with pytest.raises(ModelError, match=r"m\.onnx: (input full_scale must be finite and > 0|invalid input)"):
+        read_metadata(rewrite(tmp_path, full_scale=value))

@@ -1,0 +1,88 @@
+import numpy as np
+import pytest
+from sonar_proposals.runtime.pixels import FULL_SCALE, to_frame, to_units, working_factor, working_frame
+from sonar_proposals.runtime.windows import downscale
+
+V = np.arange(256)
+
+
+def test_full_scales():
+    assert FULL_SCALE == {
+        np.dtype(np.uint8): 255.0,
+        np.dtype(np.uint16): 65535.0,
+        np.dtype(np.float32): 1.0,
+        np.dtype(np.float64): 1.0,
+    }
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        V.astype(np.uint8),
+        (V * 257).astype(np.uint16),
+        (V / 255).astype(np.float32),  # rounded once from float64
+        V.astype(np.float32) / np.float32(255),  # computed in float32
+        V / 255,  # float64
+    ],
+    ids=["uint8", "uint16", "float32", "float32-f32", "float64"],
+)
+def test_the_same_scene_is_the_same_in_every_type(frame):
+    got = to_units(frame[None], 255.0)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, V[None].astype(np.float32))  # bit for bit, all 256 values
+
+
+def test_hand_values():
+    u16 = np.array([[0, 257, 65535, 1, 32896]], np.uint16)
+    np.testing.assert_array_equal(to_units(u16, 255.0), np.float32([[0, 1, 255, 1 / 257, 128]]))
+    f = np.array([[-0.5, 0.0, 0.5, 1.0, 7.0]], np.float32)  # outside 0..1: clipped
+    np.testing.assert_array_equal(to_units(f, 255.0), np.float32([[0, 0, 127.5, 255, 255]]))
+    np.testing.assert_array_equal(to_units(np.uint8([[0, 51, 255]]), 1.0), np.float32([[0, 0.2, 1.0]]))
+    src = np.uint8([[7, 9]])
+    out = to_units(src, 255.0)
+    out[0, 0] = 1  # a copy: the caller's frame is never written
+    assert src.tolist() == [[7, 9]]
+
+
+def test_working_factor():
+    assert working_factor(480, 320, 1024) == 1
+    assert working_factor(1024, 1024, 1024) == 1
+    assert working_factor(1025, 10, 1024) == 2
+    assert working_factor(2048, 2048, 1024) == 2
+    assert working_factor(4096, 4096, 1024) == 4
+    assert working_factor(2048, 8192, 1024) == 8
+    assert working_factor(3000, 200, 1024) == 3
+    assert working_factor(8192, 3, 1024) == 3  # never below one pixel across
+    assert working_factor(8192, 1, 1024) == 1
+    assert working_factor(8192, 8192, None) == 1
+
+
+def test_working_frame_box_average_by_hand():
+    img = np.uint8(
+        [[0, 2, 4, 6, 9], [2, 4, 6, 8, 9], [10, 10, 20, 20, 9], [10, 10, 20, 20, 9], [9, 9, 9, 9, 9]]
+    )
+    np.testing.assert_array_equal(working_frame(img, 255.0, 2), np.float32([[2, 6], [10, 20]]))
+    np.testing.assert_array_equal(working_frame(img, 255.0, 1), img.astype(np.float32))
+
+
+@pytest.mark.parametrize("factor", [2, 3])
+def test_working_frame_in_strips_equals_the_whole(factor):
+    # 2000 x 1500 uint16: several STRIP_PIXELS strips; the same as converting the whole frame at once
+    img = np.random.default_rng(0).integers(0, 65536, (2000, 1501), dtype=np.uint16)
+    got = working_frame(img, 255.0, factor)
+    assert got.shape == (2000 // factor, 1501 // factor) and got.dtype == np.float32
+    np.testing.assert_array_equal(got, downscale(to_units(img, 255.0), factor))
+
+
+def test_repeated_pixels_average_back_exactly():
+    small = np.random.default_rng(1).integers(0, 256, (30, 20), dtype=np.uint8)
+    for f in (2, 3, 4):
+        big = np.repeat(np.repeat(small, f, axis=0), f, axis=1)
+        np.testing.assert_array_equal(working_frame(big, 255.0, f), small.astype(np.float32))
+
+
+def test_to_frame():
+    b = np.float32([[1.5, 2, 3, 4.25]])
+    assert to_frame(b, 1) is b
+    np.testing.assert_array_equal(to_frame(b, 4), np.float32([[6, 8, 12, 17]]))
+    assert to_frame(b, 3).dtype == np.float32
