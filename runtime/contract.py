@@ -72,5 +72,5 @@ DEFAULT_TOP_K = 100
 DEFAULT_NMS = 0.8  # the paper's T_s
 DEFAULT_PRE_NMS = 6000
 DEFAULT_RESCORE = 0
-DEFAULT_MAX_SIDE = 1024  # working size: longer frames are box-averaged to it (benchmarks/frame_sizes.py)
+DEFAULT_MAX_SIDE = 768  # working size: longer frames are box-averaged to it (docs/RESULTS.md section 8)
 DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side")

@@ -15,7 +15,7 @@ fraction of its full scale (uint8 255, uint16 65535, float32 1.0, floats clipped
 mapped onto the model's ``full_scale`` (255 for the bundled models, which take raw 8-bit values), so
 the same scene gives the same proposals, bit for bit, as uint8 ``v``, uint16 ``257 v`` or float32
 ``v / 255``. A frame whose longer side exceeds ``ProposalConfig.max_side`` (the model's ``max_side``
-default, else 1024; never below the model's minimum side) is box-averaged by the smallest integer
+default, else 768; never below the model's minimum side) is box-averaged by the smallest integer
 factor that brings it within, so the cost of any legal frame stays that of a max_side frame; the
 proposals (and the rescorer's crops, taken from the working frame as in training) come back
 multiplied by that factor, in the frame's own pixels, so range/bearing via its geometry stay right.
@@ -55,7 +55,7 @@ __all__ = [
     "select",
 ]
 
-WINDOW_CACHE_BYTES = 64 << 20  # window tables kept (a 1024 x 1024 frame's: ~26 MB with 21 shapes)
+WINDOW_CACHE_BYTES = 64 << 20  # window tables kept (a 768 x 768 frame's: ~14 MB with 21 shapes)
 
 
 @dataclass

@@ -107,9 +107,11 @@ def test_large_frame_range_bearing_match_the_small_frame(engine):
 
 
 def test_default_working_size_and_its_overrides(engine):
-    assert engine.default_config().max_side == DEFAULT_MAX_SIDE == 1024
-    assert engine.factor(4096, 4096) == 4 and engine.factor(8192, 2048) == 8
-    assert engine.factor(1024, 1024) == 1 and engine.factor(1025, 1024) == 2
+    assert engine.default_config().max_side == DEFAULT_MAX_SIDE == 768
+    assert (
+        engine.factor(4096, 4096) == 6 and engine.factor(8192, 2048) == 11
+    )  # ceil(4096/768), ceil(8192/768)
+    assert engine.factor(768, 700) == 1 and engine.factor(769, 700) == 2 and engine.factor(2048, 2048) == 3
     assert engine.factor(4096, 4096, engine.default_config(max_side=2048)) == 2
     assert engine.factor(8192, 2048, ProposalConfig(max_side=None)) == 1
     assert engine.factor(1000, 1000, ProposalConfig(max_side=5)) == 6  # never below the model's 192
@@ -132,15 +134,15 @@ def test_largest_frame_runs_at_the_working_size(engine):
     p = engine.propose(big)
     assert len(p) == 100 and np.all(p.boxes <= 4096)
     x, f = engine.working(big)
-    assert f == 4 and x.shape == (1024, 1024) and x.dtype == np.float32
-    assert x[300, 550] == np.float32(0.8) * np.float32(255)
+    assert f == 6 and x.shape == (682, 682) and x.dtype == np.float32
+    assert x[200, 350] == np.float32(0.8) * np.float32(255)  # rows 1200..1206, columns 2100..2106
     m = engine.objectness_map(big)
     assert m.shape == (4096, 4096) and 0 <= m.min() <= m.max() <= 1
 
 
 def test_window_cache_bounded_by_bytes(engine):
     net = Engine(engine.info.path).network  # a fresh cache
-    sizes = [(480 + 16 * i, 320 + 8 * i) for i in range(40)] + [(1024, 1024)] * 2
+    sizes = [(480 + 16 * i, 320 + 8 * i) for i in range(40)] + [(1024, 1024)] * 2  # 26 MB each
     for h, w in sizes:
         win = net._size(h, w).windows
         assert win.shape[0] == engine.info.windows.all_windows(h, w).shape[0]
