@@ -8,7 +8,8 @@ to one CPU core with one onnxruntime thread and BLAS/OpenMP pools of one thread:
 (RSS "loaded"), builds the frame (a synthetic 320x480 scene tiled to the size; float32 frames are the
 same scene at full scale 1.0), runs one warm-up call and then ``--repeats`` timed calls at the model's
 default settings, and reports the peak RSS over all of it (frame, engine, onnxruntime's arena and the
-window table included), besides the RSS with the engine loaded and with the frame built. ``--max-side`` overrides the working size (``none``: every frame at its own
+window table included), besides the RSS with the engine loaded and with the frame built (MiB).
+``--max-side`` overrides the working size (``none``: every frame at its own
 size, the behaviour before issue 12). The ratio column is the time over that of the first size.
 """
 
@@ -101,9 +102,9 @@ def main(argv=None) -> None:
         f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}; max_side {args.max_side or 'model default'}"
     )
     print(
-        "| frame (W x H) | dtype | factor | network sees | ms / frame | x first | peak RSS MiB | loaded MiB |"
+        "| frame (W x H) | dtype | factor | network sees | ms / frame | x first | peak RSS MiB | loaded | + frame |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     first = None
     for size in args.sizes.split(","):
         for dtype in args.dtypes.split(","):
