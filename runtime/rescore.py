@@ -113,7 +113,7 @@ class Rescorer:
     ) -> tuple[np.ndarray, np.ndarray]:
         """New scores (N,) float32 in [0, 1] and boxes (N, 4) (refined when the rescorer has box
         deltas, else ``boxes``) for ``boxes`` (N, 4) xyxy with first-stage ``scores``; ``image``
-        (H, W) in raw pixel units, any real dtype."""
+        (H, W) in the proposal model's units (the engine's working frame, float32)."""
         if boxes.shape[0] == 0:
             return np.zeros(0, np.float32), boxes
         extras = rescore_extras(boxes, scores)  # (N, 3)
