@@ -11,15 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..runtime.contract import (
-    DEFAULTS_KEY,
-    FRAME_INPUT,
-    FULL_SCALE_KEY,
-    INPUT_KEY,
-    METADATA_FORMAT,
-    METADATA_VERSION,
-    MODEL_FULL_SCALE,
-)
+from ..runtime.contract import DEFAULTS_KEY, FRAME_INPUT, METADATA_FORMAT, METADATA_VERSION
 from ..runtime.synth import SynthConfig, synth_frame
 from ..runtime.windows import WindowConfig, padded_levels
 from .fcn import FullyConvolutional, ProposalNet, output_names
@@ -42,14 +34,13 @@ def metadata(blob: dict, windows: WindowConfig, defaults: dict | None = None) ->
         "sonar_proposals.version": str(METADATA_VERSION),
         "model_id": str(blob["model_id"]),
         "window_config": windows.to_json(),
-        INPUT_KEY: json.dumps(
+        "input": json.dumps(
             {
                 "name": FRAME_INPUT,
                 "layout": "NCHW",
                 "batch": 1,
                 "channels": 1,
                 "units": "raw pixel values (0..255 for 8-bit frames)",
-                FULL_SCALE_KEY: MODEL_FULL_SCALE,  # the trainers feed 8-bit values (16-bit >> 8)
             }
         ),
         "normalization": json.dumps(

@@ -17,7 +17,7 @@ METADATA_FORMAT = "sonar-proposals-onnx"
 METADATA_VERSION = 1
 FRAME_INPUT = "frame"  # float32 (1, 1, H, W), in the model's units (MODEL_FULL_SCALE)
 INPUT_KEY = "input"  # metadata key of the input's JSON description
-FULL_SCALE_KEY = "full_scale"  # in it: the input value of a full-scale pixel (runtime/pixels.py)
+FULL_SCALE_KEY = "full_scale"  # in it (optional; export-onnx writes none): a full-scale pixel's input value
 MODEL_FULL_SCALE = 255.0  # when a model states none: raw 8-bit values, what the bundled models take
 MODEL_STRIDE = 4  # the backbone's downsampling: two 2x poolings; the window stride must equal it
 

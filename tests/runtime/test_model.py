@@ -30,7 +30,7 @@ def test_bundled_models_take_raw_8_bit_values():
     for path in bundled_models().values():
         info = read_metadata(path)
         assert info.full_scale == MODEL_FULL_SCALE == 255.0
-        assert "full_scale" not in json.loads(info.metadata["input"])  # exported before the field
+        assert "full_scale" not in json.loads(info.metadata["input"])  # the contract's fallback applies
 
 
 def test_full_scale_and_max_side_from_the_metadata(tmp_path):
