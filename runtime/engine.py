@@ -208,7 +208,8 @@ class Engine:
 
     def working(self, image: np.ndarray, config: ProposalConfig | None = None) -> tuple[np.ndarray, int]:
         """A validated frame's working frame (float32, model units) and its downscale factor."""
-        f = self.factor(*image.shape, config)
+        h, w = image.shape
+        f = self.factor(h, w, config)
         return working_frame(image, self.info.full_scale, f), f
 
     def _run(self, image: np.ndarray, config: ProposalConfig | None = None):
