@@ -44,6 +44,7 @@ class DetectConfig:
     out: str | None = None
     threads: int = 1
     rescore: int | None = None  # None: the model's recommended value (0 without a rescorer)
+    max_side: int | None = None  # None: the model's working size; 0: never resample
     aris: str | None = None
     bag: str | None = None
     topic: str | None = None
@@ -74,6 +75,12 @@ def parse_args(argv=None) -> DetectConfig:
     p.add_argument(
         "--rescore", type=non_negative_int, help="best proposals re-ranked by the model's rescorer (0: off)"
     )
+    p.add_argument(
+        "--max-side",
+        type=non_negative_int,
+        metavar="PX",
+        help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
+    )
     a = p.parse_args(argv)
     if a.list is not None and a.images is None:
         p.error("--list needs --images")
@@ -89,6 +96,7 @@ def parse_args(argv=None) -> DetectConfig:
         a.out,
         a.threads,
         a.rescore,
+        a.max_side,
         a.aris,
         a.bag,
         a.topic,
@@ -136,7 +144,11 @@ def run(cfg: DetectConfig) -> int:
         source = open_source(cfg)
         engine = Engine(cfg.model, threads=cfg.threads)
         pcfg = engine.default_config(
-            top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms, rescore=cfg.rescore
+            top_k=cfg.top_k,
+            threshold=cfg.threshold,
+            nms_iou=cfg.nms,
+            rescore=cfg.rescore,
+            max_side=cfg.max_side,
         )
     except SonarRuntimeError as exc:
         print(f"sonar-detect: error: {exc}", file=sys.stderr)

@@ -189,11 +189,13 @@ class Engine:
     def default_config(self, **overrides) -> ProposalConfig:
         """ProposalConfig from the model's recommended settings (its metadata), else the fallbacks of
         runtime/contract.py, then ``overrides`` (None values are ignored, except ``threshold``, which
-        switches to thresholding)."""
+        switches to thresholding, and ``max_side=0``, which turns resampling off: ``max_side=None``)."""
         kw = dict(self.info.defaults)
         kw.update({k: v for k, v in overrides.items() if v is not None})
         if overrides.get("threshold") is not None and overrides.get("top_k") is None:
             kw["top_k"] = None
+        if kw.get("max_side") == 0:
+            kw["max_side"] = None
         return ProposalConfig(**kw)
 
     def min_size(self) -> tuple[int, int]:

@@ -185,3 +185,15 @@ def test_bag_problems_give_one_line(tmp_path, capsys):
         with pytest.raises(SystemExit) as exc:
             main(argv)
         assert exc.value.code == 2
+
+
+def test_max_side_flag_reaches_the_engine(tmp_path):
+    """--max-side 0 turns resampling off; a value sets the working size; default: the model's."""
+    from sonar_proposals.runtime.detect import parse_args
+    from sonar_proposals.runtime.engine import Engine
+
+    engine = Engine("fast")
+    base = engine.default_config()
+    for flags, want in (([], base.max_side), (["--max-side", "0"], None), (["--max-side", "300"], 300)):
+        cfg = parse_args(["--images", str(tmp_path), *flags])
+        assert engine.default_config(max_side=cfg.max_side).max_side == want

@@ -42,6 +42,7 @@ class EvalConfig:
     kmax: int = 1000
     pre_nms: int | None = None  # candidates entering NMS (None: the model's default)
     rescore: int | None = None  # proposals re-ranked by the model's rescorer (None: the model's default)
+    max_side: int | None = None  # working size (None: the model's default; 0: never resample)
     max_frames: int = 0
     threads: int = 1
     out: str = "eval"
@@ -65,7 +66,9 @@ def _split_label(spec: str, default: str) -> tuple[str, str]:
 def model_config(engine: Engine, cfg: EvalConfig):
     """The ProposalConfig sonar-eval ranks a model with: the model's defaults (its metadata), then the
     flags that were given; always the first ``kmax`` proposals."""
-    return engine.default_config(top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=cfg.rescore)
+    return engine.default_config(
+        top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=cfg.rescore, max_side=cfg.max_side
+    )
 
 
 class _ModelMethod:
@@ -184,6 +187,12 @@ def parse_args(argv=None) -> EvalConfig:
         "--rescore",
         type=non_negative_int,
         help="proposals re-ranked by a model's rescorer (default: its own)",
+    )
+    p.add_argument(
+        "--max-side",
+        type=non_negative_int,
+        metavar="PX",
+        help="frames with a longer side are downscaled before a model (default: the model's; 0: never)",
     )
     p.add_argument("--max-frames", type=non_negative_int, default=0, help="first N frames only (0: all)")
     p.add_argument("--threads", type=positive_int, default=1)
