@@ -1,0 +1,360 @@
+"""``sonar-leave-out``: the leave-classes-out protocol (how well the product finds classes it never saw).
+
+Folds (trainer/eval/folds.py): three groups of object classes that together withhold every object class
+once (Wall never), chosen so the reduced training sets stay large; ``--plan`` prints them and reruns the
+search. Per fold two models are trained with the bundled ``fast`` recipe, both stages
+(runtime/models/MODEL_CARD.md): the first stage ``sonar-train --arch fast ... --hard-cells 64 --epochs
+16 --patience 6``, exported with pre-NMS 20000 (unchecked: the final export checks the same weights),
+the rescorer ``sonar-train-rescore ... --epochs 8 --rerank 100 --pre-nms 20000`` on its proposals, and
+both exported with the bundled defaults (``--default-rescore 100 --default-nms 0.5 --default-top-k 100
+--default-pre-nms 20000``). The command runs them in-process (their ``parse_args`` and ``train`` /
+``train_rescorer`` / ``run``); each fold's card lists them as command lines. The two models of a fold:
+
+- the fold's *model*: every frame of the training split that contains a withheld class is removed (the
+  objects are not merely unlabelled: the model never sees them);
+- its *reference*: the same recipe on as many frames, drawn at random (seeded) from the whole training
+  split, so it does see the withheld classes. The gap between the two then measures classes, not frame
+  count. (Training the reference on the reduced frames themselves with their labels would see no
+  withheld object either; training it on the whole split would see two thirds more frames.)
+
+Model selection as in the bundled recipe, never on val: of each model's frames the last ``--hold`` (100)
+are the validation split, the rest train. The first stage's last epoch is kept (the bundled model kept
+its last epoch, 16, not the one with the lowest validation loss), the rescorer's best validation loss.
+
+Scoring (trainer/eval/leaveout_report.py) on ``--val-split`` (splits/val.txt): Engine.propose with each
+model's own settings at top-k 300, recall @10/@50/@100/@300 at IoU 0.5 and 0.7 by trainer/eval/metrics.py
+for the withheld classes' boxes, the other classes' boxes and per class, under the model and the
+reference. Everything goes to ``--out`` (runs/leaveout): ``fold-N/`` with the work folders, the exported
+``model.onnx`` and ``reference.onnx`` (each with its ``.rescore.onnx``), ``fold.json``, ``ranks.csv`` and
+a card (``README.md``); then ``leaveout.csv``, ``per_class.csv``, ``leaveout.md`` and ``leaveout.png``
+over every scored fold. A fold whose models exist is not retrained (``--force`` retrains; an
+interrupted first stage resumes from its ``last.pt``). ``--publish [DIR]`` copies each fold's models,
+``fold.json`` and card to ``DIR/fold-N/`` (default ``models/leave-out``, at the repo root when run from
+there; not installed with the package).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import shutil
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ...export import cli as export_cli
+from ...export.errors import ExportError
+from ...runtime.argtypes import int_at_least, positive_int
+from ...runtime.engine import Engine
+from ...runtime.errors import ConfigError, SonarRuntimeError
+from .. import rescore as rescore_trainer
+from .. import train as first_trainer
+from ..data import load_split, resolve_root
+from ..errors import CheckpointError, DataError
+from . import leaveout_report as report
+from .folds import FOLDS, check_folds, class_table, frame_classes, plan_folds, plan_table, reference_names
+from .folds import remaining as remaining_frames
+
+FIRST_STAGE = ("--arch", "fast", "--channels", "12,12,24,4", "--hidden", "16", "--input", "frames")
+FIRST_STAGE += ("--patience", "6", "--hard-cells", "64")
+STAGE1_EXPORT = ("--default-pre-nms", "20000", "--no-check")  # the same weights are checked at the end
+RESCORER = ("--channels", "8,12,12", "--rerank", "100", "--pre-nms", "20000")
+FINAL_EXPORT = ("--default-rescore", "100", "--default-nms", "0.5", "--default-top-k", "100")
+FINAL_EXPORT += ("--default-pre-nms", "20000")
+EPOCHS, RESCORE_EPOCHS, HOLD = 16, 8, 100
+KINDS = ("model", "reference")
+PUBLISHED = ("model.onnx", "model.rescore.onnx", "reference.onnx", "reference.rescore.onnx", "fold.json")
+PUBLISH_DIR = "models/leave-out"
+
+
+@dataclass(frozen=True)
+class LeaveOutConfig:
+    data: str | None = None  # watertank folder (default: $SONAR_DATA or ../shared/data/watertank)
+    train_split: str = "train"
+    val_split: str = "val"
+    plan: bool = False  # print the folds and their frame counts, rerun the search, and stop
+    folds: tuple[int, ...] = ()  # 1-based; empty: every fold
+    out: str = "runs/leaveout"
+    epochs: int = EPOCHS
+    rescore_epochs: int = RESCORE_EPOCHS
+    hold: int = HOLD  # last N frames of each model's training frames: its validation split
+    seed: int = 0  # draws the reference frames (with the fold number)
+    threads: int = 1
+    score_only: bool = False
+    force: bool = False
+    publish: str | None = None
+
+    def __post_init__(self):
+        if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
+            raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
+        bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
+        if bad:
+            raise ConfigError(f"--fold {bad[0]}: folds are 1 to {len(FOLDS)}")
+
+
+def parse_args(argv=None) -> LeaveOutConfig:
+    p = argparse.ArgumentParser(prog="sonar-leave-out", description=__doc__.splitlines()[0])
+    d = LeaveOutConfig()
+    p.add_argument("--data", help="watertank data folder (default: $SONAR_DATA or ../shared/data/watertank)")
+    p.add_argument("--train-split", default=d.train_split, help="split (or list file) the folds reduce")
+    p.add_argument("--val-split", default=d.val_split, help="split (or list file) scored")
+    p.add_argument("--plan", action="store_true", help="print the folds and their frame counts, then stop")
+    p.add_argument(
+        "--fold",
+        dest="folds",
+        type=int_at_least(1),
+        action="append",
+        default=[],
+        help=f"run this fold (1-{len(FOLDS)}, repeatable; default: all)",
+    )
+    p.add_argument("--out", default=d.out, help="work and result folder")
+    p.add_argument("--epochs", type=positive_int, default=d.epochs, help="first-stage epochs")
+    p.add_argument("--rescore-epochs", type=positive_int, default=d.rescore_epochs, help="rescorer epochs")
+    p.add_argument("--hold", type=positive_int, default=d.hold, help="held-out frames for model selection")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of the reference frames")
+    p.add_argument("--threads", type=positive_int, default=d.threads)
+    p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
+    p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
+    p.add_argument(
+        "--publish",
+        nargs="?",
+        const=PUBLISH_DIR,
+        help=f"copy fold models to DIR/fold-N/ (default {PUBLISH_DIR})",
+    )
+    a = vars(p.parse_args(argv))
+    a["folds"] = tuple(sorted(set(a["folds"])))
+    return LeaveOutConfig(**a)
+
+
+def _write_list(path: Path, names: list[str]) -> None:
+    report.write_atomic(path, "".join(f"{n}\n" for n in names))
+
+
+def fold_frames(frames, k: int, cfg: LeaveOutConfig) -> dict[str, list[str]]:
+    """The frames each model of fold ``k`` (1-based) trains on (hold-out included, last)."""
+    reduced = remaining_frames(frames, FOLDS[k - 1])
+    if len(reduced) <= cfg.hold:
+        raise ConfigError(f"fold {k}: {len(reduced)} training frames left, not more than --hold {cfg.hold}")
+    return {
+        "model": reduced,
+        "reference": reference_names([n for n, _ in frames], len(reduced), [cfg.seed, k]),
+    }
+
+
+def model_steps(root: Path, fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[str, list[str]]]:
+    """The four commands that make ``fd/<kind>.onnx``: train, export, train the rescorer, export both."""
+    wd, mid = fd / kind, f"leaveout-f{k}" + ("-ref" if kind == "reference" else "")
+    lists = ["--train-split", str(wd / "train.txt"), "--val-split", str(wd / "hold.txt")]
+    common = ["--data", str(root), *lists, "--threads", str(cfg.threads)]
+    return [
+        (
+            "sonar-train",
+            [
+                *FIRST_STAGE,
+                *common,
+                "--epochs",
+                str(cfg.epochs),
+                "--out",
+                str(wd / "stage1"),
+                "--model-id",
+                mid,
+            ],
+        ),
+        ("export-onnx", [str(wd / "stage1" / "last.pt"), "-o", str(wd / "stage1.onnx"), *STAGE1_EXPORT]),
+        (
+            "sonar-train-rescore",
+            [
+                "--model",
+                str(wd / "stage1.onnx"),
+                *common,
+                *RESCORER,
+                "--epochs",
+                str(cfg.rescore_epochs),
+                "--out",
+                str(wd / "rescore"),
+                "--model-id",
+                f"{mid}-rescore",
+            ],
+        ),
+        (
+            "export-onnx",
+            [
+                str(wd / "stage1" / "last.pt"),
+                "-o",
+                str(fd / f"{kind}.onnx"),
+                "--rescorer",
+                str(wd / "rescore" / "best.pt"),
+                *FINAL_EXPORT,
+            ],
+        ),
+    ]
+
+
+def _run_step(prog: str, argv: list[str]) -> None:
+    if prog == "sonar-train":
+        first_trainer.train(first_trainer.parse_args([*argv, "--resume"]))
+    elif prog == "sonar-train-rescore":
+        rescore_trainer.train_rescorer(rescore_trainer.parse_args(argv))
+    else:
+        export_cli.run(export_cli.parse_args(argv))
+
+
+def train_model(root: Path, fd: Path, kind: str, names: list[str], k: int, cfg: LeaveOutConfig) -> None:
+    """Train and export one model of a fold. A step whose output exists is skipped; an interrupted
+    first stage resumes from its last.pt."""
+    wd = fd / kind
+    wd.mkdir(parents=True, exist_ok=True)
+    _write_list(wd / "train.txt", names[: -cfg.hold])
+    _write_list(wd / "hold.txt", names[-cfg.hold :])
+    # The first stage is done once it is exported; the rescorer once its history is written.
+    done = [wd / "stage1.onnx", wd / "stage1.onnx", wd / "rescore" / "history.json", fd / f"{kind}.onnx"]
+    for (prog, argv), marker in zip(model_steps(root, fd, kind, k, cfg), done):
+        if marker.is_file():
+            continue
+        tqdm.write(f"fold {k} {kind}: {prog} {shlex.join(argv)}", file=sys.stderr)
+        _run_step(prog, argv)
+
+
+def _settings(k: int, cfg: LeaveOutConfig) -> dict:
+    keep = ("train_split", "epochs", "rescore_epochs", "hold", "seed")
+    return {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
+
+
+def run_fold(root: Path, frames, k: int, cfg: LeaveOutConfig) -> bool:
+    """Train fold ``k`` unless its models exist (``force``: from scratch); True if it trained."""
+    fd = Path(cfg.out) / f"fold-{k}"
+    made = fd / "run.json"
+    settings = _settings(k, cfg)
+    if cfg.force and fd.is_dir():
+        shutil.rmtree(fd)  # nothing of an earlier run is reused
+    if made.is_file():
+        old = json.loads(made.read_text()).get("settings")
+        if old != settings:
+            raise ConfigError(f"{made}: made with other settings ({old}); pass --force to retrain")
+        if all((fd / f).is_file() for f in PUBLISHED):
+            return False
+    fd.mkdir(parents=True, exist_ok=True)
+    sets = fold_frames(frames, k, cfg)
+    info = {"settings": settings, "frames": len(sets["model"]), "removed": len(frames) - len(sets["model"])}
+    report.write_atomic(made, json.dumps(info, indent=1) + "\n")
+    commands = []
+    for kind in KINDS:
+        train_model(root, fd, kind, sets[kind], k, cfg)
+        commands += [f"{prog} {shlex.join(argv)}" for prog, argv in model_steps(root, fd, kind, k, cfg)]
+    ids = {kind: Engine(fd / f"{kind}.onnx").model_id for kind in KINDS}
+    info.update(model_id=ids["model"], reference_id=ids["reference"], commands=commands)
+    report.write_atomic(made, json.dumps(info, indent=1) + "\n")
+    fold = {"withheld": list(FOLDS[k - 1]), "model": "model.onnx", "reference": "reference.onnx"}
+    report.write_atomic(fd / "fold.json", json.dumps(fold, indent=1) + "\n")
+    return True
+
+
+def read_fold(fd: Path) -> tuple[dict, dict]:
+    """A fold folder's fold.json and run.json (DataError naming the file if missing or malformed)."""
+    out = []
+    for name in ("fold.json", "run.json"):
+        try:
+            out.append(json.loads((fd / name).read_text()))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DataError(f"{fd / name}: cannot read fold file ({exc})") from None
+    return out[0], out[1]
+
+
+def score_fold(fd: Path, samples, threads: int) -> None:
+    """Rank the val boxes under the fold's model and reference (ranks.csv)."""
+    fold, _ = read_fold(fd)
+    ranks = [report.rank_boxes(Engine(fd / fold[kind], threads=threads), samples) for kind in KINDS]
+    report.write_ranks(fd / "ranks.csv", report.fold_ranks(samples, *ranks))
+
+
+def fold_result(fd: Path, k: int) -> dict:
+    fold, info = read_fold(fd)
+    r = report.read_ranks(fd / "ranks.csv")
+    return {
+        "fold": k,
+        "withheld": tuple(fold["withheld"]),
+        "frames": info["frames"],
+        "groups": report.group_recall(r, fold["withheld"]),
+        "classes": report.class_recall(r),
+    }
+
+
+def write_card(fd: Path, result: dict | None, k: int, cfg: LeaveOutConfig) -> None:
+    fold, info = read_fold(fd)
+    base = result or {"fold": k, "withheld": tuple(fold["withheld"]), "frames": info["frames"]}
+    meta = {**info, "hold": info["settings"]["hold"], "seed": info["settings"]["seed"]}
+    report.write_atomic(fd / "README.md", report.card(base, meta, info.get("commands", [])))
+
+
+def publish(fd: Path, dest: Path) -> None:
+    """Copy a fold's models, fold.json and card to ``dest`` (each file atomically)."""
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in (*PUBLISHED, "README.md"):
+        tmp = dest / f"{name}.tmp"
+        shutil.copyfile(fd / name, tmp)
+        tmp.replace(dest / name)
+
+
+def show_plan(root: Path, cfg: LeaveOutConfig) -> str:
+    frames, val = frame_classes(root, cfg.train_split), frame_classes(root, cfg.val_split)
+    best = plan_folds(frames, groups=len(FOLDS))
+    return "\n\n".join(
+        [
+            f"{len(frames)} training frames ({cfg.train_split}); frames containing each object class:",
+            class_table(frames),
+            "The folds (FOLDS, fixed in trainer/eval/folds.py):",
+            plan_table(frames, FOLDS, val),
+            "The search now (largest smallest reduced set): "
+            + ("the same folds." if best == FOLDS else "\n\n" + plan_table(frames, best, val)),
+        ]
+    )
+
+
+def run(cfg: LeaveOutConfig) -> str:
+    check_folds(FOLDS)
+    root = resolve_root(cfg.data)
+    if cfg.plan:
+        return show_plan(root, cfg)
+    out = Path(cfg.out)
+    frames = frame_classes(root, cfg.train_split)
+    selected = cfg.folds or tuple(range(1, len(FOLDS) + 1))
+    samples = None
+    for k in tqdm(selected, desc="folds", disable=None):
+        fd = out / f"fold-{k}"
+        trained = False if cfg.score_only else run_fold(root, frames, k, cfg)
+        if trained or cfg.score_only or cfg.force or not (fd / "ranks.csv").is_file():
+            if samples is None:
+                samples = load_split(root, cfg.val_split, progress=True)
+            score_fold(fd, samples, cfg.threads)
+        write_card(fd, fold_result(fd, k), k, cfg)
+    results = [
+        fold_result(out / f"fold-{k}", k)
+        for k in range(1, len(FOLDS) + 1)
+        if (out / f"fold-{k}" / "ranks.csv").is_file()
+    ]
+    report.write_atomic(out / "leaveout.csv", report.summary_csv(results))
+    report.write_atomic(out / "per_class.csv", report.class_csv(results))
+    table = report.markdown(results)
+    report.write_atomic(out / "leaveout.md", table)
+    report.plot(results, out / "leaveout.png")
+    if cfg.publish:
+        for k in selected:
+            publish(out / f"fold-{k}", Path(cfg.publish) / f"fold-{k}")
+    return table
+
+
+def main(argv=None) -> int:
+    try:
+        cfg = parse_args(argv)
+        print(run(cfg))
+    except (DataError, CheckpointError, ExportError, SonarRuntimeError, OSError) as exc:
+        print(f"sonar-leave-out: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
