@@ -244,8 +244,7 @@ def run_fold(root: Path, frames, k: int, cfg: LeaveOutConfig) -> bool:
     for kind in KINDS:
         train_model(root, fd, kind, sets[kind], k, cfg)
         commands += [f"{prog} {shlex.join(argv)}" for prog, argv in model_steps(root, fd, kind, k, cfg)]
-    ids = {kind: Engine(fd / f"{kind}.onnx").model_id for kind in KINDS}
-    info.update(model_id=ids["model"], reference_id=ids["reference"], commands=commands)
+    info["commands"] = commands
     report.write_atomic(made, json.dumps(info, indent=1) + "\n")
     fold = {"withheld": list(FOLDS[k - 1]), "model": "model.onnx", "reference": "reference.onnx"}
     report.write_atomic(fd / "fold.json", json.dumps(fold, indent=1) + "\n")
@@ -285,7 +284,8 @@ def fold_result(fd: Path, k: int) -> dict:
 def write_card(fd: Path, result: dict | None, k: int, cfg: LeaveOutConfig) -> None:
     fold, info = read_fold(fd)
     base = result or {"fold": k, "withheld": tuple(fold["withheld"]), "frames": info["frames"]}
-    meta = {**info, "hold": info["settings"]["hold"], "seed": info["settings"]["seed"]}
+    meta = {**info, **fold, "hold": info["settings"]["hold"], "seed": info["settings"]["seed"]}
+    meta["model_id"], meta["reference_id"] = (Engine(fd / fold[kind]).model_id for kind in KINDS)
     report.write_atomic(fd / "README.md", report.card(base, meta, info.get("commands", [])))
 
 

@@ -208,15 +208,16 @@ def card(fold: dict, info: dict, commands: list[str]) -> str:
     lines = [
         f"# Leave-classes-out fold {fold['fold']}: {held} withheld",
         "",
-        f"- `model.onnx` (+ `model.rescore.onnx`, model id `{info['model_id']}`): the bundled `fast` recipe "
-        f"(runtime/models/MODEL_CARD.md) on the {fold['frames']} frames of `splits/train.txt` that contain "
+        f"- `{info['model']}` (model id `{info['model_id']}`): the bundled `fast` recipe, both stages "
+        f"(runtime/models/MODEL_CARD.md), on the {fold['frames']} frames of `splits/train.txt` that contain "
         f"none of {held} ({info['removed']} frames removed; the last {info['hold']} held out for "
         "validation). It never saw these classes, not even as background.",
-        f"- `reference.onnx` (+ `reference.rescore.onnx`, model id `{info['reference_id']}`): the same "
-        f"recipe on {fold['frames']} frames drawn at random (seed {info['seed']}) from all of "
-        "`splits/train.txt`, withheld classes included: the gap measures classes, not frame count.",
-        "- Score them on your own frames: `sonar-detect --images DIR --model model.onnx` (and "
-        "`--model reference.onnx`); `fold.json` names the files.",
+        f"- `{info['reference']}` (model id `{info['reference_id']}`): the same recipe on {fold['frames']} "
+        f"frames drawn at random (seed {info['seed']}) from all of `splits/train.txt`, withheld classes "
+        "included: the gap measures classes, not frame count.",
+        f"- Each loads its rescorer (the `.rescore.onnx` beside it). Score them on your own frames: "
+        f"`sonar-detect --images DIR --model {info['model']}` (and `--model {info['reference']}`); "
+        "`fold.json` names the files.",
     ]
     if "groups" in fold:
         lines += ["", markdown([fold]).rstrip()]
