@@ -114,3 +114,20 @@ def check_folds(folds) -> None:
     flat = [c for g in folds for c in g]
     if sorted(flat) != sorted(OBJECT_CLASSES) or any(not g for g in folds):
         raise ConfigError(f"folds must withhold each of {', '.join(OBJECT_CLASSES)} exactly once")
+
+
+def plan_report(root: Path, train_split: str, val_split: str) -> str:
+    """What ``sonar-leave-out --plan`` prints: classes per frame, FOLDS with their frame counts, and
+    whether the search on these box files still gives FOLDS."""
+    frames, val = frame_classes(root, train_split), frame_classes(root, val_split)
+    best = plan_folds(frames, groups=len(FOLDS))
+    return "\n\n".join(
+        [
+            f"{len(frames)} training frames ({train_split}); frames containing each object class:",
+            class_table(frames),
+            "The folds (FOLDS, fixed in trainer/eval/folds.py):",
+            plan_table(frames, FOLDS, val),
+            "The search now (largest smallest reduced set): "
+            + ("the same folds." if best == FOLDS else "\n\n" + plan_table(frames, best, val)),
+        ]
+    )

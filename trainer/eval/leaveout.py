@@ -55,7 +55,7 @@ from .. import train as first_trainer
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from . import leaveout_report as report
-from .folds import FOLDS, check_folds, class_table, frame_classes, plan_folds, plan_table, reference_names
+from .folds import FOLDS, check_folds, frame_classes, plan_report, reference_names
 from .folds import remaining as remaining_frames
 
 FIRST_STAGE = ("--arch", "fast", "--channels", "12,12,24,4", "--hidden", "16", "--input", "frames")
@@ -105,6 +105,7 @@ def parse_args(argv=None) -> LeaveOutConfig:
     p.add_argument(
         "--fold",
         dest="folds",
+        metavar="N",
         type=int_at_least(1),
         action="append",
         default=[],
@@ -122,6 +123,7 @@ def parse_args(argv=None) -> LeaveOutConfig:
         "--publish",
         nargs="?",
         const=PUBLISH_DIR,
+        metavar="DIR",
         help=f"copy fold models to DIR/fold-N/ (default {PUBLISH_DIR})",
     )
     a = vars(p.parse_args(argv))
@@ -149,46 +151,33 @@ def model_steps(root: Path, fd: Path, kind: str, k: int, cfg: LeaveOutConfig) ->
     wd, mid = fd / kind, f"leaveout-f{k}" + ("-ref" if kind == "reference" else "")
     lists = ["--train-split", str(wd / "train.txt"), "--val-split", str(wd / "hold.txt")]
     common = ["--data", str(root), *lists, "--threads", str(cfg.threads)]
+    last, stage1, rs = str(wd / "stage1" / "last.pt"), str(wd / "stage1.onnx"), wd / "rescore"
+    first = [
+        *FIRST_STAGE,
+        *common,
+        "--epochs",
+        str(cfg.epochs),
+        "--out",
+        str(wd / "stage1"),
+        "--model-id",
+        mid,
+    ]
+    second = [
+        *RESCORER,
+        "--epochs",
+        str(cfg.rescore_epochs),
+        "--out",
+        str(rs),
+        "--model-id",
+        f"{mid}-rescore",
+    ]
     return [
-        (
-            "sonar-train",
-            [
-                *FIRST_STAGE,
-                *common,
-                "--epochs",
-                str(cfg.epochs),
-                "--out",
-                str(wd / "stage1"),
-                "--model-id",
-                mid,
-            ],
-        ),
-        ("export-onnx", [str(wd / "stage1" / "last.pt"), "-o", str(wd / "stage1.onnx"), *STAGE1_EXPORT]),
-        (
-            "sonar-train-rescore",
-            [
-                "--model",
-                str(wd / "stage1.onnx"),
-                *common,
-                *RESCORER,
-                "--epochs",
-                str(cfg.rescore_epochs),
-                "--out",
-                str(wd / "rescore"),
-                "--model-id",
-                f"{mid}-rescore",
-            ],
-        ),
+        ("sonar-train", first),
+        ("export-onnx", [last, "-o", stage1, *STAGE1_EXPORT]),
+        ("sonar-train-rescore", ["--model", stage1, *common, *second]),
         (
             "export-onnx",
-            [
-                str(wd / "stage1" / "last.pt"),
-                "-o",
-                str(fd / f"{kind}.onnx"),
-                "--rescorer",
-                str(wd / "rescore" / "best.pt"),
-                *FINAL_EXPORT,
-            ],
+            [last, "-o", str(fd / f"{kind}.onnx"), "--rescorer", str(rs / "best.pt"), *FINAL_EXPORT],
         ),
     ]
 
@@ -231,7 +220,7 @@ def run_fold(root: Path, frames, k: int, cfg: LeaveOutConfig) -> bool:
     if cfg.force and fd.is_dir():
         shutil.rmtree(fd)  # nothing of an earlier run is reused
     if made.is_file():
-        old = json.loads(made.read_text()).get("settings")
+        old = _read_json(made).get("settings")
         if old != settings:
             raise ConfigError(f"{made}: made with other settings ({old}); pass --force to retrain")
         if all((fd / f).is_file() for f in PUBLISHED):
@@ -251,15 +240,26 @@ def run_fold(root: Path, frames, k: int, cfg: LeaveOutConfig) -> bool:
     return True
 
 
+def _read_json(path: Path) -> dict:
+    try:
+        out = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: cannot read fold file ({exc})") from None
+    if not isinstance(out, dict):
+        raise DataError(f"{path}: not a fold file (no JSON object)")
+    return out
+
+
 def read_fold(fd: Path) -> tuple[dict, dict]:
     """A fold folder's fold.json and run.json (DataError naming the file if missing or malformed)."""
-    out = []
-    for name in ("fold.json", "run.json"):
-        try:
-            out.append(json.loads((fd / name).read_text()))
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DataError(f"{fd / name}: cannot read fold file ({exc})") from None
-    return out[0], out[1]
+    fold, info = _read_json(fd / "fold.json"), _read_json(fd / "run.json")
+    for path, d, keys in (
+        (fd / "fold.json", fold, ("withheld", "model", "reference")),
+        (fd / "run.json", info, ("settings", "frames", "removed")),
+    ):
+        if any(k not in d for k in keys):
+            raise DataError(f"{path}: not a fold file (needs {', '.join(keys)})")
+    return fold, info
 
 
 def score_fold(fd: Path, samples, threads: int) -> None:
@@ -298,26 +298,11 @@ def publish(fd: Path, dest: Path) -> None:
         tmp.replace(dest / name)
 
 
-def show_plan(root: Path, cfg: LeaveOutConfig) -> str:
-    frames, val = frame_classes(root, cfg.train_split), frame_classes(root, cfg.val_split)
-    best = plan_folds(frames, groups=len(FOLDS))
-    return "\n\n".join(
-        [
-            f"{len(frames)} training frames ({cfg.train_split}); frames containing each object class:",
-            class_table(frames),
-            "The folds (FOLDS, fixed in trainer/eval/folds.py):",
-            plan_table(frames, FOLDS, val),
-            "The search now (largest smallest reduced set): "
-            + ("the same folds." if best == FOLDS else "\n\n" + plan_table(frames, best, val)),
-        ]
-    )
-
-
 def run(cfg: LeaveOutConfig) -> str:
     check_folds(FOLDS)
     root = resolve_root(cfg.data)
     if cfg.plan:
-        return show_plan(root, cfg)
+        return plan_report(root, cfg.train_split, cfg.val_split)
     out = Path(cfg.out)
     frames = frame_classes(root, cfg.train_split)
     selected = cfg.folds or tuple(range(1, len(FOLDS) + 1))
