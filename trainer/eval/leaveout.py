@@ -146,11 +146,11 @@ def fold_frames(frames, k: int, cfg: LeaveOutConfig) -> dict[str, list[str]]:
     }
 
 
-def model_steps(root: Path, fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[str, list[str]]]:
+def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[str, list[str]]]:
     """The four commands that make ``fd/<kind>.onnx``: train, export, train the rescorer, export both."""
     wd, mid = fd / kind, f"leaveout-f{k}" + ("-ref" if kind == "reference" else "")
     lists = ["--train-split", str(wd / "train.txt"), "--val-split", str(wd / "hold.txt")]
-    common = ["--data", str(root), *lists, "--threads", str(cfg.threads)]
+    common = [*(["--data", cfg.data] if cfg.data else []), *lists, "--threads", str(cfg.threads)]
     last, stage1, rs = str(wd / "stage1" / "last.pt"), str(wd / "stage1.onnx"), wd / "rescore"
     first = [
         *FIRST_STAGE,
@@ -191,7 +191,7 @@ def _run_step(prog: str, argv: list[str]) -> None:
         export_cli.run(export_cli.parse_args(argv))
 
 
-def train_model(root: Path, fd: Path, kind: str, names: list[str], k: int, cfg: LeaveOutConfig) -> None:
+def train_model(fd: Path, kind: str, names: list[str], k: int, cfg: LeaveOutConfig) -> None:
     """Train and export one model of a fold. A step whose output exists is skipped; an interrupted
     first stage resumes from its last.pt."""
     wd = fd / kind
@@ -200,11 +200,20 @@ def train_model(root: Path, fd: Path, kind: str, names: list[str], k: int, cfg: 
     _write_list(wd / "hold.txt", names[-cfg.hold :])
     # The first stage is done once it is exported; the rescorer once its history is written.
     done = [wd / "stage1.onnx", wd / "stage1.onnx", wd / "rescore" / "history.json", fd / f"{kind}.onnx"]
-    for (prog, argv), marker in zip(model_steps(root, fd, kind, k, cfg), done):
+    for (prog, argv), marker in zip(model_steps(fd, kind, k, cfg), done):
         if marker.is_file():
             continue
         tqdm.write(f"fold {k} {kind}: {prog} {shlex.join(argv)}", file=sys.stderr)
         _run_step(prog, argv)
+
+
+def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
+    """The sonar-leave-out command line that trains fold ``k`` as ``cfg`` does."""
+    d, argv = LeaveOutConfig(), ["--fold", str(k)]
+    for name in ("data", "train_split", "out", "epochs", "rescore_epochs", "hold", "seed", "threads"):
+        if getattr(cfg, name) != getattr(d, name):
+            argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
+    return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
 
 
 def _settings(k: int, cfg: LeaveOutConfig) -> dict:
@@ -212,7 +221,7 @@ def _settings(k: int, cfg: LeaveOutConfig) -> dict:
     return {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
 
 
-def run_fold(root: Path, frames, k: int, cfg: LeaveOutConfig) -> bool:
+def run_fold(frames, k: int, cfg: LeaveOutConfig) -> bool:
     """Train fold ``k`` unless its models exist (``force``: from scratch); True if it trained."""
     fd = Path(cfg.out) / f"fold-{k}"
     made = fd / "run.json"
@@ -229,10 +238,10 @@ def run_fold(root: Path, frames, k: int, cfg: LeaveOutConfig) -> bool:
     sets = fold_frames(frames, k, cfg)
     info = {"settings": settings, "frames": len(sets["model"]), "removed": len(frames) - len(sets["model"])}
     report.write_atomic(made, json.dumps(info, indent=1) + "\n")
-    commands = []
+    commands = [leaveout_command(k, cfg)]
     for kind in KINDS:
-        train_model(root, fd, kind, sets[kind], k, cfg)
-        commands += [f"{prog} {shlex.join(argv)}" for prog, argv in model_steps(root, fd, kind, k, cfg)]
+        train_model(fd, kind, sets[kind], k, cfg)
+        commands += [f"{prog} {shlex.join(argv)}" for prog, argv in model_steps(fd, kind, k, cfg)]
     info["commands"] = commands
     report.write_atomic(made, json.dumps(info, indent=1) + "\n")
     fold = {"withheld": list(FOLDS[k - 1]), "model": "model.onnx", "reference": "reference.onnx"}
@@ -309,7 +318,7 @@ def run(cfg: LeaveOutConfig) -> str:
     samples = None
     for k in tqdm(selected, desc="folds", disable=None):
         fd = out / f"fold-{k}"
-        trained = False if cfg.score_only else run_fold(root, frames, k, cfg)
+        trained = False if cfg.score_only else run_fold(frames, k, cfg)
         if trained or cfg.score_only or cfg.force or not (fd / "ranks.csv").is_file():
             if samples is None:
                 samples = load_split(root, cfg.val_split, progress=True)

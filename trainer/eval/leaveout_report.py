@@ -221,5 +221,5 @@ def card(fold: dict, info: dict, commands: list[str]) -> str:
     ]
     if "groups" in fold:
         lines += ["", markdown([fold]).rstrip()]
-    lines += ["", "Made with (`sonar-leave-out` runs these):", "", "```bash", *commands, "```"]
+    lines += ["", "Made with:", "", "```bash", *commands, "```"]
     return "\n".join(lines) + "\n"

@@ -28,7 +28,7 @@ def test_steps_are_the_bundled_recipe(tmp_path):
     """Without overrides the four steps are the fast model's (runtime/models/MODEL_CARD.md)."""
     cfg = parse_args([])
     assert (cfg.epochs, cfg.rescore_epochs, cfg.hold, cfg.folds) == (16, 8, 100, ())
-    steps = model_steps(tmp_path, tmp_path / "fold-2", "reference", 2, cfg)
+    steps = model_steps(tmp_path / "fold-2", "reference", 2, cfg)
     assert [p for p, _ in steps] == ["sonar-train", "export-onnx", "sonar-train-rescore", "export-onnx"]
     t = train.parse_args(steps[0][1])
     assert (t.arch, t.channels, t.hidden, t.input, t.hard_cells) == (
@@ -39,7 +39,7 @@ def test_steps_are_the_bundled_recipe(tmp_path):
         64,
     )
     assert (t.epochs, t.patience, t.lr, t.seed, t.model_id) == (16, 6, 0.001, 0, "leaveout-f2-ref")
-    assert t.train_split == str(tmp_path / "fold-2" / "reference" / "train.txt")
+    assert t.train_split == str(tmp_path / "fold-2" / "reference" / "train.txt") and t.data is None
     e1 = export_cli.parse_args(steps[1][1])
     assert e1.checkpoint.endswith("stage1/last.pt") and e1.default_pre_nms == 20000
     r = rescore.parse_args(steps[2][1])
@@ -161,7 +161,12 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
             np.testing.assert_array_equal(getattr(ranks, kind)[iou], direct[iou])
     assert ranks.labels == ("Bottle", "Can", "Tire", "Chain", "Hook", "Wall")
     assert json.loads((pub / "fold-1" / "fold.json").read_text()) == fold
-    assert "Bottle, Tire withheld" in (pub / "fold-1" / "README.md").read_text()
+    card = (pub / "fold-1" / "README.md").read_text()
+    assert "Bottle, Tire withheld" in card and "`leaveout-f1-ref+leaveout-f1-ref-rescore`" in card
+    assert (
+        f"sonar-leave-out --fold 1 --data {tiny_data} --out {out} --epochs 1 --rescore-epochs 1 --hold 2"
+        in card
+    )
     table = (out / "leaveout.md").read_text()
     assert "| 1 | Bottle, Tire | 6 |" in table and "| mean |" in table
     assert (out / "leaveout.png").stat().st_size > 1000
