@@ -14,12 +14,13 @@ both exported with the bundled defaults (``--default-rescore 100 --default-nms 0
   objects are not merely unlabelled: the model never sees them);
 - its *reference*: the same recipe on as many frames, drawn at random (seeded) from the whole training
   split, so it does see the withheld classes. The gap between the two then measures classes, not frame
-  count. (Training the reference on the reduced frames themselves with their labels would see no
-  withheld object either; training it on the whole split would see two thirds more frames.)
+  count. (The literal reading, "the reduced frames with nothing withheld", is the fold's model itself:
+  those frames hold no withheld object. The whole split would give it two thirds more frames.)
 
 Model selection as in the bundled recipe, never on val: of each model's frames the last ``--hold`` (100)
-are the validation split, the rest train. The first stage's last epoch is kept (the bundled model kept
-its last epoch, 16, not the one with the lowest validation loss), the rescorer's best validation loss.
+are the validation split, the rest train. The first stage's last epoch is kept (``last.pt``: the bundled
+model kept its last epoch, 16, not the one with the lowest validation loss; should early stopping end a
+run sooner, the epoch it stopped at), and the rescorer with the best validation loss (``best.pt``).
 
 Scoring (trainer/eval/leaveout_report.py) on ``--val-split`` (splits/val.txt): Engine.propose with each
 model's own settings at top-k 300, recall @10/@50/@100/@300 at IoU 0.5 and 0.7 by trainer/eval/metrics.py
@@ -30,13 +31,16 @@ a card (``README.md``); then ``leaveout.csv``, ``per_class.csv``, ``leaveout.md`
 over every scored fold. A fold whose models exist is not retrained (``--force`` retrains; an
 interrupted first stage resumes from its ``last.pt``). ``--publish [DIR]`` copies each fold's models,
 ``fold.json`` and card to ``DIR/fold-N/`` (default ``models/leave-out``, at the repo root when run from
-there; not installed with the package).
+there; not installed with the package). Folds may run at once in separate processes (``--fold N``
+each, one core each, the same ``--out``): each writes only its own folder, and the summary files are
+rewritten atomically from every fold scored so far.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import shutil
 import sys
@@ -302,7 +306,7 @@ def publish(fd: Path, dest: Path) -> None:
     """Copy a fold's models, fold.json and card to ``dest`` (each file atomically)."""
     dest.mkdir(parents=True, exist_ok=True)
     for name in (*PUBLISHED, "README.md"):
-        tmp = dest / f"{name}.tmp"
+        tmp = dest / f"{name}.{os.getpid()}.tmp"
         shutil.copyfile(fd / name, tmp)
         tmp.replace(dest / name)
 

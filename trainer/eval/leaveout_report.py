@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,8 +58,12 @@ def fold_ranks(samples, model: dict, reference: dict) -> FoldRanks:
     return FoldRanks(frames, labels, model, reference)
 
 
+def _tmp(path: Path) -> Path:
+    return path.with_name(f"{path.name}.{os.getpid()}.tmp")  # one per process: folds may run at once
+
+
 def write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = _tmp(path)
     tmp.write_text(text)
     tmp.replace(path)
 
@@ -197,7 +202,7 @@ def plot(folds: list[dict], path: Path) -> None:
     ax.set_ylabel("recall @50, IoU 0.5")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = _tmp(path)
     fig.savefig(tmp, format="png", dpi=110)
     tmp.replace(path)
 
