@@ -64,6 +64,7 @@ if TYPE_CHECKING:
         ProposalSubscriber,
         StatusPublisher,
         StatusSubscriber,
+        answered_by,
         decode_sample,
     )
     from .session import (
@@ -85,6 +86,7 @@ _LAZY = {
             "ProposalSubscriber",
             "StatusPublisher",
             "StatusSubscriber",
+            "answered_by",
             "decode_sample",
         ),
         ".client",
@@ -164,6 +166,7 @@ __all__ = [
     "client",
     "session",
     "DEFAULT_CONNECT_RETRY",
+    "answered_by",
     "decode_sample",
     "FramePublisher",
     "FrameSubscriber",

@@ -27,6 +27,7 @@ from .keys import (
     sonar_id_from_key,
     status_key,
     status_wildcard,
+    validate_id,
 )
 from .messages import FanGeometry, Frame, ProposalSet, Status
 from .wire import Message, decode_frame, decode_proposal_set, decode_status, encode_frame, encode_message
@@ -58,6 +59,17 @@ def decode_sample(kind: str, key: str, payload: bytes | bytearray | memoryview, 
     if key_id != msg_id:
         raise DecodeError(f"id {msg_id!r} in the payload does not match the key's {key_id!r}")
     return msg
+
+
+def answered_by(sample: Any) -> str | None:
+    """The service id a ProposalSet sample carries as its attachment, or None (none, or not a valid id)."""
+    att = sample.attachment
+    if att is None:
+        return None
+    try:
+        return validate_id(att.to_bytes().decode("utf-8"), "service id")
+    except (UnicodeDecodeError, ValueError):
+        return None
 
 
 def _undeclare(entity: Any) -> None:
@@ -129,8 +141,15 @@ class FramePublisher(_Closing):
 
 
 class _KeyedPublisher(_Closing):
-    def __init__(self, session: zenoh.Session, key_of: Callable[[Any], str], options: dict[str, Any]):
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_of: Callable[[Any], str],
+        options: dict[str, Any],
+        attachment: bytes | None = None,
+    ):
         self._session, self._key_of, self._options = session, key_of, options
+        self._attachment = attachment
         self._publishers: dict[str, zenoh.Publisher] = {}
 
     def publish(self, msg: Any) -> None:
@@ -139,7 +158,10 @@ class _KeyedPublisher(_Closing):
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self._session.declare_publisher(key, **self._options)
-        pub.put(data)
+        if self._attachment is None:
+            pub.put(data)
+        else:
+            pub.put(data, attachment=self._attachment)
 
     def close(self) -> None:
         for pub in self._publishers.values():
@@ -148,10 +170,21 @@ class _KeyedPublisher(_Closing):
 
 
 class ProposalPublisher(_KeyedPublisher):
-    """Publishes ProposalSets on ``{prefix}/{pset.sonar_id}/proposals`` (one Zenoh publisher per sonar)."""
+    """Publishes ProposalSets on ``{prefix}/{pset.sonar_id}/proposals`` (one Zenoh publisher per sonar).
 
-    def __init__(self, session: zenoh.Session, prefix: str = DEFAULT_PREFIX, **publisher_options: Any):
-        super().__init__(session, lambda m: proposals_key(m.sonar_id, prefix), publisher_options)
+    ``service_id`` (as the service does) goes with every sample as its Zenoh attachment, UTF-8: it
+    says which service answered (PROTOCOL.md section 8; read it back with :func:`answered_by`).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str = DEFAULT_PREFIX,
+        service_id: str | None = None,
+        **publisher_options: Any,
+    ):
+        attachment = None if service_id is None else validate_id(service_id, "service id").encode()
+        super().__init__(session, lambda m: proposals_key(m.sonar_id, prefix), publisher_options, attachment)
 
     def publish(self, msg: ProposalSet) -> None:
         """Encode and publish ``msg``; raises ``EncodeError`` (nothing sent) if it is invalid."""

@@ -5,6 +5,7 @@ With the default prefix ``sonar``::
     sonar/{sonar_id}/frame                 Frame messages of one sonar
     sonar/{sonar_id}/proposals             ProposalSet messages computed from that sonar's frames
     sonar/service/{service_id}/status      Status messages of one proposal service
+    sonar/service/{service_id}/share       liveliness token of a service sharing sonars (--share)
 
 A service subscribes to every sonar with ``sonar/*/frame`` and reads the sonar id back from the
 key's second-to-last chunk (:func:`sonar_id_from_key`). Status keys have one chunk more than
@@ -31,6 +32,9 @@ __all__ = [
     "status_wildcard",
     "sonar_id_from_key",
     "service_id_from_key",
+    "share_token_key",
+    "share_wildcard",
+    "service_id_from_share_key",
 ]
 
 DEFAULT_PREFIX = "sonar"
@@ -138,4 +142,25 @@ def service_id_from_key(key: object, prefix: str = DEFAULT_PREFIX) -> str:
     rest = _split(key, prefix)
     if len(rest) != 3 or rest[0] != SERVICE_CHUNK or rest[2] != STATUS_SUFFIX:
         raise ValueError(f"key {str(key)!r} is not '{prefix}/service/<service_id>/status'")
+    return validate_id(rest[1], "service id")
+
+
+SHARE_SUFFIX = "share"
+
+
+def share_token_key(service_id: str, prefix: str = DEFAULT_PREFIX) -> str:
+    """Liveliness token of a service sharing sonars (``--share``): ``{prefix}/service/{service_id}/share``."""
+    return f"{validate_prefix(prefix)}/{SERVICE_CHUNK}/{validate_id(service_id, 'service id')}/{SHARE_SUFFIX}"
+
+
+def share_wildcard(prefix: str = DEFAULT_PREFIX) -> str:
+    """Key expression matching every sharing service's liveliness token: ``{prefix}/service/*/share``."""
+    return f"{validate_prefix(prefix)}/{SERVICE_CHUNK}/*/{SHARE_SUFFIX}"
+
+
+def service_id_from_share_key(key: object, prefix: str = DEFAULT_PREFIX) -> str:
+    """Service id of a share token key; ``ValueError`` if ``key`` is not ``{prefix}/service/<id>/share``."""
+    rest = _split(key, prefix)
+    if len(rest) != 3 or rest[0] != SERVICE_CHUNK or rest[2] != SHARE_SUFFIX:
+        raise ValueError(f"key {str(key)!r} is not '{prefix}/service/<service_id>/share'")
     return validate_id(rest[1], "service id")

@@ -16,6 +16,7 @@ from typing import Any
 import zenoh
 
 from .errors import ZenohConfigError
+from .messages import MAX_MESSAGE_BYTES
 
 MODES = ("peer", "client", "router")
 DEFAULT_CONNECT_RETRY: Mapping[str, int] = {
@@ -25,6 +26,14 @@ DEFAULT_CONNECT_RETRY: Mapping[str, int] = {
 }
 """The long-running programs' reconnection back-off (``connect/retry``): try again after 250 ms,
 doubling up to 1 s (Zenoh's own default tops out at 4 s). Used unless ``--config``/``--cfg`` set one."""
+
+RX_MAX_MESSAGE_KEY = "transport/link/rx/max_message_size"
+RX_MAX_MESSAGE_SIZE = MAX_MESSAGE_BYTES + 64 * 1024
+"""Zenoh's receive limit (``transport/link/rx/max_message_size``) set by :func:`make_config`: the
+protocol's largest message plus 64 KiB for Zenoh's own framing (key expression, attachment). Zenoh
+drops a larger message before reassembling it (its default, 1 GiB, would reassemble and copy it
+first). Set unless the file or a ``cfg`` entry changed the key from Zenoh's default."""
+_ZENOH_RX_DEFAULT = zenoh.Config().get_json(RX_MAX_MESSAGE_KEY)
 
 
 def _as_list(value: str | Iterable[str] | None) -> list[str]:
@@ -41,13 +50,16 @@ def make_config(
     cfg: str | Iterable[str] = (),
     no_multicast_scouting: bool = False,
     connect_retry: Mapping[str, Any] | None = None,
+    rx_max_message_size: int | None = RX_MAX_MESSAGE_SIZE,
 ) -> zenoh.Config:
     """Build a ``zenoh.Config`` the way Zenoh's examples do from their command-line flags.
 
     The file (if any) is loaded first; then ``mode``, ``connect/endpoints``, ``listen/endpoints``
     and ``scouting/multicast/enabled`` are set; each ``cfg`` entry ``"KEY:VALUE"`` (VALUE is JSON5,
     e.g. ``transport/unicast/max_links:2``) is inserted last, so it wins. ``connect_retry`` (e.g.
-    :data:`DEFAULT_CONNECT_RETRY`) becomes ``connect/retry`` unless the file or a ``cfg`` set it.
+    :data:`DEFAULT_CONNECT_RETRY`) becomes ``connect/retry`` unless the file or a ``cfg`` set it;
+    ``rx_max_message_size`` (:data:`RX_MAX_MESSAGE_SIZE`; None: leave Zenoh's) becomes
+    ``transport/link/rx/max_message_size`` unless the file or a ``cfg`` changed it from Zenoh's default.
     Raises :class:`ZenohConfigError` for a bad mode or ``cfg`` entry, ``zenoh.ZError`` for what
     Zenoh refuses (an unreadable file, a bad JSON5 value).
     """
@@ -69,6 +81,8 @@ def make_config(
         conf.insert_json5(key, value)
     if connect_retry is not None and conf.get_json("connect/retry") in ("null", ""):
         conf.insert_json5("connect/retry", json.dumps(dict(connect_retry)))
+    if rx_max_message_size is not None and conf.get_json(RX_MAX_MESSAGE_KEY) == _ZENOH_RX_DEFAULT:
+        conf.insert_json5(RX_MAX_MESSAGE_KEY, json.dumps(int(rx_max_message_size)))
     return conf
 
 

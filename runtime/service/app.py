@@ -15,12 +15,21 @@ from typing import Any, Protocol
 from ...protocol import MAX_PROPOSALS, MAX_STRING, DecodeError, ProposalSet, Status, sonar_id_from_key
 from ..engine import Engine
 from ..errors import ImageError
+from .checks import frame_problem
 from .config import ServiceConfig
-from .logs import BurstLimiter, log_event
+from .logs import KindLimiter, log_event
+from .share import Sharing
 from .slots import LatestSlots, PendingFrame, Stats
 
 logger = logging.getLogger(__name__)
-REJECT_LOG_BURST = 20  # reject lines logged per status period; the rest are summarised
+LOG_BURST = 10  # lines of one kind of warning logged per LOG_WINDOW_S; the rest are counted and summarised
+LOG_WINDOW_S = 10.0
+LOG_KINDS = {  # limiter kind -> (log event, what the summary line counts)
+    "malformed": ("rejected", "malformed frames"),
+    "unusable": ("rejected", "unusable frames (NaN/inf pixels, geometry)"),
+    "error": ("rejected", "frames whose processing failed"),
+    "refused": ("dropped", "frames refused: too many sonars pending"),
+}
 
 
 class Publisher(Protocol):
@@ -44,8 +53,10 @@ class Service:
         )
         self.stats = Stats()
         self.slots = LatestSlots()
-        self.rejects_logged = BurstLimiter(REJECT_LOG_BURST)
+        self.logs_limited = KindLimiter(LOG_BURST, LOG_WINDOW_S)
+        self.sharing = Sharing(self.service_id) if cfg.share else None
         self.stop = threading.Event()
+        self.hurry = threading.Event()  # a third signal: shutdown stops waiting for the frame in hand
         self.started = time.monotonic()
         self.publish_lock = threading.Lock()
         self.in_hand = False  # the worker holds a frame (guarded by publish_lock)
@@ -54,33 +65,56 @@ class Service:
     # ------------------------------------------------------------------ zenoh side (callback threads)
 
     def on_sample(self, sample: Any) -> None:
-        """Zenoh callback: decode, validate the key, hand the frame over. Never raises, never blocks long."""
+        """Zenoh callback: skip other services' sonars, else :meth:`receive`. Never raises, never blocks long."""
         import zenoh
-
-        from ...protocol.client import decode_sample
 
         try:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
-            received = time.monotonic_ns()
             key = str(sample.key_expr)
-            with self.stats.lock:
-                self.stats.frames_in += 1
-            try:
-                frame = decode_sample("frame", key, sample.payload.to_bytes(), self.cfg.prefix)
-            except DecodeError as exc:
-                self.reject(f"malformed frame on {key}: {exc}", key=key, sonar=self._sonar_of(key))
+            if self.skips(key):
                 return
-            outcome = self.slots.put(frame.sonar_id, PendingFrame(frame, key, received))
-            if outcome is not None:
-                with self.stats.lock:
-                    self.stats.dropped += 1
-                if outcome == "refused" and not self.stop.is_set():
-                    log_event(
-                        logger, logging.WARNING, "dropped", "too many sonars pending", sonar=frame.sonar_id
-                    )
+            self.receive(key, sample.payload.to_bytes())
         except Exception as exc:  # noqa: BLE001 - the callback must never raise into Zenoh
-            self.reject(f"unexpected error receiving a frame: {exc!r}", exc_info=True)
+            self.reject(f"unexpected error receiving a frame: {exc!r}", "error", exc_info=True)
+
+    def skips(self, key: str) -> bool:
+        """True (and counted in ``stats.skipped``) if, under ``--share``, another live service owns the sonar."""
+        if self.sharing is None or (sonar := self._sonar_of(key)) is None or self.sharing.owns(sonar):
+            return False
+        with self.stats.lock:
+            self.stats.skipped += 1
+        return True
+
+    def receive(self, key: str, payload: bytes) -> str:
+        """Count, decode and check one frame sample, then put it in its sonar's slot.
+
+        Returns what became of it: ``"queued"``, ``"rejected"`` (malformed or unusable: counted and
+        logged now, it never takes a slot), ``"replaced"`` (queued, overtaking an older frame, which
+        is counted as dropped) or ``"refused"`` (dropped: too many sonars pending).
+        """
+        from ...protocol.client import decode_sample
+
+        received = time.monotonic_ns()
+        with self.stats.lock:
+            self.stats.frames_in += 1
+        try:
+            frame = decode_sample("frame", key, payload, self.cfg.prefix)
+        except DecodeError as exc:
+            self.reject(f"malformed frame on {key}: {exc}", "malformed", key=key, sonar=self._sonar_of(key))
+            return "rejected"
+        if problem := frame_problem(frame):
+            msg = f"bad frame {frame.sonar_id}#{frame.seq}: {problem}"
+            self.reject(msg, "unusable", key=key, sonar=frame.sonar_id, seq=frame.seq)
+            return "rejected"
+        outcome = self.slots.put(frame.sonar_id, PendingFrame(frame, key, received))
+        if outcome is None:
+            return "queued"
+        with self.stats.lock:
+            self.stats.dropped += 1
+        if outcome == "refused" and not self.stop.is_set() and self.logs_limited.allow("refused"):
+            log_event(logger, logging.WARNING, "dropped", "too many sonars pending", sonar=frame.sonar_id)
+        return outcome
 
     def _sonar_of(self, key: str) -> str | None:
         try:
@@ -88,11 +122,12 @@ class Service:
         except ValueError:
             return None
 
-    def reject(self, message: str, exc_info: bool = False, **fields: Any) -> None:
+    def reject(self, message: str, kind: str = "error", exc_info: bool = False, **fields: Any) -> None:
+        """Count a rejected frame; log it unless ``kind`` (a key of :data:`LOG_KINDS`) is over its rate."""
         with self.stats.lock:
             self.stats.rejected += 1
             self.stats.last_error = clip_text(message)
-        if self.rejects_logged.allow():
+        if self.logs_limited.allow(kind):
             level = logging.ERROR if exc_info else logging.WARNING
             log_event(logger, level, "rejected", message, exc_info=exc_info, error=message, **fields)
 
@@ -114,13 +149,13 @@ class Service:
                 with self.publish_lock:
                     self.in_hand = False
 
-    def _settle_rejected(self, message: str, exc_info: bool = False, **fields: Any) -> None:
+    def _settle_rejected(self, message: str, kind: str, exc_info: bool = False, **fields: Any) -> None:
         """Count the frame in hand as rejected, unless shutdown already counted it as dropped."""
         with self.publish_lock:
             if self.abandoned:
                 return
             self.in_hand = False
-            self.reject(message, exc_info=exc_info, **fields)
+            self.reject(message, kind, exc_info=exc_info, **fields)
 
     def process(self, item: PendingFrame, publisher: Publisher) -> None:
         f = item.frame
@@ -133,10 +168,10 @@ class Service:
             ns = time.monotonic_ns() - t0
             pset = ProposalSet(f.seq, f.stamp_ns, f.sonar_id, self.model_id, ns, boxes, scores, rng, bearing)
         except ImageError as exc:
-            return self._settle_rejected(f"bad frame {f.sonar_id}#{f.seq}: {exc}", **fields)
+            return self._settle_rejected(f"bad frame {f.sonar_id}#{f.seq}: {exc}", "unusable", **fields)
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the service
             msg = f"error processing {f.sonar_id}#{f.seq}: {exc!r}"
-            return self._settle_rejected(msg, exc_info=True, **fields)
+            return self._settle_rejected(msg, "error", exc_info=True, **fields)
         with self.publish_lock:
             if self.abandoned:  # shutdown gave up on this frame and counted it as dropped
                 return
@@ -145,7 +180,7 @@ class Service:
                 publisher.publish(pset)
             except Exception as exc:  # noqa: BLE001 - EncodeError (e.g. a NaN score) or a Zenoh error
                 msg = f"cannot publish proposals for {f.sonar_id}#{f.seq}: {exc!r}"
-                return self.reject(msg, exc_info=True, **fields)
+                return self.reject(msg, "error", exc_info=True, **fields)
             latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
             with self.stats.lock:
                 self.stats.processed += 1
@@ -185,7 +220,7 @@ class Service:
             publisher.publish(st)
         except Exception as exc:  # noqa: BLE001 - a Zenoh error must not stop the status loop
             log_event(logger, logging.WARNING, "status", "cannot publish Status", error=repr(exc))
-        if suppressed := self.rejects_logged.reset():
-            msg = f"{suppressed} more rejected frames not logged"
-            log_event(logger, logging.WARNING, "rejected", msg, n=suppressed)
+        for kind, n in sorted(self.logs_limited.take_held().items()):
+            event, what = LOG_KINDS.get(kind, ("rejected", kind))
+            log_event(logger, logging.WARNING, event, f"{n} more {what} not logged", n=n, kind=kind)
         return st

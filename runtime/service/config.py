@@ -46,6 +46,7 @@ class ServiceConfig:
     prefix: str = keys.DEFAULT_PREFIX
     sonar: tuple[str, ...] = ()
     service_id: str | None = None
+    share: bool = False
     # behaviour
     status_period: float = DEFAULT_STATUS_PERIOD
     log_format: str = "text"
@@ -152,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     k.add_argument(
         "--service-id", type=argtypes.service_id, metavar="ID", help="default: proposald-<host>-<pid>"
+    )
+    k.add_argument(
+        "--share",
+        action="store_true",
+        help="share the sonars with the other live --share services on this prefix: each sonar is served "
+        "by one of them (Zenoh liveliness token {prefix}/service/<id>/share)",
     )
     b = p.add_argument_group("behaviour")
     b.add_argument(

@@ -1,4 +1,4 @@
-"""Log lines of ``sonar-proposald``: JSON or text formatters on stderr, ``log_event``, a burst limiter."""
+"""Log lines of ``sonar-proposald``: JSON or text formatters on stderr, ``log_event``, a rate limiter."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import math
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 
@@ -70,32 +71,41 @@ def log_event(
         logger.log(level, message, exc_info=exc_info, extra={"event": event, "fields": kept})
 
 
-class BurstLimiter:
-    """Lets the first ``burst`` events of a period through and counts the rest (thread-safe).
+class KindLimiter:
+    """Rate limit for repeated warnings, per kind (thread-safe).
 
-    The caller ends a period with :meth:`reset`, which returns how many events were held back, so
-    a flood of one warning costs ``burst`` lines and one summary per period.
+    Each kind (``"rejected"``, ``"dropped"``, ...) may log ``burst`` lines per ``window_s`` seconds;
+    further events of that kind are counted, not logged. :meth:`take_held` (called once per status
+    period) returns and clears those counts so the caller logs one summary line per kind, without
+    opening a new window: a flood costs ``burst`` lines per window plus one summary per period.
     """
 
-    def __init__(self, burst: int) -> None:
+    def __init__(self, burst: int, window_s: float, clock: Callable[[], float] = time.monotonic) -> None:
         if burst < 0:
             raise ValueError(f"burst must be >= 0, got {burst}")
-        self.burst = burst
+        if not window_s > 0:
+            raise ValueError(f"window_s must be > 0, got {window_s}")
+        self.burst, self.window_s, self._clock = burst, window_s, clock
         self._lock = threading.Lock()
-        self._passed = 0
-        self._held = 0
+        self._windows: dict[str, tuple[float, int]] = {}  # kind -> (window start, lines passed in it)
+        self._held: dict[str, int] = {}
 
-    def allow(self) -> bool:
-        """True for the first ``burst`` calls since the last reset, then False (counted)."""
+    def allow(self, kind: str) -> bool:
+        """True while ``kind`` has logged fewer than ``burst`` lines in its current window, else False."""
+        now = self._clock()
         with self._lock:
-            if self._passed < self.burst:
-                self._passed += 1
+            start, passed = self._windows.get(kind, (now, 0))
+            if now - start >= self.window_s:
+                start, passed = now, 0
+            if passed < self.burst:
+                self._windows[kind] = (start, passed + 1)
                 return True
-            self._held += 1
+            self._windows[kind] = (start, passed)
+            self._held[kind] = self._held.get(kind, 0) + 1
             return False
 
-    def reset(self) -> int:
-        """Start a new period; returns the number of events held back in the one that ends."""
+    def take_held(self) -> dict[str, int]:
+        """Kinds with events held back since the last call, and how many (the counts are cleared)."""
         with self._lock:
-            held, self._passed, self._held = self._held, 0, 0
+            held, self._held = self._held, {}
             return held

@@ -1,7 +1,9 @@
 """``sonar-proposald``'s life: load the model, open the session (retrying), serve, stop within bounds.
 
 SIGTERM/SIGINT set the Service's stop event; shutdown stops accepting frames, waits at most
-``STOP_GRACE_S`` for the frame in hand, publishes a last Status and closes the session.
+``STOP_GRACE_S`` for the frame in hand, publishes a last Status and closes the session. The handlers
+stay installed until the process exits, so a second signal during shutdown changes nothing (exit 0);
+a third cuts the wait for the frame in hand short.
 """
 
 from __future__ import annotations
@@ -60,18 +62,38 @@ def _link_state(session: Any) -> tuple[int, int]:
         return -1, -1
 
 
+def install_signal_handlers(svc: Service) -> None:
+    """SIGTERM/SIGINT stop ``svc``; from the third on, shutdown also stops waiting for the frame in hand.
+
+    The handlers are never restored: a signal arriving while the session closes or the interpreter
+    exits must not turn into KeyboardInterrupt (exit 130) or a default SIGTERM death.
+    """
+    received = [0]
+
+    def on_signal(signum: int, frame: Any) -> None:
+        received[0] += 1
+        svc.stop.set()
+        if received[0] >= 3:
+            svc.hurry.set()
+
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, on_signal)
+
+
 def run(svc: Service) -> int:
     """Serve until SIGTERM/SIGINT (or ``--max-frames``); returns the exit status (0)."""
     from ...protocol.client import ProposalPublisher, StatusPublisher
 
     cfg = svc.cfg
-    prev = {s: signal.signal(s, lambda *_: svc.stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    install_signal_handlers(svc)
     try:
         session = open_session_retrying(cfg, svc.stop)
         if session is None:
             log_event(logger, logging.INFO, "stop", "stopped before the Zenoh session opened")
             return 0
-        proposals, statuses = ProposalPublisher(session, cfg.prefix), StatusPublisher(session, cfg.prefix)
+        proposals = ProposalPublisher(session, cfg.prefix, svc.service_id)  # attachment: who answered
+        statuses = StatusPublisher(session, cfg.prefix)
+        share = start_sharing(svc, session)
         worker = threading.Thread(target=svc.worker, args=(proposals,), name="proposald-worker", daemon=True)
         worker.start()
         keys = [frame_key(s, cfg.prefix) for s in cfg.sonars] or [frames_wildcard(cfg.prefix)]
@@ -96,10 +118,35 @@ def run(svc: Service) -> int:
             zid=str(session.zid()),
         )
         status_loop(svc, session, statuses)
-        return shutdown(svc, session, subs, worker, statuses, proposals, demo)
+        return shutdown(svc, session, subs + share, worker, statuses, proposals, demo)
     finally:
-        for s, h in prev.items():
-            signal.signal(s, h)
+        svc.stop.set()  # however run ends, the worker and demo threads stop
+
+
+def start_sharing(svc: Service, session: Any) -> list[Any]:
+    """Under ``--share``: declare this service's liveliness token and follow the others' (history
+    included); returns the token and the subscriber, for shutdown to undeclare. Else ``[]``."""
+    import zenoh
+
+    from ...protocol.keys import service_id_from_share_key, share_token_key, share_wildcard
+
+    sharing, prefix = svc.sharing, svc.cfg.prefix
+    if sharing is None:
+        return []
+
+    def on_token(sample: Any) -> None:
+        try:
+            other = service_id_from_share_key(str(sample.key_expr), prefix)
+        except ValueError:
+            return
+        if sharing.update(other, sample.kind == zenoh.SampleKind.PUT):
+            live = sharing.live()
+            msg = f"sharing sonars among {len(live)} live services"
+            log_event(logger, logging.INFO, "share", msg, n=len(live), services=",".join(live))
+
+    token = session.liveliness().declare_token(share_token_key(svc.service_id, prefix))
+    sub = session.liveliness().declare_subscriber(share_wildcard(prefix), on_token, history=True)
+    return [sub, token]
 
 
 def status_loop(svc: Service, session: Any, statuses: Any) -> None:
@@ -146,7 +193,9 @@ def shutdown(
         except zenoh.ZError:  # already gone with the session
             pass
     pending = svc.slots.close()
-    worker.join(STOP_GRACE_S)
+    deadline = time.monotonic() + STOP_GRACE_S
+    while worker.is_alive() and not svc.hurry.is_set() and time.monotonic() < deadline:
+        worker.join(0.02)
     with svc.publish_lock:
         if worker.is_alive() and svc.in_hand:
             svc.abandoned = True
@@ -161,7 +210,8 @@ def shutdown(
     time.sleep(0.05)  # let the last Status leave before the session goes
     session.close()
     counts = {f: getattr(st, f) for f in ("frames_in", "processed", "dropped", "rejected")}
-    log_event(logger, logging.INFO, "stop", "stopped", **counts)
+    skipped = svc.stats.skipped if svc.sharing is not None else None
+    log_event(logger, logging.INFO, "stop", "stopped", **counts, skipped=skipped)
     return 0
 
 

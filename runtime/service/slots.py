@@ -68,6 +68,7 @@ class Stats:
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.frames_in = self.processed = self.dropped = self.rejected = 0
+        self.skipped = 0  # frames of sonars another live service owns (--share); not in Status
         self.last_error = ""
         self.latencies: deque[float] = deque(maxlen=LATENCY_WINDOW)
 

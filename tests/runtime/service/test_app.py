@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from sonar_proposals.protocol import FanGeometry, Frame
-from sonar_proposals.runtime.service.app import REJECT_LOG_BURST, Service, clip_text
+import pytest
+from sonar_proposals.protocol import FanGeometry, Frame, encode_frame
+from sonar_proposals.runtime.service.app import LOG_BURST, Service, clip_text
+from sonar_proposals.runtime.service.checks import max_range_m
 from sonar_proposals.runtime.service.config import ServiceConfig
 from sonar_proposals.runtime.service.slots import PendingFrame
 
@@ -56,19 +58,61 @@ def test_process_counts_rejections_and_publishes(caplog):
     np.testing.assert_allclose(p.range_m, geom.boxes_range_bearing(boxes)[0])
 
 
-def test_reject_counts_all_logs_a_burst_then_a_summary(caplog):
+def test_reject_counts_all_logs_a_burst_per_kind_then_a_summary(caplog):
     svc = Service(ServiceConfig(service_id="t"), _StubEngine(RuntimeError("unused")))
-    for i in range(REJECT_LOG_BURST + 5):
-        svc.reject(f"bad frame {i}")
-    assert (
-        svc.stats.rejected == REJECT_LOG_BURST + 5
-        and svc.stats.last_error == f"bad frame {REJECT_LOG_BURST + 4}"
-    )
-    assert caplog.text.count("bad frame") == REJECT_LOG_BURST  # 20 lines, the other 5 held back
+    for i in range(LOG_BURST + 5):
+        svc.reject(f"bad frame {i}", "malformed")
+    svc.reject("another kind", "unusable")  # its own burst: logged
+    assert svc.stats.rejected == LOG_BURST + 6 and svc.stats.last_error == "another kind"
+    assert caplog.text.count("bad frame") == LOG_BURST and "another kind" in caplog.text
     out = _ListPublisher()
     st = svc.publish_status(out)
-    assert out == [st] and st.rejected == 25 and st.service_id == "t" and st.model_id == "stub-model"
-    assert "5 more rejected frames not logged" in caplog.text
+    assert out == [st] and st.rejected == 16 and st.service_id == "t" and st.model_id == "stub-model"
+    assert "5 more malformed frames not logged" in caplog.text
+    assert caplog.text.count("not logged") == 1
+
+
+def _frame(image, geometry=None, seq=3, sonar="s1") -> bytes:
+    return encode_frame(Frame(seq, 99, sonar, image, geometry))
+
+
+def test_nan_pixels_are_rejected_on_receipt_never_dropped(caplog):
+    svc = Service(ServiceConfig(service_id="t"), _StubEngine(RuntimeError("unused")))
+    nan = np.zeros((20, 20), np.float32)
+    nan[3, 4] = np.nan
+    inf = np.zeros((20, 20), np.float32)
+    inf[0, 0] = -np.inf
+    good = np.zeros((20, 20), np.float32)
+    key = "sonar/s1/frame"
+    assert svc.receive(key, _frame(good, seq=1)) == "queued"
+    assert svc.receive(key, _frame(nan, seq=2)) == "rejected"  # before the fix: it took the slot
+    assert svc.receive(key, _frame(inf, seq=3)) == "rejected"
+    s = svc.stats
+    assert (s.frames_in, s.rejected, s.dropped) == (3, 2, 0) and "NaN or inf" in s.last_error
+    assert "s1#3" in s.last_error and svc.slots.take(0).frame.seq == 1  # the good frame still waits
+    assert svc.receive(key, _frame(good, seq=4)) == "queued"
+    assert svc.receive(key, _frame(good, seq=5)) == "replaced" and s.dropped == 1
+    assert svc.receive(key, b"garbage") == "rejected" and s.rejected == 3
+    assert "Traceback" not in caplog.text
+
+
+def test_geometry_whose_ranges_overflow_float32_is_rejected_on_receipt(caplog):
+    from sonar_proposals.runtime.engine import Proposals
+
+    boxes = np.array([[0, 0, 20, 20]], np.float32)
+    svc = Service(ServiceConfig(service_id="t"), _StubEngine(Proposals(boxes, np.array([0.9], np.float32))))
+    image = np.zeros((20, 20), np.uint8)
+    # apex (10, 50), 0.1 m/px: farthest corner dx = 10 px, dy = 50 px -> hypot(1, 5) = 5.0990195 m
+    assert max_range_m(Frame(0, 0, "s1", image, FanGeometry(10.0, 50.0, 0.1))) == pytest.approx(5.0990195)
+    huge = FanGeometry(10.0, 50.0, 1e37)  # 50.99 px * 1e37 = 5.1e38 m > float32 max 3.4e38
+    assert svc.receive("sonar/s1/frame", _frame(image, huge)) == "rejected"
+    assert svc.stats.rejected == 1 and "unusable geometry" in svc.stats.last_error
+    big = FanGeometry(10.0, 50.0, 6e36)  # 3.06e38 m: fits
+    assert svc.receive("sonar/s1/frame", _frame(image, big, seq=4)) == "queued"
+    out = _ListPublisher()
+    svc.process(svc.slots.take(0), out)
+    assert svc.stats.processed == 1 and svc.stats.rejected == 1 and np.isfinite(out[0].range_m).all()
+    assert "Traceback" not in caplog.text
 
 
 def test_clip_text_never_cuts_a_character():

@@ -1,4 +1,4 @@
-"""Log formatters, log_event and the burst limiter of the service (runtime/service/logs.py)."""
+"""Log formatters, log_event and the rate limiter of the service (runtime/service/logs.py)."""
 
 from __future__ import annotations
 
@@ -7,30 +7,45 @@ import logging
 import threading
 
 import pytest
-from sonar_proposals.runtime.service.logs import BurstLimiter, JsonFormatter, TextFormatter, log_event
+from sonar_proposals.runtime.service.logs import JsonFormatter, KindLimiter, TextFormatter, log_event
 
 
-def test_burst_limiter_lets_a_burst_through_per_period():
-    lim = BurstLimiter(3)
-    assert [lim.allow() for _ in range(5)] == [True, True, True, False, False]
-    assert lim.reset() == 2 and lim.reset() == 0
-    assert [lim.allow() for _ in range(4)] == [True, True, True, False]
-    assert BurstLimiter(0).allow() is False
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_kind_limiter_lets_a_burst_per_kind_per_window_and_counts_the_rest():
+    clock = _Clock()
+    lim = KindLimiter(3, 10.0, clock)
+    assert [lim.allow("a") for _ in range(5)] == [True, True, True, False, False]
+    assert [lim.allow("b") for _ in range(4)] == [True, True, True, False]  # kinds are independent
+    assert lim.take_held() == {"a": 2, "b": 1} and lim.take_held() == {}
+    clock.t = 109.9  # same window: still limited, though the held counts were taken
+    assert lim.allow("a") is False and lim.take_held() == {"a": 1}
+    clock.t = 110.0  # a new window for "a"
+    assert [lim.allow("a") for _ in range(4)] == [True, True, True, False]
+    assert KindLimiter(0, 1.0).allow("x") is False
     with pytest.raises(ValueError):
-        BurstLimiter(-1)
+        KindLimiter(-1, 1.0)
+    with pytest.raises(ValueError):
+        KindLimiter(1, 0.0)
 
 
-def test_burst_limiter_counts_every_call_across_threads():
-    lim = BurstLimiter(10)
+def test_kind_limiter_counts_every_call_across_threads():
+    lim = KindLimiter(10, 3600.0)
     passed: list[bool] = []
     threads = [
-        threading.Thread(target=lambda: passed.extend(lim.allow() for _ in range(100))) for _ in range(4)
+        threading.Thread(target=lambda: passed.extend(lim.allow("k") for _ in range(100))) for _ in range(4)
     ]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    assert passed.count(True) == 10 and lim.reset() == 390
+    assert passed.count(True) == 10 and lim.take_held() == {"k": 390}
 
 
 def _record(event: str, message: str, **fields) -> logging.LogRecord:
