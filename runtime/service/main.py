@@ -2,8 +2,8 @@
 
 SIGTERM/SIGINT set the Service's stop event; shutdown stops accepting frames, waits at most
 ``STOP_GRACE_S`` for the frame in hand, publishes a last Status and closes the session. The handlers
-stay installed until the process exits, so a second signal during shutdown changes nothing (exit 0);
-a third cuts the wait for the frame in hand short.
+stay installed until shutdown ends, then the signals are ignored until the process has exited, so a
+second signal during shutdown changes nothing (exit 0); a third cuts the wait for the frame in hand short.
 """
 
 from __future__ import annotations
@@ -65,8 +65,9 @@ def _link_state(session: Any) -> tuple[int, int]:
 def install_signal_handlers(svc: Service) -> None:
     """SIGTERM/SIGINT stop ``svc``; from the third on, shutdown also stops waiting for the frame in hand.
 
-    The handlers are never restored: a signal arriving while the session closes or the interpreter
-    exits must not turn into KeyboardInterrupt (exit 130) or a default SIGTERM death.
+    The handlers are not restored when serving ends (:func:`run` then ignores the signals): a signal
+    arriving while the session closes or the interpreter exits must not turn into KeyboardInterrupt
+    (exit 130) or a default SIGTERM death.
     """
     received = [0]
 
@@ -121,6 +122,11 @@ def run(svc: Service) -> int:
         return shutdown(svc, session, subs + share, worker, statuses, proposals, demo)
     finally:
         svc.stop.set()  # however run ends, the worker and demo threads stop
+        # Served: from here the process only exits. Python's finalization (with Zenoh's threads, 0.1 s and
+        # more) resets a Python-level handler to the default, so a late SIGINT would end it with 130;
+        # an ignored signal is left ignored.
+        for s in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(s, signal.SIG_IGN)
 
 
 def start_sharing(svc: Service, session: Any) -> list[Any]:

@@ -286,3 +286,112 @@ def test_unusable_model_exits_2_with_one_line(tmp_path):
         assert proc.returncode == 2, (what, err)
         assert len(lines) == 1 and "error" in lines[0] and ".onnx" in lines[0], (what, err)
         assert "Traceback" not in err and out == ""
+
+
+def _vm_kib(pid: int, field: str) -> int:
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith(field + ":"))
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(90)
+def test_payload_over_the_limit_never_reaches_the_service(stack):
+    import zenoh
+
+    image, geom = _synth_geometry()
+    pub = stack.session.declare_publisher(frame_key("huge"))
+    seq = iter(range(10**6))
+
+    def answered_now():  # send a good frame until one of those sent from now on is answered
+        first = None
+
+        def poke():
+            nonlocal first
+            s = next(seq)
+            first = s if first is None else first
+            pub.put(encode_frame(Frame(s, time.time_ns(), "huge", image, geom)))
+            time.sleep(0.2)
+
+        poke()
+        return stack.spawn.wait_for(
+            lambda: max(stack.answers("huge"), default=-1) >= first, 30, "", poke=poke
+        )
+
+    answered_now()  # the engine warmed up on this size: its memory is in VmHWM already
+    before = stack.idle_status()
+    pid = stack.daemon.pid
+    hwm0, rss0 = _vm_kib(pid, "VmHWM"), _vm_kib(pid, "VmRSS")
+    huge = bytes(256 * 1024 * 1024)  # 4x MAX_MESSAGE_BYTES
+    stack.session.put(frame_key("huge"), huge, congestion_control=zenoh.CongestionControl.BLOCK)
+    del huge
+    answered_now()  # the link survived, and whatever came before it has been handled
+    after = stack.idle_status()
+    hwm1 = _vm_kib(pid, "VmHWM")
+    print(
+        f"256 MiB put: daemon VmHWM {hwm0 / 1024:.0f} -> {hwm1 / 1024:.0f} MiB (VmRSS was {rss0 / 1024:.0f})"
+    )
+    assert after.rejected == before.rejected and after.frames_in > before.frames_in  # only good frames came
+    # Zenoh gathers fragments up to its limit (64 MiB) before it drops the message: at most that much
+    # more, where the 1 GiB default reassembled all 256 MiB and the callback copied it (+512 MiB).
+    assert hwm1 - max(hwm0, rss0) < 128 * 1024, "the daemon reassembled the 256 MiB payload"
+    pub.undeclare()
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(90)
+def test_burst_from_2000_sonars_logs_a_few_lines_and_counts_the_rest(stack):
+    import json
+
+    import zenoh
+
+    image = np.zeros((192, 192), np.uint8)
+    before = stack.idle_status()
+    start = len(stack.daemon.err().splitlines())
+    for i in range(2000):
+        key = frame_key(f"many{i}")
+        payload = encode_frame(Frame(0, time.time_ns(), f"many{i}", image))
+        stack.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+    after = stack.idle_status(60)
+    time.sleep(0.5)  # the next status periods' summary lines
+    lines = [json.loads(x) for x in stack.daemon.err().splitlines()[start:] if x.startswith("{")]
+    dropped_lines = [x for x in lines if x["event"] == "dropped"]
+    summaries = [x for x in dropped_lines if "n" in x]
+    refused = after.dropped - before.dropped
+    logged = len(dropped_lines) - len(summaries)
+    print(f"2000 sonars: {refused} dropped, {logged} lines + {len(summaries)} summaries, {len(lines)} lines")
+    assert after.frames_in - before.frames_in == 2000 and refused > 1000
+    assert len(lines) <= 40 and logged <= 10
+    assert logged + sum(x["n"] for x in summaries) == refused  # every refused frame logged or counted
+
+
+def _start_busy_daemon(spawn, name: str):
+    """A daemon serving its own demo frames, started and waited for like a supervisor would."""
+    endpoint = f"tcp/127.0.0.1:{spawn.free_port()}"
+    flags = f"-l {endpoint} --no-multicast-scouting --service-id {name} --demo --demo-rate 20"
+    daemon = spawn.python(DAEMON, *flags.split(), name=name)
+    spawn.wait_for(lambda: "demo seq=0 " in daemon.out() or not daemon.alive(), 60, f"{name} to serve")
+    return daemon
+
+
+@pytest.mark.zenoh
+@pytest.mark.timeout(240)
+def test_second_signal_during_shutdown_still_exits_0(svc_spawn):
+    """Shutdown takes 0.06-0.25 s, then Python's finalization (Zenoh's threads) 0.1 s more: a second
+    signal 60-160 ms after the first used to land there, on the default handler (exit 130 / -2)."""
+    import random
+
+    rnd = random.Random(5)
+    codes = []
+    for run in range(10):
+        daemon = _start_busy_daemon(svc_spawn, f"svc-sig{run}")
+        sig = signal.SIGINT if run % 2 == 0 else signal.SIGTERM
+        daemon.popen.send_signal(sig)
+        time.sleep(rnd.uniform(0.06, 0.16))
+        daemon.popen.send_signal(sig)
+        if run >= 8:  # a third signal may hasten the exit, never change it
+            time.sleep(0.03)
+            daemon.popen.send_signal(sig)
+        codes.append(daemon.wait(10))
+        assert "Traceback" not in daemon.err(), daemon.err()
+    print(f"exit codes: {codes}")
+    assert codes == [0] * 10
