@@ -95,7 +95,7 @@ def main(argv=None) -> int:
                 seq += 1
                 next_small += 1.0 / args.rate
             if now >= next_sample:
-                samples.append((now - t0, *vm_mib(pid)))
+                samples.append((time.monotonic() - t0, *vm_mib(pid)))
                 next_sample += 0.5
             time.sleep(max(0.0, min(next_small, next_sample) - time.monotonic()))
         time.sleep(2.0)
