@@ -136,10 +136,13 @@ def main(argv=None) -> int:
         f"largest VmHWM {max(h for _, _, h in samples):.1f} MiB (before the large frames "
         f"{max([h for t, _, h in samples if t < first_large] or [0]):.1f}); VmRSS at the end {samples[-1][1]:.1f} MiB"
     )
+    big_ms = [
+        f"{(arrivals[('big', i)] - t) * 1e3:.0f}" for i, t in enumerate(large_at) if ("big", i) in arrivals
+    ]
     print(
         f"small frames answered {len(lat)}/{len(sent)}: latency p50 {np.nanmedian(lat_v):.0f} ms, max {np.nanmax(lat_v):.0f} ms; "
         f"longest wait behind each large frame {', '.join(f'{w:.0f}' for w in waits) or '-'} ms; large frames "
-        f"answered {sum(('big', i) in arrivals for i in range(len(large_at)))}/{len(large_at)}"
+        f"answered after {', '.join(big_ms) or '-'} ms"
     )
     return 0 if rc == 0 else 1
 
