@@ -18,6 +18,7 @@ import argparse
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -88,7 +89,9 @@ def main(argv=None) -> int:
             if large_due and now >= large_due[0]:
                 large_due.pop(0)
                 large_at.append(time.monotonic())
-                pub_large.publish(large, seq=len(large_at) - 1)
+                # from its own thread: encoding and sending 64 MiB must not stall the small frames
+                kw = {"seq": len(large_at) - 1}
+                threading.Thread(target=pub_large.publish, args=(large,), kwargs=kw, daemon=True).start()
             if now >= next_small:
                 sent[seq] = time.monotonic()
                 pub_small.publish(small[seq % len(small)], seq=seq)
