@@ -43,6 +43,7 @@ from ..ros2.msgtypes import DETECTION2D_ARRAY, HUMBLE_HASH, IMAGE, PROJECTED_SON
 from ..ros2.names import BEST_EFFORT, Qos, domain_from_env, validate_domain
 from ..ros2.node import Received, RosParticipant
 from ..sources.projected import projected_fan
+from .checks import frame_problem
 from .config import ServiceConfig
 from .logs import log_event
 from .slots import PendingFrame
@@ -169,18 +170,24 @@ class RosBridge:
             except _Rejected as exc:
                 with self._lock:
                     self.rejects[exc.reason] += 1
-                svc.reject(str(exc), key=rx.key, sonar=self.opts.sonar_id, reason=exc.reason)
+                svc.reject(str(exc), "malformed", key=rx.key, sonar=self.opts.sonar_id, reason=exc.reason)
+                return
+            if problem := frame_problem(frame):
+                with self._lock:
+                    self.rejects["unusable"] += 1
+                msg = f"ROS {self.opts.input_topic}: bad frame {frame.sonar_id}#{frame.seq}: {problem}"
+                svc.reject(msg, "unusable", key=rx.key, sonar=frame.sonar_id, reason="unusable")
                 return
             outcome = svc.slots.put(frame.sonar_id, RosPendingFrame(frame, rx.key, received, header=header))
             if outcome is not None:
                 with svc.stats.lock:
                     svc.stats.dropped += 1
-                if outcome == "refused" and not svc.stop.is_set():
+                if outcome == "refused" and not svc.stop.is_set() and svc.logs_limited.allow("refused"):
                     log_event(
                         logger, logging.WARNING, "dropped", "too many sonars pending", sonar=frame.sonar_id
                     )
         except Exception as exc:  # noqa: BLE001 - the callback must never raise into Zenoh
-            svc.reject(f"unexpected error receiving a ROS frame: {exc!r}", exc_info=True)
+            svc.reject(f"unexpected error receiving a ROS frame: {exc!r}", "error", exc_info=True)
 
     def _frame(self, rx: Received) -> tuple[Frame, Header]:
         where = f"ROS {self.opts.input_topic}"

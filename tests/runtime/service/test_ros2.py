@@ -474,8 +474,12 @@ def test_bad_ros_input_is_counted_with_its_reason(image_daemon):
         lambda: daemon.pset_at("sonar.image", 300 * 10**9), 60, "a first frame", poke=lambda: peer.put(good)
     )
     rgb = peer.image_cdr(np.repeat(image[:, :, None], 3, 2), "rgb8", 301)
+    nan = image.astype(np.float32) / 255
+    nan[5, 7] = np.nan
+    nan_cdr = peer.image_cdr(nan, "32FC1", 303)
     cases = [
         (lambda: peer.put(rgb), "unsupported encoding 'rgb8'"),
+        (lambda: peer.put(nan_cdr), "NaN"),
         (lambda: peer.put(good[:60]), "truncated or malformed CDR (60 bytes)"),
         (lambda: peer.put(good, attachment=None), "sample has no attachment"),
         (lambda: peer.put(good, attachment=b"\x00" * 20), "sample attachment is 20 bytes, expected 33"),
@@ -501,6 +505,7 @@ def test_bad_ros_input_is_counted_with_its_reason(image_daemon):
         assert daemon.statuses[-1].last_error.startswith("ROS /sonar/image: ")
     err = daemon.proc.err()
     assert '"reason": "message"' in err and '"reason": "attachment"' in err and '"reason": "type_hash"' in err
+    assert '"reason": "unusable"' in err
     # still serving
     again = peer.image_cdr(image, "mono8", 302)
     _wait(
