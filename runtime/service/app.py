@@ -49,7 +49,12 @@ class Service:
         self.model_id = clip_text(engine.model_id)
         top_k = cfg.top_k if cfg.top_k is not None or cfg.threshold is None else MAX_PROPOSALS
         self.proposal_config = engine.default_config(
-            top_k=top_k, threshold=cfg.threshold, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=cfg.rescore
+            top_k=top_k,
+            threshold=cfg.threshold,
+            nms_iou=cfg.nms,
+            pre_nms=cfg.pre_nms,
+            rescore=cfg.rescore,
+            max_side=cfg.max_side,
         )
         self.stats = Stats()
         self.slots = LatestSlots()

@@ -50,6 +50,7 @@ class ServiceConfig:
     nms: float | None = None  # None: the model's recommended NMS IoU, else 0.8
     pre_nms: int | None = None  # None: the model's recommended value, else 6000
     rescore: int | None = None  # None: the model's recommended number of re-ranked proposals
+    max_side: int | None = None  # None: the model's working size; 0: never downscale
     threads: int = 1
     # keys
     prefix: str = keys.DEFAULT_PREFIX
@@ -175,6 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=non_negative_int,
         metavar="N",
         help="best proposals re-ranked by the model's rescorer (default: the model's; 0: off)",
+    )
+    e.add_argument(
+        "--max-side",
+        type=non_negative_int,
+        metavar="PX",
+        help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
     )
     e.add_argument(
         "--threads", type=positive_int, default=1, metavar="N", help="onnxruntime threads (default 1)"

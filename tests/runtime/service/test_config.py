@@ -57,3 +57,17 @@ def test_bad_flags_exit_2(argv, capsys):
 def test_config_built_in_code_is_validated(field, value, problem):
     with pytest.raises(ConfigError, match=problem):
         ServiceConfig(**{field: value})
+
+
+def test_max_side_flag_sets_the_working_size():
+    from sonar_proposals.runtime.engine import Engine
+    from sonar_proposals.runtime.service.app import Service
+
+    engine = Engine("fast")
+    for argv, want in (
+        ([], engine.default_config().max_side),
+        (["--max-side", "0"], None),
+        (["--max-side", "512"], 512),
+    ):
+        cfg = ServiceConfig.from_args(build_parser().parse_args(argv))
+        assert Service(cfg, engine).proposal_config.max_side == want
