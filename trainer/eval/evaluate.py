@@ -24,7 +24,7 @@ from ...runtime.errors import ConfigError, ImageError, ModelError
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from .baselines import make_baseline
-from .metrics import first_hit, hit_scores
+from .metrics import first_hit, first_hits, hit_scores
 from .report import combine, write_report
 
 TEMPLATE_NMS = 0.8  # the template baseline's own NMS (the paper's T_s), unless --nms is given
@@ -53,6 +53,7 @@ class EvalConfig:
 class MethodResult:
     name: str
     ranks: list = field(default_factory=list)  # per frame (G,) first-hit ranks
+    tight: list = field(default_factory=list)  # per frame (len(AR_IOUS), G) first-hit ranks per IoU
     hits: list = field(default_factory=list)  # per frame (G,) best hitting score
     scores: list = field(default_factory=list)  # per frame (P,) kept scores
     seconds: list = field(default_factory=list)
@@ -149,6 +150,7 @@ def evaluate(cfg: EvalConfig) -> tuple[dict[str, MethodResult], list]:
                 boxes, scores = method(s.image)
             res.seconds.append(time.perf_counter() - t)
             res.ranks.append(first_hit(gt, boxes, cfg.iou))
+            res.tight.append(first_hits(gt, boxes))
             res.hits.append(hit_scores(gt, boxes, scores, cfg.iou))
             res.scores.append(np.asarray(scores, np.float64))
         results[label] = res

@@ -4,6 +4,10 @@ A ground-truth box is *recalled* by a ranked proposal list when some proposal ov
 IoU >= ``iou``. ``first_hit`` gives, per box, the rank of the first such proposal, from which recall
 at every k follows in one pass. Recall is pooled over all ground-truth boxes of the split (the
 ``meanRecall`` column); per-class recall pools the boxes of one class.
+
+Tightness: :data:`AR_IOUS` are the COCO thresholds 0.50:0.05:0.95; :func:`first_hits` gives the first-hit
+ranks at each, and :func:`average_recall` is their mean recall at k (AR@k, Hosang et al., "What makes
+for effective detection proposals?", 2016, as in the COCO evaluation).
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ import numpy as np
 from ...runtime.boxes import box_iou
 
 NEVER = np.iinfo(np.int64).max
+AR_IOUS = tuple(round(0.5 + 0.05 * i, 2) for i in range(10))  # 0.50, 0.55, ..., 0.95
+TIGHT_IOU = 0.7  # the second recall column of sonar-eval's tables
 
 
 def first_hit(gt: np.ndarray, proposals: np.ndarray, iou: float = 0.5) -> np.ndarray:
@@ -25,6 +31,29 @@ def first_hit(gt: np.ndarray, proposals: np.ndarray, iou: float = 0.5) -> np.nda
         return np.full(g.shape[0], NEVER, np.int64)
     hit = box_iou(g, p) >= iou  # (G, P)
     return np.where(hit.any(axis=1), hit.argmax(axis=1), NEVER).astype(np.int64)
+
+
+def first_hits(gt: np.ndarray, proposals: np.ndarray, ious=AR_IOUS) -> np.ndarray:
+    """:func:`first_hit` at each IoU threshold of ``ious``, from one IoU matrix: int64 (len(ious), G)."""
+    g = np.asarray(gt, np.float32).reshape(-1, 4)
+    p = np.asarray(proposals, np.float32).reshape(-1, 4)
+    out = np.full((len(ious), g.shape[0]), NEVER, np.int64)
+    if g.shape[0] == 0 or p.shape[0] == 0:
+        return out
+    iou = box_iou(g, p)  # (G, P)
+    for i, t in enumerate(ious):
+        hit = iou >= t
+        out[i] = np.where(hit.any(axis=1), hit.argmax(axis=1), NEVER)
+    return out
+
+
+def average_recall(ranks: np.ndarray, ks) -> np.ndarray:
+    """Mean over the IoU thresholds (rows of ``ranks``, from :func:`first_hits`) of the recall at each
+    k: AR@k. (len(ks),); NaN without boxes."""
+    r = np.asarray(ranks, np.int64)
+    if r.ndim != 2 or r.shape[1] == 0:
+        return np.full(len(ks), np.nan)
+    return np.mean([recall_at_k(row, ks) for row in r], axis=0)
 
 
 def recall_at_k(ranks: np.ndarray, ks) -> np.ndarray:

@@ -1,4 +1,10 @@
-"""Write sonar-eval's results: CSV files, PNG plots and a Markdown table like the paper's Table I."""
+"""Write sonar-eval's results: CSV files, PNG plots and a Markdown table like the paper's Table I.
+
+Besides recall at the run's IoU (``--iou``), every method gets recall at IoU >= 0.7 and AR@k (mean
+recall over IoU 0.50:0.05:0.95, trainer/eval/metrics.py) in table1.md (a second table), the CSV files
+(columns ``recall_iou0.7`` and ``AR``; per_class.csv ``recall0.7@k`` and ``AR@k``) and the plot
+``tight_vs_k.png``.
+"""
 
 from __future__ import annotations
 
@@ -10,9 +16,25 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..errors import DataError
-from .metrics import log_ks, proposals_needed, recall_at_k, threshold_curve
+from .metrics import (
+    AR_IOUS,
+    TIGHT_IOU,
+    average_recall,
+    log_ks,
+    proposals_needed,
+    recall_at_k,
+    threshold_curve,
+)
 
 REPORT_KS = (10, 50, 100, 300, 1000)
+TIGHT_ROW = AR_IOUS.index(TIGHT_IOU)
+
+
+def _tight(res, n_boxes: int) -> np.ndarray:
+    """All first-hit ranks per AR IoU threshold: (len(AR_IOUS), G)."""
+    if not res.tight:
+        return np.zeros((len(AR_IOUS), n_boxes), np.int64)
+    return np.concatenate(res.tight, axis=1)
 
 
 def _thresholds(res) -> np.ndarray:
@@ -29,16 +51,22 @@ def write_report(results: dict, samples, cfg) -> str:
     ks = log_ks(cfg.kmax)
     rows, summary = [], []
     per_class = defaultdict(dict)
-    curves = {}
+    curves, tight_curves, tight_summary = {}, {}, []
     for name, res in results.items():
         ranks = np.concatenate(res.ranks) if res.ranks else np.zeros(0, np.int64)
+        tight = _tight(res, ranks.size)
         rec = recall_at_k(ranks, ks)
+        r07, ar = recall_at_k(tight[TIGHT_ROW], ks), average_recall(tight, ks)
         curves[name] = rec
+        tight_curves[name] = (r07, ar)
         with open(out / f"recall_k_{_slug(name)}.csv", "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["k", "meanRecall"])
-            w.writerows([int(k), f"{r:.5f}"] for k, r in zip(ks, rec))
-        rows += [[name, int(k), f"{r:.5f}"] for k, r in zip(ks, rec)]
+            w.writerow(["k", "meanRecall", f"recall_iou{TIGHT_IOU}", "AR"])
+            w.writerows([int(k), f"{r:.5f}", f"{a:.5f}", f"{b:.5f}"] for k, r, a, b in zip(ks, rec, r07, ar))
+        rows += [[name, int(k), f"{r:.5f}", f"{a:.5f}", f"{b:.5f}"] for k, r, a, b in zip(ks, rec, r07, ar)]
+        tight_summary.append(
+            (name, recall_at_k(tight[TIGHT_ROW], REPORT_KS), average_recall(tight, REPORT_KS))
+        )
         thr = _thresholds(res)
         hits = np.concatenate(res.hits) if res.hits else np.zeros(0)
         t_rec, t_cnt = threshold_curve(hits, res.scores, thr)
@@ -48,20 +76,32 @@ def write_report(results: dict, samples, cfg) -> str:
             w.writerows([f"{t:.6g}", f"{r:.5f}", f"{c:.2f}"] for t, r, c in zip(thr, t_rec, t_cnt))
         for cls in sorted(set(labels)):
             idx = np.array([lab == cls for lab in labels])
-            per_class[name][cls] = recall_at_k(ranks[idx], REPORT_KS)
+            per_class[name][cls] = np.concatenate(
+                [
+                    recall_at_k(ranks[idx], REPORT_KS),
+                    recall_at_k(tight[TIGHT_ROW, idx], REPORT_KS),
+                    average_recall(tight[:, idx], REPORT_KS),
+                ]
+            )
         at = recall_at_k(ranks, REPORT_KS)
         summary.append((name, np.nanmax(rec), proposals_needed(ks, rec), float(np.mean(res.seconds)), at))
     with open(out / "recall_k.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["method", "k", "meanRecall"])
+        w.writerow(["method", "k", "meanRecall", f"recall_iou{TIGHT_IOU}", "AR"])
         w.writerows(rows)
     with open(out / "per_class.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["method", "class"] + [f"recall@{k}" for k in REPORT_KS])
+        w.writerow(
+            ["method", "class"]
+            + [f"recall@{k}" for k in REPORT_KS]
+            + [f"recall{TIGHT_IOU}@{k}" for k in REPORT_KS]
+            + [f"AR@{k}" for k in REPORT_KS]
+        )
         for name, d in per_class.items():
             for cls, r in d.items():
                 w.writerow([name, cls] + [f"{x:.4f}" for x in r])
     _plot(curves, ks, out / "recall_vs_k.png", cfg)
+    _plot_tight(tight_curves, ks, out / "tight_vs_k.png", cfg)
     n_boxes = len(labels)
     settings = "; ".join(f"{name}: {res.settings}" for name, res in results.items() if res.settings)
     lines = [
@@ -77,6 +117,19 @@ def write_report(results: dict, samples, cfg) -> str:
         lines.append(
             f"| {name} | {best:.3f} | {need} | {secs:.3f} | " + " | ".join(f"{x:.3f}" for x in at) + " |"
         )
+    lines += [
+        "",
+        f"Tight boxes: recall at IoU >= {TIGHT_IOU} and AR (mean recall over IoU 0.50:0.05:0.95) at k.",
+        "",
+        "| method | "
+        + " | ".join(f"R{TIGHT_IOU}@{k}" for k in REPORT_KS)
+        + " | "
+        + " | ".join(f"AR@{k}" for k in REPORT_KS)
+        + " |",
+        "|---|" + "---|" * (2 * len(REPORT_KS)),
+    ]
+    for name, r07, ar in tight_summary:
+        lines.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in [*r07, *ar]) + " |")
     table = "\n".join(lines) + "\n"
     (out / "table1.md").write_text(table)
     return table
@@ -102,6 +155,24 @@ def _plot(curves: dict, ks: np.ndarray, path: Path, cfg) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     ax.set_title(f"Recall vs proposals, split {cfg.split}")
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _plot_tight(curves: dict, ks: np.ndarray, path: Path, cfg) -> None:
+    fig = Figure(figsize=(6.4, 4.4), dpi=120)
+    ax = fig.subplots()
+    for i, (name, (r07, ar)) in enumerate(curves.items()):
+        color = f"C{i % 10}"
+        ax.plot(ks, ar, label=f"{name} AR", lw=1.6, color=color)
+        ax.plot(ks, r07, label=f"{name} recall@{TIGHT_IOU}", lw=1.2, ls="--", color=color)
+    ax.set_xscale("log")
+    ax.set_xlabel("proposals per frame")
+    ax.set_ylabel(f"AR (IoU 0.50:0.95), recall (IoU >= {TIGHT_IOU})")
+    ax.set_ylim(0, 1.0)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"Tight boxes vs proposals, split {cfg.split}")
     fig.tight_layout()
     fig.savefig(path)
 

@@ -66,6 +66,12 @@ def test_eval_of_detections_matches_hand_made(synth_data, tmp_path):
     )
     rows = list(csv.DictReader(open(out / "recall_k_GT.csv")))
     assert float(rows[-1]["meanRecall"]) == 1.0
+    assert float(rows[-1]["recall_iou0.7"]) == 1.0 and float(rows[-1]["AR"]) == 1.0  # exact boxes
+    table = (out / "table1.md").read_text()
+    assert "| GT | 1.000 |" in table.split("Tight boxes")[1] and "AR@100" in table
+    per_class = list(csv.DictReader(open(out / "per_class.csv")))
+    assert all(float(r["AR@10"]) == 1.0 and float(r["recall0.7@10"]) == 1.0 for r in per_class)
+    assert (out / "tight_vs_k.png").stat().st_size > 1000
 
 
 def test_defaults_come_from_the_model():
