@@ -1,14 +1,21 @@
-"""Milliseconds per frame of the whole proposal pipeline on one core, fp32 and int8, against EdgeBoxes.
+"""Milliseconds per frame of the whole proposal pipeline: several models, top-k, threads and int8, against
+EdgeBoxes, all interleaved in one run.
 
-    python benchmarks/speed.py [--model runs/fast/best.onnx] [--int8 PATH] [--frames 20] [--repeats 3]
+    python benchmarks/speed.py [--model fast --model runs/new/best.onnx] [--frames 20] [--repeats 3]
+        [--threads 2] [--ghz 2.0] [--no-edgeboxes]
 
-Times ``Engine.propose(frame)`` with the model's default settings (its recommended top-k, NMS and
-pre-NMS count, see ``export-onnx --default-*``): validation, one onnxruntime run with one intra-op
-thread, the ranking over every window of every shape and level, box refinement, NMS. The process is
-pinned to one CPU core and BLAS/OpenMP pools are limited to one thread. The int8 model defaults to the
-fp32 model's ``NAME.int8.onnx`` when it exists. Frames: the first ``--frames`` of ``splits/val.txt``
-of the watertank data, or synthetic frames (runtime/synth.py) when no data folder is found. EdgeBoxes
-(trainer/baselines.py) is timed on the same frames, and the ratio printed.
+Each ``--model`` (a file or a bundled name; default: the bundled model) is timed as
+``Engine.propose(frame)`` with its default settings (top-k, NMS, pre-NMS, rescore: ``export-onnx
+--default-*``), and also at top-k 300 (``--top-k-alt``), with its int8 variant ``NAME.int8.onnx`` when
+one exists beside it, and with ``--threads`` intra-op threads (unpinned: on two cores; 0 skips it).
+One-thread cases run with the main thread pinned to one core; BLAS/OpenMP pools are limited to one
+thread. The cases are interleaved frame by frame and each figure is the best of ``--repeats`` passes per
+frame, mean over frames, so load from other processes spreads over all of them alike. "network" is the
+onnxruntime run alone, "rest" the difference (validation, candidate selection, NMS, the rescorer).
+MACs per frame are counted from the ONNX graph for the working frame size (export/macs.py); the share
+of the core's peak is network MACs / network time / peak (runtime/cpu.py, whose assumptions are printed).
+Frames: the first ``--frames`` of ``splits/val.txt`` of the watertank data, or synthetic frames
+(runtime/synth.py) when no data folder is found.
 """
 
 from __future__ import annotations
@@ -20,20 +27,22 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import time  # noqa: E402
+from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from sonar_proposals.runtime.cpu import FP32_MACS_PER_CYCLE, INT8_MACS_PER_CYCLE, read_cpuinfo  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 
+ALL_CORES = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+ONE_CORE = {min(ALL_CORES)} if ALL_CORES else set()
 
-def pin_one_core() -> str:
-    try:
-        core = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {core})
-        return f"pinned to CPU {core}"
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return "not pinned"
+
+def set_cores(cores: set[int]) -> None:
+    """Pin the calling thread (onnxruntime's intra-op pool inherits it when a session is made)."""
+    if cores:
+        os.sched_setaffinity(0, cores)
 
 
 def load_frames(data: str | None, count: int) -> tuple[str, list[np.ndarray]]:
@@ -49,83 +58,179 @@ def load_frames(data: str | None, count: int) -> tuple[str, list[np.ndarray]]:
     return f"{root} (val)", [load_sample(root, n).image for n in names]
 
 
-def time_calls(fn, frames, repeats: int) -> np.ndarray:
-    """Per-frame seconds: the best of ``repeats`` passes for each frame (after one warm-up call)."""
-    fn(frames[0])
-    best = np.full(len(frames), np.inf)
+@dataclass
+class Case:
+    label: str
+    fn: object  # frame -> anything
+    net: object | None = None  # frame -> the network run alone
+    cores: set = field(default_factory=lambda: ONE_CORE)
+    total: np.ndarray | None = None
+    net_s: np.ndarray | None = None
+
+    def ms(self) -> float:
+        return float(self.total.mean() * 1000)
+
+    def net_ms(self) -> float:
+        return float(self.net_s.mean() * 1000) if self.net_s is not None else float("nan")
+
+
+def run_interleaved(cases: list[Case], frames, repeats: int) -> None:
+    """Best of ``repeats`` per frame for each case, the cases taking turns frame by frame."""
+    for c in cases:
+        c.total = np.full(len(frames), np.inf)
+        c.net_s = None if c.net is None else np.full(len(frames), np.inf)
+        set_cores(c.cores)
+        c.fn(frames[0])  # warm-up
+        if c.net is not None:
+            c.net(frames[0])
     for _ in range(repeats):
         for i, f in enumerate(frames):
-            t = time.perf_counter()
-            fn(f)
-            best[i] = min(best[i], time.perf_counter() - t)
-    return best
+            for c in cases:
+                set_cores(c.cores)
+                t = time.perf_counter()
+                c.fn(f)
+                c.total[i] = min(c.total[i], time.perf_counter() - t)
+                if c.net is not None:
+                    t = time.perf_counter()
+                    c.net(f)
+                    c.net_s[i] = min(c.net_s[i], time.perf_counter() - t)
+    set_cores(ONE_CORE)
 
 
-def bench_model(path: Path, frames, repeats: int, **overrides) -> dict:
-    engine = Engine(path, threads=1)
-    cfg = engine.default_config(**overrides)
-    total = time_calls(lambda f: engine.propose(f, cfg), frames, repeats)
-    net = time_calls(engine._run, frames, repeats)  # the onnxruntime part alone
-    n = np.mean([len(engine.propose(f, cfg)) for f in frames[:3]])
-    kib = (
-        path.stat().st_size
-        + (engine.info.rescorer.stat().st_size if engine.second is not None and engine.info.rescorer else 0)
-    ) / 1024
-    return {
-        "ms": total.mean() * 1000,
-        "median": np.median(total) * 1000,
-        "net_ms": net.mean() * 1000,
-        "proposals": n,
-        "cfg": cfg,
-        "kib": kib,
-    }
+def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], dict]:
+    """The cases of one model and what to print about it (file size, settings, MACs)."""
+    set_cores(ONE_CORE)
+    e1 = Engine(path, threads=1)
+    cfg = e1.default_config(top_k=args.top_k, pre_nms=args.pre_nms, rescore=args.rescore)
+    cfg_alt = e1.default_config(top_k=args.top_k_alt, pre_nms=args.pre_nms, rescore=args.rescore)
+    propose = e1.propose
+    cases = [
+        Case(f"{name} fp32", lambda f: propose(f, cfg), lambda f: e1._run(f, cfg)),
+        Case(f"{name} fp32 top-{cfg_alt.top_k}", lambda f: propose(f, cfg_alt)),
+    ]
+    int8 = path.with_name(path.stem + ".int8.onnx")
+    if int8.is_file():
+        e8 = Engine(int8, threads=1)
+        cases.append(Case(f"{name} int8", lambda f: e8.propose(f, cfg), lambda f: e8._run(f, cfg)))
+    if args.threads > 1 and len(ALL_CORES) > 1:
+        set_cores(ALL_CORES)  # the pool's threads inherit all cores
+        et = Engine(path, threads=args.threads)
+        set_cores(ONE_CORE)
+        cases.append(
+            Case(
+                f"{name} fp32 {args.threads} threads",
+                lambda f: et.propose(f, cfg),
+                lambda f: et._run(f, cfg),
+                cores=ALL_CORES,
+            )
+        )
+    h, w = e1.working(np.zeros(frame_shape, np.uint8), cfg)[0].shape
+    info = {"path": path, "cfg": cfg, "kib": path.stat().st_size / 1024, "wh": (w, h), "macs": None}
+    if e1.info.rescorer is not None and e1.second is not None:
+        info["kib"] += e1.info.rescorer.stat().st_size / 1024
+    try:
+        from sonar_proposals.export.macs import count_macs
+
+        info["macs"] = sum(count_macs(path, h, w).values())
+    except ImportError as exc:  # onnx is in the train extra only
+        print(f"{name}: MACs not counted ({exc})")
+    info["n"] = np.mean([len(e1.propose(f, cfg)) for f in args.frames_list[:3]])
+    return cases, info
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default=None, help="fp32 ONNX model (default: the bundled one)")
-    ap.add_argument("--int8", default=None, help="int8 ONNX model (default: NAME.int8.onnx beside --model)")
+    ap.add_argument("--model", action="append", default=[], help="ONNX model or bundled name (repeatable)")
     ap.add_argument("--data", default=None, help="watertank folder (default: $SONAR_DATA or ../shared/data)")
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-edgeboxes", dest="edgeboxes", action="store_false")
     ap.add_argument("--top-k", type=int, default=None, help="proposals per frame (default: the model's)")
+    ap.add_argument("--top-k-alt", type=int, default=300, help="the second top-k timed (default 300)")
     ap.add_argument(
         "--pre-nms", type=int, default=None, help="candidates entering NMS (default: the model's)"
     )
     ap.add_argument("--rescore", type=int, default=None, help="proposals re-ranked (default: the model's)")
+    ap.add_argument(
+        "--threads", type=int, default=2, help="intra-op threads of the multi-core case (0: skip)"
+    )
+    ap.add_argument("--ghz", type=float, default=None, help="core clock for the peak (default: cpu MHz)")
     args = ap.parse_args(argv)
-    pinned = pin_one_core()
-    source, frames = load_frames(args.data, args.frames)
-    from sonar_proposals.runtime.model import default_model_path
+    from sonar_proposals.runtime.model import resolve_model_path
 
-    fp32 = Path(args.model) if args.model else default_model_path()
-    int8 = Path(args.int8) if args.int8 else fp32.with_name(fp32.stem + ".int8.onnx")
+    set_cores(ONE_CORE)
+    source, frames = load_frames(args.data, args.frames)
+    args.frames_list = frames
+    models = [(m, resolve_model_path(m)) for m in (args.model or ["fast"])]
+    cpu = read_cpuinfo()
     h, w = frames[0].shape
     print(
-        f"{len(frames)} frames {w}x{h} from {source}; {pinned}; onnxruntime 1 intra-op thread; "
-        f"best of {args.repeats} passes per frame"
+        f"{len(frames)} frames {w}x{h} from {source}; 1-thread cases pinned to CPU {min(ONE_CORE or {0})}, "
+        f"{args.threads}-thread case on CPUs {sorted(ALL_CORES)}; best of {args.repeats} passes per frame, "
+        "cases interleaved frame by frame"
     )
-    rows = [("fp32", fp32)] + ([("int8", int8)] if int8.is_file() else [])
-    results = {}
-    for label, path in rows:
-        r = results[label] = bench_model(
-            path, frames, args.repeats, top_k=args.top_k, pre_nms=args.pre_nms, rescore=args.rescore
-        )
-        c = r["cfg"]
-        print(
-            f"{label}: {path} ({r['kib']:.0f} KiB): {r['ms']:.1f} ms/frame (median {r['median']:.1f}), "
-            f"{1000 / r['ms']:.1f} frames/s; network {r['net_ms']:.1f} ms, rest {r['ms'] - r['net_ms']:.1f} ms; "
-            f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms} rescore={c.rescore}, "
-            f"{r['proposals']:.0f} proposals (KiB: model + rescorer)"
-        )
+    ghz = args.ghz if args.ghz is not None else (cpu.mhz / 1000 if cpu.mhz else None)
+    peak = cpu.peak_macs(ghz)
+    peak8 = cpu.peak_macs(ghz, int8=True)
+    print(
+        f"CPU {cpu.model or '?'}: {cpu.simd} ({FP32_MACS_PER_CYCLE[cpu.simd]} fp32 MAC/cycle: lanes x 2 FMA "
+        f"ports assumed), int8 dot product {cpu.int8_dot or 'none'}"
+        + (f" ({INT8_MACS_PER_CYCLE[cpu.int8_dot]} int8 MAC/cycle)" if cpu.int8_dot else "")
+        + f"; clock {f'{ghz:.2f}' if ghz else '?'} GHz ({'--ghz' if args.ghz else 'cpu MHz line'}); "
+        f"peak {peak / 1e9 if peak else float('nan'):.1f} GMAC/s fp32"
+        + (f", {peak8 / 1e9:.1f} GMAC/s int8" if peak8 else "")
+    )
+    cases, infos = [], {}
+    for name, path in models:
+        c, infos[name] = model_cases(name, path, args, frames[0].shape)
+        cases += c
     if args.edgeboxes:
         from sonar_proposals.trainer.eval.baselines import make_baseline
 
         eb = make_baseline("edgeboxes")
-        t = time_calls(eb.propose, frames, 1).mean() * 1000
-        ratios = ", ".join(f"{label} {t / r['ms']:.1f}x faster" for label, r in results.items())
-        print(f"edgeboxes: {t:.1f} ms/frame, {1000 / t:.1f} frames/s; {ratios}")
+        cases.append(Case("edgeboxes", eb.propose))
+    run_interleaved(cases, frames, args.repeats)
+    by = {c.label: c for c in cases}
+    eb_ms = by["edgeboxes"].ms() if args.edgeboxes else None
+    first_ms = cases[0].ms()
+    for name, info in infos.items():
+        c, ww = info["cfg"], info["wh"]
+        macs = info["macs"]
+        print(
+            f"\n{name}: {info['path']} ({info['kib']:.0f} KiB model + rescorer), working frame {ww[0]}x{ww[1]}, "
+            f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms} rescore={c.rescore}, "
+            f"{info['n']:.0f} proposals; "
+            + (f"{macs / 1e9:.3f} GMAC per frame (network)" if macs else "MACs not counted")
+        )
+        for case in cases:
+            if not case.label.startswith(f"{name} "):
+                continue
+            ms = case.ms()
+            parts = [f"  {case.label[len(name) + 1 :]}: {ms:.1f} ms/frame, {1000 / ms:.1f} frames/s"]
+            if case.net is not None:
+                net = case.net_ms()
+                parts.append(f"network {net:.1f} ms, rest {ms - net:.1f} ms")
+                pk = peak8 if case.label.endswith("int8") else peak
+                if macs and pk:
+                    threads = args.threads if case.cores is ALL_CORES else 1
+                    parts.append(
+                        f"{macs / (net / 1000) / 1e9:.1f} GMAC/s = {macs / (net / 1000) / (pk * threads):.0%} of peak"
+                    )
+            if eb_ms:
+                parts.append(f"{eb_ms / ms:.1f}x EdgeBoxes")
+            parts.append(f"{first_ms / ms:.2f}x {cases[0].label}")
+            print("; ".join(parts))
+        base = by[f"{name} fp32"].ms()
+        alt = [x for x in cases if x.label.startswith(f"{name} fp32 top-")]
+        thr = [x for x in cases if x.label == f"{name} fp32 {args.threads} threads"]
+        ratios = (
+            [f"top-{args.top_k_alt} takes {alt[0].ms() / base:.2f}x the top-{c.top_k} time"] if alt else []
+        )
+        if thr:
+            ratios.append(f"{args.threads} threads {base / thr[0].ms():.2f}x faster than 1")
+        print("  " + "; ".join(ratios))
+    if eb_ms:
+        print(f"\nedgeboxes: {eb_ms:.1f} ms/frame, {1000 / eb_ms:.1f} frames/s")
 
 
 if __name__ == "__main__":
