@@ -3,7 +3,8 @@ optional second stage. numpy + onnxruntime only.
 
 ``Engine`` composes a :class:`~.stages.FirstStage` and an optional :class:`~.stages.SecondStage`
 (runtime/stages.py). The product's first stage is :class:`NetworkStage`: one onnxruntime session
-(CPUExecutionProvider, 1 intra-op thread by default) and the window table cached per frame size, so the
+(CPUExecutionProvider, 1 intra-op thread by default; fp32, or the model's int8 variant where that is
+faster on this CPU: ``precision``, runtime/model.py) and the window table cached per frame size, so the
 per-frame work is: validate, one ``session.run``, a top-k or threshold selection over the flattened
 maps, then NMS over the survivors. The second stage is the one the model names in its metadata
 (runtime/rescore.py :func:`~.rescore.load_second_stage`, the rescorer) unless one is passed in: its
@@ -92,8 +93,10 @@ def check_image(image) -> np.ndarray:
 class NetworkStage:
     """The first stage: the exported proposal network (one ONNX file, runtime/model.py)."""
 
-    def __init__(self, model_path: str | os.PathLike | None = None, threads: int = 1):
-        self.session, self.info = load_model(model_path, threads)
+    def __init__(
+        self, model_path: str | os.PathLike | None = None, threads: int = 1, precision: str = "auto"
+    ):
+        self.session, self.info = load_model(model_path, threads, precision)
         self._cache: OrderedDict[tuple[int, int], _SizeCache] = OrderedDict()
 
     @property
@@ -167,8 +170,9 @@ class Engine:
         model_path: str | os.PathLike | None = None,
         threads: int = 1,
         second: SecondStage | None = None,
+        precision: str = "auto",
     ):
-        self.network = NetworkStage(model_path, threads)
+        self.network = NetworkStage(model_path, threads, precision)
         self.first: FirstStage = self.network
         self.info: ModelInfo = self.network.info
         self.second: SecondStage | None = (

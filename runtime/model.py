@@ -1,10 +1,20 @@
-"""Load an exported objectness model: the ONNX file alone tells the runtime everything it needs."""
+"""Load an exported objectness model: the ONNX file alone tells the runtime everything it needs.
+
+Precision (``load_model(..., precision=)``, ``Engine(..., precision=)``): ``fp32`` loads the file as
+given; ``int8`` its variant ``NAME.int8.onnx`` beside it (export-onnx --int8), ModelError if there is
+none; ``auto`` (the default) the int8 variant only where it exists, the CPU has integer dot-product
+instructions (runtime/cpu.py: avx512_vnni, avx_vnni, asimddp) and a trial at load (best of
+:data:`TRIAL_RUNS` runs of both on a zero frame of :data:`TRIAL_SIDE` pixels) finds it faster, else
+fp32. ``ModelInfo.precision`` and one INFO log line say which ran and why.
+"""
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,8 +30,14 @@ from .contract import (
     MODEL_STRIDE,
     objectness_names,
 )
+from .cpu import has_int8_dot
 from .errors import ConfigError, ModelError
 from .windows import WindowConfig
+
+log = logging.getLogger(__name__)
+PRECISIONS = ("auto", "fp32", "int8")
+TRIAL_RUNS = 3
+TRIAL_SIDE = 256
 
 BUNDLED_MODEL = Path(__file__).with_name("models") / "fast.onnx"
 ENV_MODEL = "SONAR_MODEL"
@@ -37,6 +53,7 @@ class ModelInfo:
     metadata: dict
     rescorer: Path | None = None  # the rescoring stage's ONNX file (metadata ``rescorer``), if any
     full_scale: float = MODEL_FULL_SCALE  # input value of a full-scale pixel (``input`` metadata)
+    precision: str = "fp32"  # the variant loaded: "fp32" (the file as given) or "int8" (NAME.int8.onnx)
 
     @property
     def training(self) -> dict:
@@ -149,12 +166,58 @@ def new_session(p: Path, threads: int, what: str = "model"):
         raise ModelError(f"{p}: cannot load {what} ({first_line(exc)})") from None
 
 
-def load_model(path: str | os.PathLike | None = None, threads: int = 1):
-    """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise."""
+def int8_variant(path: Path) -> Path:
+    """The int8 variant of a model file: ``NAME.int8.onnx`` beside it."""
+    return path.with_name(path.stem + ".int8.onnx")
+
+
+def _trial_ms(sess, side: int = TRIAL_SIDE, runs: int = TRIAL_RUNS) -> float:
+    import numpy as np
+
+    x = np.zeros((1, 1, side, side), np.float32)
+    name = sess.get_inputs()[0].name
+    best = float("inf")
+    for _ in range(runs + 1):  # the first run warms up
+        t = time.perf_counter()
+        sess.run(None, {name: x})
+        best = min(best, time.perf_counter() - t)
+    return best * 1000
+
+
+def choose_precision(p: Path, threads: int, precision: str):
+    """(file, session, precision, reason) for ``precision`` in :data:`PRECISIONS` (module docstring)."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    q = int8_variant(p)
+    if precision == "int8":
+        if not q.is_file():
+            raise ModelError(f"{q}: int8 variant not found")
+        return q, new_session(q, threads, "int8 model"), "int8", "asked for"
+    sess = new_session(p, threads, "model")
+    if precision == "fp32":
+        return p, sess, "fp32", "asked for"
+    if not q.is_file():
+        return p, sess, "fp32", f"no {q.name}"
+    if not has_int8_dot():
+        return p, sess, "fp32", "CPU without integer dot-product instructions"
+    s8 = new_session(q, threads, "int8 model")
+    try:
+        t32, t8 = _trial_ms(sess), _trial_ms(s8)
+    except Exception as exc:  # onnxruntime raises several private exception types
+        return p, sess, "fp32", f"{q.name} does not run ({first_line(exc)})"
+    trial = f"trial {t8:.1f} ms int8 vs {t32:.1f} ms fp32"
+    if t8 < t32:
+        return q, s8, "int8", f"{trial}, CPU with integer dot products"
+    return p, sess, "fp32", f"{trial}: int8 not faster"
+
+
+def load_model(path: str | os.PathLike | None = None, threads: int = 1, precision: str = "auto"):
+    """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise.
+    ``precision``: ``auto``, ``fp32`` or ``int8`` (module docstring)."""
     p = resolve_model_path(path)
     if not p.is_file():
         raise ModelError(f"{p}: model file not found")
-    sess = new_session(p, threads, "model")
+    p, sess, prec, why = choose_precision(p, threads, precision)
     meta = dict(sess.get_modelmeta().custom_metadata_map)
     model_id, windows, outputs = parse_metadata(p, meta)
     inputs = sess.get_inputs()
@@ -173,10 +236,12 @@ def load_model(path: str | os.PathLike | None = None, threads: int = 1):
         meta,
         parse_rescorer(p, meta),
         parse_full_scale(p, meta),
+        prec,
     )
+    log.info("model %s: %s %s (%s)", model_id, prec, p, why)
     return sess, info
 
 
 def read_metadata(path: str | os.PathLike) -> ModelInfo:
     """Model info without keeping a session (reads the file through onnxruntime)."""
-    return load_model(path)[1]
+    return load_model(path, precision="fp32")[1]

@@ -47,3 +47,38 @@ def test_full_scale_and_max_side_from_the_metadata(tmp_path):
 def test_bad_full_scale(tmp_path, value):
     with pytest.raises(ModelError, match=r"m\.onnx: (input full_scale must be finite and > 0|invalid input)"):
         read_metadata(rewrite(tmp_path, full_scale=value))
+
+
+def test_precision_int8_variant_beside_the_model(tmp_path, caplog):
+    import logging
+
+    from sonar_proposals.runtime.cpu import has_int8_dot
+    from sonar_proposals.runtime.errors import ConfigError
+    from sonar_proposals.runtime.model import int8_variant, load_model
+
+    path = rewrite(tmp_path)
+    assert int8_variant(path) == tmp_path / "m.int8.onnx"
+    with pytest.raises(ModelError, match="m.int8.onnx: int8 variant not found"):
+        load_model(path, precision="int8")
+    with pytest.raises(ConfigError, match="precision must be one of auto, fp32, int8"):
+        load_model(path, precision="int4")
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+        info = load_model(path)[1]
+    assert (info.precision, info.path) == ("fp32", path) and "(no m.int8.onnx)" in caplog.text
+    # an "int8 variant" that is a copy of the fp32 file with its own id: which file ran is visible
+    proto = onnx.load(str(path))
+    for p in proto.metadata_props:
+        if p.key == "model_id":
+            p.value += "-int8"
+    onnx.save(proto, str(tmp_path / "m.int8.onnx"))
+    info = load_model(path, precision="int8")[1]
+    assert (info.precision, info.path.name) == ("int8", "m.int8.onnx") and info.model_id.endswith("-int8")
+    assert load_model(path, precision="fp32")[1].precision == "fp32"
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+        info = load_model(path)[1]  # auto: a timed trial where the CPU has dot products, else fp32
+    if has_int8_dot():
+        assert "trial" in caplog.text and info.path.name == f"m.{info.precision}.onnx".replace(".fp32", "")
+    else:
+        assert info.precision == "fp32" and "CPU without integer dot-product" in caplog.text
+    assert Engine(path, precision="fp32").info.precision == "fp32"
