@@ -33,6 +33,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from sonar_proposals.runtime.cpu import FP32_MACS_PER_CYCLE, INT8_MACS_PER_CYCLE, read_cpuinfo  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
+from sonar_proposals.runtime.model import int8_variant  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 
 ALL_CORES = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
@@ -100,7 +101,7 @@ def run_interleaved(cases: list[Case], frames, repeats: int) -> None:
 def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], dict]:
     """The cases of one model and what to print about it (file size, settings, MACs)."""
     set_cores(ONE_CORE)
-    e1 = Engine(path, threads=1)
+    e1 = Engine(path, threads=1, precision="fp32")
     cfg = e1.default_config(top_k=args.top_k, pre_nms=args.pre_nms, rescore=args.rescore)
     cfg_alt = e1.default_config(top_k=args.top_k_alt, pre_nms=args.pre_nms, rescore=args.rescore)
     propose = e1.propose
@@ -108,13 +109,12 @@ def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], d
         Case(f"{name} fp32", lambda f: propose(f, cfg), lambda f: e1._run(f, cfg)),
         Case(f"{name} fp32 top-{cfg_alt.top_k}", lambda f: propose(f, cfg_alt)),
     ]
-    int8 = path.with_name(path.stem + ".int8.onnx")
-    if int8.is_file():
-        e8 = Engine(int8, threads=1)
+    if int8_variant(path).is_file():
+        e8 = Engine(path, threads=1, precision="int8")
         cases.append(Case(f"{name} int8", lambda f: e8.propose(f, cfg), lambda f: e8._run(f, cfg)))
     if args.threads > 1 and len(ALL_CORES) > 1:
         set_cores(ALL_CORES)  # the pool's threads inherit all cores
-        et = Engine(path, threads=args.threads)
+        et = Engine(path, threads=args.threads, precision="fp32")
         set_cores(ONE_CORE)
         cases.append(
             Case(
