@@ -60,7 +60,8 @@ class CpuInfo:
 
 def parse_cpuinfo(text: str) -> CpuInfo:
     """The first processor block of /proc/cpuinfo text (``flags`` on x86, ``Features`` on ARM)."""
-    model, flags, mhz = "", frozenset(), None
+    model, mhz = "", None
+    flags: frozenset[str] = frozenset()
     for line in text.splitlines():
         if not line.strip():
             if flags:
