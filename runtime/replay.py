@@ -246,11 +246,15 @@ def publish(
     the time of sending). Returns how many frames were sent, and the error that ended the source
     early, if one did.
     """
+    import zenoh
+
     from ..protocol.client import FramePublisher
 
     failed = Failed()
     recorded = bool(getattr(source, "recorded", False))
-    with FramePublisher(session, args.sonar, args.prefix) as pub:
+    # BLOCK: a recording is sent whole; when the link's queue is full, replay waits instead of dropping.
+    block = zenoh.CongestionControl.BLOCK
+    with FramePublisher(session, args.sonar, args.prefix, congestion_control=block) as pub:
         if not pub.wait_for_subscriber(args.wait_subscriber, stop) and args.wait_subscriber > 0:
             _warn(f"no subscriber on {pub.key} after {args.wait_subscriber:g} s; publishing anyway")
         n, seq, t0 = 0, args.start_seq, time.monotonic()
@@ -276,7 +280,7 @@ def publish(
             if args.max_frames is not None and n >= args.max_frames:
                 break
         dt = time.monotonic() - t0
-        time.sleep(0.1)  # let the last frames leave before the session closes
+        time.sleep(0.25)  # let the last frames leave before the session closes
         rate = n / dt if dt > 0 else 0.0
         print(f"published {n} frames on {pub.key} in {dt:.2f} s ({rate:.1f} Hz)", flush=True)
     return n, failed.error

@@ -198,7 +198,7 @@ def test_replay_aris_at_the_recorded_timing(svc_spawn, frames_session, aris_samp
     cut = tmp_path / "cut.aris"
     cut.write_bytes(aris_sample.read_bytes()[: 1024 + 2 * (1024 + 96000) + 2000])
     broken = svc_spawn.python(
-        REPLAY, "--aris", str(cut), "--sonar", "cut", "--rate", "0", *common, name="cut"
+        REPLAY, "--aris", str(cut), "--sonar", "cut", "--rate", "10", *common, name="cut"
     )
     assert replay.wait(50) == 0, replay.err()
     assert broken.wait(50) == 1
