@@ -4,7 +4,8 @@ The Tiny model's FC(K) over its ``c3 x 24 x 24`` feature map is the same linear 
 24x24) over the whole feature map, evaluated at every cell: reshaping ``fc.weight`` from
 ``(K, c3*24*24)`` to ``(K, c3, 24, 24)`` is exact because ``flatten`` orders features as (c, y, x).
 For the LeNet model FC(96) becomes a 24x24 convolution and FC(K) a 1x1 convolution. The ``fast`` model
-already stores its head in that convolutional form (24x24 conv, ReLU, 1x1 conv), so it is used as is.
+already stores its head in that convolutional form (24x24 conv, or 24x1 then 1x24 conv, ReLU, 1x1
+conv), so it is used as is.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ class FullyConvolutional(nn.Module):
         f = cfg.feature_size
         self.features = model.features
         if isinstance(model, FastObjectness):
-            self.head = nn.Sequential(model.hidden, nn.ReLU(inplace=False), model.score)
+            self.head = nn.Sequential(*model.head_convs(), nn.ReLU(inplace=False), model.score)
         elif isinstance(model, TinyObjectness):
             self.head = _conv_from_linear(model.fc, cfg.channels[-1], f)
         elif isinstance(model, LeNetObjectness):

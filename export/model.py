@@ -1,7 +1,11 @@
 """The objectness networks: the paper's Tiny module model, the LeNet-style CNN baseline and ``fast``.
 
 ``fast`` is the product's speed design: a Tiny-module backbone, a factorised head FC(hidden) -> ReLU ->
-FC(K) (a 24x24 conv then a 1x1 conv in the exported model).
+FC(K) (a 24x24 conv then a 1x1 conv in the exported model). With ``head="separable"`` the 24x24 conv
+is itself factorised into a vertical Conv(rank, 24x1) and a horizontal Conv(hidden, 1x24) with nothing
+between them: a 24x24 conv whose weight has rank ``rank`` over (channel, row) x (hidden, column). The
+vertical pass is shared by the 24 cells of a column, so the head costs ~24*(c3*rank + rank*hidden)
+multiply-adds per cell instead of 24*24*c3*hidden.
 
 Both take a one-channel ``receptive`` x ``receptive`` (96x96) patch and return one objectness in
 [0, 1] per window shape. ``forward`` is the patch (FC) form used for training; the fully
@@ -31,10 +35,18 @@ class ModelConfig:
     # fast: the tiny backbone, FC(fc_hidden) ReLU FC(num_outputs)
     channels: tuple[int, ...] = (24, 24, 24, 24)
     fc_hidden: int = 96
+    head: str = "full"  # fast: "full" (Conv(H, 24x24)) or "separable" (Conv(rank, 24x1) Conv(H, 1x24))
+    rank: int = 0  # separable: channels of the vertical pass; 0 with the full head
 
     def __post_init__(self) -> None:
         if self.arch not in ("tiny", "lenet", "fast"):
             raise ConfigError(f"unknown arch {self.arch!r} (tiny, lenet or fast)")
+        if self.head not in ("full", "separable"):
+            raise ConfigError(f"unknown head {self.head!r} (full or separable)")
+        if self.head == "separable" and (self.arch != "fast" or self.rank <= 0):
+            raise ConfigError("a separable head needs --arch fast and a positive rank")
+        if self.head == "full" and self.rank:
+            raise ConfigError(f"rank {self.rank} goes with a separable head only")
         want = 2 if self.arch == "lenet" else 4
         if len(self.channels) != want or min(self.channels) <= 0:
             raise ConfigError(f"{self.arch} needs {want} positive channel counts, got {self.channels}")
@@ -52,7 +64,10 @@ class ModelConfig:
         return self.input_size // self.stride
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if self.head == "full":  # the fields of checkpoints before issue 15, so their exports stay identical
+            del d["head"], d["rank"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
@@ -143,29 +158,51 @@ def _tiny_features(c0: int, c1: int, c2: int, c3: int) -> nn.Sequential:
 
 class FastObjectness(nn.Module):
     """Tiny backbone + factorised head, stored in its convolutional form: ``hidden`` is a Conv(H, 24x24)
-    (an FC over the 24x24 feature map), ``score`` is a 1x1 conv (an FC over the hidden layer).
-    On a 96x96 patch every map is 1x1, so ``forward`` is the patch (FC) model; ``dense`` runs the same
-    weights over a whole padded level, which is what the exported model computes."""
+    (an FC over the 24x24 feature map), ``score`` is a 1x1 conv (an FC over the hidden layer). With a
+    separable head, ``vertical`` Conv(rank, 24x1, no bias) then ``hidden`` Conv(H, 1x24) replace the
+    24x24 conv. On a 96x96 patch every map is 1x1, so ``forward`` is the patch (FC) model; ``dense``
+    runs the same weights over a whole padded level, which is what the exported model computes."""
 
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
         c3, f, hid, k = cfg.channels[-1], cfg.feature_size, cfg.fc_hidden, cfg.num_outputs
         self.features = _tiny_features(*cfg.channels)
-        self.hidden = nn.Conv2d(c3, hid, f)
+        if cfg.head == "separable":
+            self.vertical = nn.Conv2d(c3, cfg.rank, (f, 1), bias=False)
+            self.hidden = nn.Conv2d(cfg.rank, hid, (1, f))
+        else:
+            self.hidden = nn.Conv2d(c3, hid, f)
         self.score = nn.Conv2d(hid, k, 1)
+
+    def head_convs(self) -> list[nn.Module]:
+        """The head as convolutions in order (the ReLU before ``score`` not included)."""
+        return [self.vertical, self.hidden] if self.cfg.head == "separable" else [self.hidden]
 
     def _hidden_flat(self, flat: torch.Tensor) -> torch.Tensor:
         w = self.hidden.weight
+        if self.cfg.head == "separable":
+            c, f = self.cfg.channels[-1], self.cfg.feature_size
+            z = flat.view(flat.shape[0], c, f, f)  # (B, C, y, x): FC's flatten order
+            v = torch.einsum("bcyx,rcy->brx", z, self.vertical.weight[..., 0])  # (B, rank, 24)
+            flat = v.reshape(v.shape[0], -1)  # (B, rank*24), the order of hidden.weight (H, rank, 1, 24)
         return torch.relu(nn.functional.linear(flat, w.view(w.shape[0], -1), self.hidden.bias))  # (B, H)
 
     def head_logits(self, flat: torch.Tensor) -> torch.Tensor:
         h = self._hidden_flat(flat)
         return nn.functional.linear(h, self.score.weight.flatten(1), self.score.bias)  # (B, K)
 
+    def head_maps(self, z: torch.Tensor) -> torch.Tensor:
+        """Logits of every cell of a feature map (B, C, Hf, Wf) by plain convolutions: (B, K, R, C)."""
+        for conv in self.head_convs():
+            z = conv(z)
+        return self.score(torch.relu(z))
+
     def dense(self, x: torch.Tensor) -> torch.Tensor:
         """Whole padded level (B, 1, Hp, Wp) -> logits (B, K, R, C)."""
         z = self.features(x)  # (B, c3, Hf, Wf)
+        if self.cfg.head == "separable":
+            return self.head_maps(z)
         f = self.cfg.feature_size
         rows, cols = z.shape[2] - f + 1, z.shape[3] - f + 1
         # The 24x24 conv as unfold + matmul: same values, and on CPU far faster to train than the
@@ -181,6 +218,51 @@ class FastObjectness(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.sigmoid(self.logits(x))
+
+
+def factorised_head(state: dict[str, torch.Tensor], rank: int) -> dict[str, torch.Tensor]:
+    """A full-head ``fast`` state dict turned into a separable one of ``rank`` by a truncated SVD of
+    the 24x24 conv's weight (H, C, 24, 24) viewed as a (C*24 rows) x (H*24 columns) matrix: the best
+    rank-``rank`` approximation in the least-squares sense (a warm start for ``--head separable``)."""
+    w = state["hidden.weight"]
+    h, c, f, _ = w.shape
+    if rank > min(c, h) * f:
+        raise ConfigError(f"rank {rank} exceeds the head's full rank {min(c, h) * f}")
+    m = w.permute(1, 2, 0, 3).reshape(c * f, h * f)  # [(c, y), (h, x)]
+    u, s, vt = torch.linalg.svd(m, full_matrices=False)
+    root = s[:rank].sqrt()
+    a = u[:, :rank] * root  # (C*24, rank)
+    b = root[:, None] * vt[:rank]  # (rank, H*24)
+    out = {k: v for k, v in state.items() if k != "hidden.weight"}
+    out["vertical.weight"] = a.T.reshape(rank, c, f, 1).contiguous()
+    out["hidden.weight"] = b.reshape(rank, h, f).permute(1, 0, 2).reshape(h, rank, 1, f).contiguous()
+    return out
+
+
+_CONVS = ("features.0", "features.2", "features.5", "features.7")  # the four convs of _tiny_features
+
+
+def narrowed_backbone(state: dict[str, torch.Tensor], channels: tuple[int, ...]) -> dict[str, torch.Tensor]:
+    """A ``fast`` state dict with its first three backbone convs cut to ``channels[:3]`` (the last
+    width, which the head reads, must stay): each conv keeps the output channels with the largest
+    product of their own weight norm and the next conv's weight norm on them (a warm start for a
+    narrower backbone; ReLU is positively homogeneous, so the product does not depend on scaling)."""
+    old = tuple(int(state[f"{c}.weight"].shape[0]) for c in _CONVS)
+    if len(channels) != 4 or channels[3] != old[3] or any(n > o for n, o in zip(channels, old)):
+        raise ConfigError(f"cannot narrow a backbone of widths {old} to {tuple(channels)}")
+    out = dict(state)
+    keep_in = torch.arange(1)
+    for i, (conv, n) in enumerate(zip(_CONVS, channels)):
+        w, b = out[f"{conv}.weight"][:, keep_in], out[f"{conv}.bias"]
+        if i < 3:
+            nxt = state[f"{_CONVS[i + 1]}.weight"]  # (next out, this out, k, k)
+            score = w.flatten(1).norm(dim=1) * nxt.transpose(0, 1).flatten(1).norm(dim=1)
+            keep = torch.sort(torch.topk(score, n).indices).values
+        else:
+            keep = torch.arange(n)
+        out[f"{conv}.weight"], out[f"{conv}.bias"] = w[keep].contiguous(), b[keep].contiguous()
+        keep_in = keep
+    return out
 
 
 def cell_logits(model: nn.Module, x: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:

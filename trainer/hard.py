@@ -30,9 +30,8 @@ def target_maps(per_level_iou: list[np.ndarray], eps: float = EPS) -> list[np.nd
 
 def dense_head_logits(model: torch.nn.Module, z: torch.Tensor) -> torch.Tensor:
     """Logits of every cell from a level's feature map ``z`` (1, C, Hf, Wf): (K, R, C) with R = Hf-23."""
-    if hasattr(model, "hidden"):  # FastObjectness: Conv(H, 24x24) ReLU Conv(K, 1x1)
-        h = torch.relu(torch.nn.functional.conv2d(z, model.hidden.weight, model.hidden.bias))
-        return torch.nn.functional.conv2d(h, model.score.weight, model.score.bias)[0]  # (K, R, C)
+    if hasattr(model, "head_maps"):  # FastObjectness: its head's convolutions, ReLU, Conv(K, 1x1)
+        return model.head_maps(z)[0]  # (K, R, C)
     raise ValueError("hard-cell mining needs --arch fast")
 
 

@@ -18,7 +18,16 @@ from pathlib import Path
 import numpy as np
 
 from ..export.checkpoint import check_geometry, read_checkpoint, save_checkpoint
-from ..export.model import ModelConfig, build_model, count_parameters, default_config, feature_cell_logits
+from ..export.model import (
+    ModelConfig,
+    build_model,
+    count_parameters,
+    default_config,
+    factorised_head,
+    feature_cell_logits,
+    narrowed_backbone,
+)
+from ..runtime.argtypes import positive_int
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
 from .data import training_frames
@@ -40,6 +49,8 @@ class TrainConfig:
     windows: str = "grid21"  # preset, JSON file or model carrying a window configuration
     input: str = "frames"  # "frames": backbone over whole levels, loss at sampled cells; "crops": 96x96 crops
     hidden: int | None = None  # fast: the head's hidden size (default FAST_HIDDEN)
+    head: str = "full"  # fast: "full" Conv(H, 24x24) or "separable" Conv(rank, 24x1) Conv(H, 1x24)
+    rank: int = 0  # separable head: channels of the vertical pass
     hard_cells: int = 0  # frames, arch fast: also train the N cells with the largest error (trainer/hard.py)
     init: str | None = None  # start from this checkpoint's weights (a warm start with a fresh optimiser)
     keep_epochs: bool = False  # also save every epoch's weights as epoch<N>.pt
@@ -70,6 +81,15 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--synthetic", type=int, default=d.synthetic, help="train on N synthetic frames")
     p.add_argument("--arch", choices=("tiny", "lenet", "fast"), default=d.arch)
     p.add_argument("--hidden", type=int, default=d.hidden, help="fast: hidden size of the head")
+    p.add_argument(
+        "--head",
+        choices=("full", "separable"),
+        default=d.head,
+        help="fast: full Conv(H, 24x24) head, or separable Conv(rank, 24x1) Conv(H, 1x24)",
+    )
+    p.add_argument(
+        "--rank", type=positive_int, default=None, help="separable head: channels of its vertical pass"
+    )
     p.add_argument(
         "--no-box-deltas",
         action="store_true",
@@ -107,6 +127,9 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--model-id", default=d.model_id)
     a = vars(p.parse_args(argv))
     a.pop("no_box_deltas")
+    if (a["head"] == "separable") != (a["rank"] is not None):
+        p.error("--rank goes with --head separable, and --head separable needs --rank")
+    a["rank"] = a["rank"] or 0
     return TrainConfig(**a)
 
 
@@ -124,7 +147,7 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.channels:
         mcfg = dataclasses.replace(mcfg, channels=tuple(cfg.channels))
     if cfg.arch == "fast":
-        mcfg = dataclasses.replace(mcfg, fc_hidden=cfg.hidden or mcfg.fc_hidden)
+        mcfg = dataclasses.replace(mcfg, fc_hidden=cfg.hidden or mcfg.fc_hidden, head=cfg.head, rank=cfg.rank)
     if cfg.hard_cells and (cfg.input != "frames" or cfg.arch != "fast"):
         raise ConfigError("--hard-cells goes with --input frames --arch fast")
     mcfg = ModelConfig.from_dict(mcfg.to_dict())
@@ -146,7 +169,7 @@ def train(cfg: TrainConfig) -> dict:
         n_val = sum(len(c.level) for _, c in val)
     model = build_model(mcfg)
     if cfg.init and not (cfg.resume and (out / "last.pt").is_file()):
-        model.load_state_dict(read_checkpoint(cfg.init)["state_dict"])  # warm start, fresh optimiser
+        model.load_state_dict(_init_state(cfg.init, mcfg))  # warm start, fresh optimiser
         print(f"initialised from {cfg.init}", file=sys.stderr)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
@@ -352,6 +375,28 @@ def train(cfg: TrainConfig) -> dict:
         "history": history,
         "checkpoint": str(out / "best.pt"),
     }
+
+
+def _init_state(path: str, mcfg: ModelConfig) -> dict:
+    """The weights of checkpoint ``path`` for a model of ``mcfg``: as stored, or, from a ``fast``
+    checkpoint with the same head size, its backbone narrowed to ``mcfg.channels`` and a full head
+    factorised by SVD into a separable one (export/model.py)."""
+    blob = read_checkpoint(path)
+    state = blob["state_dict"]
+    try:
+        other = ModelConfig.from_dict(blob["model_config"])
+    except (TypeError, ValueError, ConfigError) as exc:
+        raise CheckpointError(f"{path}: inconsistent checkpoint ({str(exc).splitlines()[0]})") from None
+    if other == mcfg:
+        return state
+    same = dataclasses.replace(other, channels=mcfg.channels, head=mcfg.head, rank=mcfg.rank) == mcfg
+    if other.arch != "fast" or not same or (other.head == "separable" and other.rank != mcfg.rank):
+        raise ConfigError(f"{path}: --init needs a fast checkpoint with this model's head size")
+    if other.channels != mcfg.channels:
+        state = narrowed_backbone(state, mcfg.channels)
+    if other.head != mcfg.head:
+        state = factorised_head(state, mcfg.rank)
+    return state
 
 
 def _write_history(path: Path, history: list[dict]) -> None:
