@@ -67,3 +67,24 @@ def test_window_stride_that_the_model_cannot_compute_is_refused(tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert err.startswith("sonar-train: error: ") and "stride 8" in err and "downsampling 4" in err
     assert len(err.splitlines()) == 1
+
+
+def test_separable_head_warm_started_from_a_full_head(tmp_path, capsys):
+    """``--head separable --rank R --init full.pt``: narrowed backbone and SVD head from a full-head fast
+    checkpoint; the first validation loss is that of the factorised model, and training goes on."""
+    base = ["--arch", "fast", "--synthetic", "4", "--epochs", "1", "--hidden", "8"]
+    full = tmp_path / "full"
+    assert main(base + ["--channels", "8,8,8,4", "--out", str(full)]) == 0
+    capsys.readouterr()
+    sep = tmp_path / "sep"
+    args = ["--channels", "6,6,8,4", "--head", "separable", "--rank", "4", "--init", str(full / "last.pt")]
+    assert main(base + args + ["--out", str(sep)]) == 0
+    assert "initialised from" in capsys.readouterr().err
+    model, mcfg, _, _ = load_checkpoint(sep / "last.pt")
+    assert (mcfg.head, mcfg.rank, mcfg.channels) == ("separable", 4, (6, 6, 8, 4))
+    assert tuple(model.vertical.weight.shape) == (4, 4, 24, 1)
+    # a full head of other width cannot be factorised into this one
+    assert main(base + args[:6] + ["--hidden", "6", "--init", str(full / "last.pt"), "--out", str(sep)]) == 2
+    assert "head size" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parse_args(["--arch", "fast", "--head", "separable"])  # no --rank
