@@ -7,7 +7,10 @@ Uijlings et al.), which we keep as the ranking: box ``i`` of ``N`` gets score ``
 draws on C's ``rand()``; ``propose`` seeds it with ``seed`` through libc's ``srand`` (via ctypes)
 so that a frame always gives the same order; where that is not possible the order may vary between calls.
 C's ``rand()`` is one stream per process, so seeding and ``process()`` run under a lock: two threads
-running Selective Search at once would otherwise interleave their draws.
+running Selective Search at once would otherwise interleave their draws. Other libraries loaded in the
+same process may draw from that stream too (seen with torch and onnxruntime loaded: 2-3 of 40 calls
+ranked the same boxes differently), so the ranking is repeatable only where nothing else uses
+``rand()``; the set of boxes is always the same.
 ``scale`` (default 1.0 for both modes: 320 x 480 takes ~0.6 s Fast and ~2 s Quality on one thread) shrinks
 the frame before segmenting, boxes are mapped back by ``1 / scale``.
 """

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -149,16 +148,33 @@ def test_edgeboxes_orientation_is_edge_normal():
     assert (np.minimum(o, np.pi - o) < 0.05).all()
 
 
+_SS_REPEAT = """
+import numpy as np
+from sonar_proposals.runtime.synth import synth_frame
+from sonar_proposals.trainer.eval.baselines.selective import SelectiveSearch
+from concurrent.futures import ThreadPoolExecutor
+img = synth_frame(10).image
+ss = SelectiveSearch("fast")
+b1, s1 = ss.propose(img)
+runs = [ss.propose(img)]
+with ThreadPoolExecutor(3) as pool:  # OpenCV releases the GIL: concurrent calls share C's rand()
+    runs += list(pool.map(ss.propose, [img] * 3))
+print(all(np.array_equal(b, b1) and np.array_equal(s, s1) for b, s in runs))
+"""
+
+
 def test_selective_search_is_repeatable_and_scaled():
     assert seed_c_rand(0), "C's srand must be reachable, or the ranking is not repeatable"
     img = synth_frame(10).image
     ss = SelectiveSearch("fast")
     b1, s1 = ss.propose(img)
     b2, s2 = ss.propose(img)
-    assert np.array_equal(b1, b2) and np.array_equal(s1, s2)
-    with ThreadPoolExecutor(3) as pool:  # OpenCV releases the GIL: concurrent calls share C's rand()
-        for b, s in pool.map(ss.propose, [img] * 3):
-            assert np.array_equal(b, b1) and np.array_equal(s, s1)
+    # The boxes are always the same; their ranking draws on C's rand(), which other libraries loaded in
+    # this test process (torch, onnxruntime) may also draw from, so here only the set is compared ...
+    assert sorted(map(tuple, b1.tolist())) == sorted(map(tuple, b2.tolist())) and np.array_equal(s1, s2)
+    # ... and the ranking itself in a process that loads only the baseline.
+    out = subprocess.run([sys.executable, "-c", _SS_REPEAT], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "True", out.stderr[-2000:]
     assert s1[0] == 1.0
     small = SelectiveSearch("fast", scale=0.5, max_boxes=30)
     boxes, scores = small.propose(img)
