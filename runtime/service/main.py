@@ -29,6 +29,9 @@ from .ros import RosBridge, RosOptions
 logger = logging.getLogger(__name__)
 STOP_GRACE_S = 0.5  # how long shutdown waits for the frame in hand before dropping it
 RETRY_LOG_EVERY = 30  # while the session cannot open: log the 1st attempt, then every 30th
+ROS_LOG_PERIOD_S = (
+    30.0  # under --ros2: a "ros" status line with the counts, at most this often, if they changed
+)
 
 
 def zenoh_config(cfg: ServiceConfig) -> Any:
@@ -163,10 +166,18 @@ def status_loop(svc: Service, session: Any, statuses: Any) -> None:
     link = _link_state(session)
     svc.publish_status(statuses)
     next_status = time.monotonic() + period
+    ros_logged: dict[str, Any] = {}
+    next_ros_log = time.monotonic() + min(period, ROS_LOG_PERIOD_S)
     while not svc.stop.wait(max(0.0, min(next_status - time.monotonic(), period))):
         if time.monotonic() < next_status:
             continue
         svc.publish_status(statuses)
+        if svc.ros is not None and time.monotonic() >= next_ros_log:
+            counts = svc.ros.counts()
+            if counts != ros_logged:
+                log_event(logger, logging.INFO, "ros", "ROS 2 frames counted", **counts)
+                ros_logged = counts
+            next_ros_log = time.monotonic() + ROS_LOG_PERIOD_S
         next_status += period
         if next_status < time.monotonic():
             next_status = time.monotonic() + period

@@ -552,4 +552,6 @@ def test_projected_sonar_image_answered_with_range_and_bearing(ros_stack):
         peer.close()
         daemon.close()
         assert daemon.proc.stop() == 0
-    assert '"ros_frames"' in daemon.proc.err()
+    err = daemon.proc.err()
+    assert '"ros_frames"' in err
+    assert '"message": "ROS 2 frames counted"' in err  # the periodic ros status line (the first one)
