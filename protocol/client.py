@@ -9,7 +9,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
 from typing import Any, Generic, TypeVar
 
@@ -34,6 +34,7 @@ from .wire import Message, decode_frame, decode_proposal_set, decode_status, enc
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T", Frame, ProposalSet, Status)
+MAX_KEYED_PUBLISHERS = 64  # Zenoh publishers a ProposalPublisher or StatusPublisher keeps (one per key)
 # message kind -> (decoder, id-from-key function, attribute holding that id in the payload)
 _KINDS: dict[str, tuple[Callable[[bytes | bytearray | memoryview], Any], Callable[[str, str], str], str]] = {
     "frame": (decode_frame, sonar_id_from_key, "sonar_id"),
@@ -150,7 +151,7 @@ class _KeyedPublisher(_Closing):
     ):
         self._session, self._key_of, self._options = session, key_of, options
         self._attachment = attachment
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: OrderedDict[str, zenoh.Publisher] = OrderedDict()
 
     def publish(self, msg: Any) -> None:
         data = encode_message(msg)
@@ -158,6 +159,10 @@ class _KeyedPublisher(_Closing):
         pub = self._publishers.get(key)
         if pub is None:
             pub = self._publishers[key] = self._session.declare_publisher(key, **self._options)
+            if len(self._publishers) > MAX_KEYED_PUBLISHERS:  # ids come and go: bounded, oldest out
+                _undeclare(self._publishers.popitem(last=False)[1])
+        else:
+            self._publishers.move_to_end(key)
         if self._attachment is None:
             pub.put(data)
         else:

@@ -152,8 +152,10 @@ def image_from_msg(msg: Any) -> RosImage:
     if dtype is None:
         raise SourceError(f"{IMAGE}: unsupported encoding {enc!r} (supported: {', '.join(IMAGE_ENCODINGS)})")
     h, w, step, big = int(msg.height), int(msg.width), int(msg.step), int(msg.is_bigendian)
-    if not (1 <= w <= MAX_WIDTH and 1 <= h <= MAX_HEIGHT):
-        raise SourceError(f"{IMAGE}: size {w}x{h} outside 1x1..{MAX_WIDTH}x{MAX_HEIGHT}")
+    if not (1 <= w <= MAX_WIDTH and 1 <= h <= MAX_HEIGHT) or w * h > MAX_PIXELS:
+        raise SourceError(
+            f"{IMAGE}: size {w}x{h} outside 1x1..{MAX_WIDTH}x{MAX_HEIGHT} or above {MAX_PIXELS} pixels"
+        )
     if big not in (0, 1):
         raise SourceError(f"{IMAGE}: is_bigendian must be 0 or 1, got {big}")
     row = w * dtype.itemsize

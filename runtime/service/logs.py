@@ -34,16 +34,28 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(out, default=str)
 
 
+_CONTROL = {c: f"\\x{c:02x}" for c in (*range(0x20), 0x7F)}  # escaped in text lines
+
+
+def one_line(text: str) -> str:
+    """``text`` with control characters (newline, ESC, ...) escaped: a peer's key or id never starts a
+    forged log line or moves the terminal's cursor."""
+    return text.translate(_CONTROL)
+
+
 class TextFormatter(logging.Formatter):
-    """``2026-01-01T12:00:00.123Z INFO event message k=v ...`` (tracebacks follow on their own lines)."""
+    """``2026-01-01T12:00:00.123Z INFO event message k=v ...`` (tracebacks follow on their own lines).
+    Control characters in the message and the fields are escaped (:func:`one_line`)."""
 
     def format(self, record: logging.LogRecord) -> str:
-        message = record.getMessage()
+        message = one_line(record.getMessage())
         parts: list[Any] = [_stamp(record), record.levelname, getattr(record, "event", None) or record.name]
         parts.append(message)
         extra = getattr(record, "fields", None) or {}
         parts += [
-            f"{k}={v}" for k, v in extra.items() if v is not None and not (k == "error" and str(v) in message)
+            f"{k}={one_line(str(v))}"
+            for k, v in extra.items()
+            if v is not None and not (k == "error" and one_line(str(v)) in message)
         ]
         line = " ".join(str(p) for p in parts)
         if record.exc_info:

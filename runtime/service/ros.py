@@ -9,7 +9,8 @@ list and echo them (:mod:`..ros2.node`). How a ROS sample maps onto the native p
 - a decoded sample becomes a native :class:`~sonar_proposals.protocol.Frame` in the same
   latest-frame-wins slots as native frames: sonar id ``--ros-sonar-id`` (default: the input topic
   without its leading ``/``, ``/`` written ``.``: ``/sonar/image`` -> ``sonar.image``), ``seq`` a
-  counter of the ROS frames accepted (from 0), ``stamp_ns`` the header's stamp;
+  counter of the ROS frames decoded (from 0), ``stamp_ns`` the header's stamp (the receive time
+  where that is before the epoch: a native Frame's stamp is unsigned);
 - Image samples keep their dtype (mono8/8UC1 uint8, mono16/16UC1 uint16, 32FC1 float32; no
   rescaling) and get ``--ros-geometry`` if given; ProjectedSonarImage samples become a fan image with
   its geometry (:func:`~sonar_proposals.runtime.sources.projected.projected_fan`, 480 rows);
@@ -209,7 +210,10 @@ class RosBridge:
             raise _Rejected("message", f"{where}: {exc}") from None
         with self._lock:
             seq = next(self._seq)
-        return Frame(seq, header.stamp_ns, self.opts.sonar_id, image, geometry), header
+        # A stamp before the epoch (a sender's clock not set) cannot travel in a native Frame (u64):
+        # the native side takes the receive time; the ROS answer still echoes the input's header.
+        stamp = header.stamp_ns if header.stamp_ns >= 0 else time.time_ns()
+        return Frame(seq, stamp, self.opts.sonar_id, image, geometry), header
 
     # ------------------------------------------------------------------ worker thread
 

@@ -17,6 +17,8 @@ write) are accepted; raw sonar streams need the integration SDK's reordering and
 
 from __future__ import annotations
 
+import os
+import stat
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,6 +90,9 @@ class ArisFile:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         try:
+            # stat first: a FIFO or a device named .aris is refused, never opened (opening one blocks)
+            if not stat.S_ISREG(os.stat(self.path).st_mode):
+                raise SourceError(f"{self.path}: not a regular file")
             self._f: BinaryIO = open(self.path, "rb")
         except OSError as e:
             raise SourceError(f"{self.path}: cannot open: {e.strerror}") from None

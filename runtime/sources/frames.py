@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ...protocol import FanGeometry
-from ..errors import ImageError, SourceError
+from ..errors import ConfigError, ImageError, SourceError
 from ..png import read_png
 from ..synth import SynthConfig, synth_frame
 from .aris import aris_bearings_deg, aris_fan, open_aris
@@ -154,6 +154,9 @@ class ArisFrames(FrameSource):
                     index += 1
         except SourceError as exc:
             yield SourceFrame(f"{self.stem}#{index}", None, error=str(exc), fatal=True)
+        except ConfigError as exc:  # a frame's fan cannot be drawn (e.g. wider than a Frame may be)
+            msg = f"{self.path}: frame {index}: no fan image: {exc}"
+            yield SourceFrame(f"{self.stem}#{index}", None, error=msg, fatal=True)
 
 
 class BagFrames(FrameSource):

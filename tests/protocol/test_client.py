@@ -291,3 +291,23 @@ def test_malformed_payloads_are_counted_not_fatal(sessions, caplog):
         assert msg == status
     raw.undeclare()
     assert "malformed message" in caplog.text
+
+
+@pytest.mark.zenoh
+def test_keyed_publishers_are_bounded(sessions):
+    """A service answering ever new sonar ids keeps at most MAX_KEYED_PUBLISHERS Zenoh publishers
+    (least recently used out); an evicted key still publishes (a new publisher is declared)."""
+    from sonar_proposals.protocol import ProposalPublisher, ProposalSubscriber
+    from sonar_proposals.protocol.client import MAX_KEYED_PUBLISHERS
+
+    a, b = sessions
+    with ProposalSubscriber(b) as sub, ProposalPublisher(a) as pub:
+        wait_until(lambda: sub.received, poke=lambda: pub.publish(pset(0, "s0")))
+        for i in range(1, MAX_KEYED_PUBLISHERS + 10):
+            pub.publish(pset(i, f"s{i}"))
+        assert len(pub._publishers) == MAX_KEYED_PUBLISHERS
+        assert "sonar/s0/proposals" not in pub._publishers  # the oldest went out
+        wait_until(
+            lambda: any(m.seq == 999 for m in list(sub._queue)), poke=lambda: pub.publish(pset(999, "s0"))
+        )
+        assert len(pub._publishers) == MAX_KEYED_PUBLISHERS

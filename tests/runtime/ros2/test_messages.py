@@ -130,6 +130,7 @@ def test_image_round_trips(array):
         (image_cdr(1, 1, "mono8", 2, 1, b"x"), "is_bigendian must be 0 or 1, got 2"),
         (image_cdr(0, 3, "mono8", 0, 3, b""), "size 3x0 outside"),
         (image_cdr(1, 9000, "mono8", 0, 9000, bytes(9000)), "size 9000x1 outside"),
+        (image_cdr(4097, 4097, "mono8", 0, 4097, b""), "above 16777216 pixels"),  # before the data
         (image_cdr(2, 3, "mono8", 0, 3, bytes(6))[:-1], "truncated or malformed CDR"),
         (image_cdr(2, 3, "mono8", 0, 3, bytes(6))[:20], "truncated or malformed CDR"),
         (b"\x00\x01", "truncated or malformed CDR"),

@@ -85,3 +85,12 @@ def test_json_and_text_lines():
         == "1970-01-01T00:00:00.007Z WARNING rejected bad frame x: NaN sonar=fls1 seq=3 ms=nan"
     )
     assert "n" not in json.loads(JsonFormatter().format(_record("e", "m", n=None)))  # None fields are dropped
+
+
+def test_text_lines_escape_control_characters():
+    """A peer's key with a newline or ESC cannot start a forged line nor move the cursor."""
+    key = "sonar/a\n2026-01-01T00:00:00.000Z INFO start forged\x1b[2J/frame"
+    rec = _record("rejected", f"malformed frame on {key}: junk", key=key)
+    line = TextFormatter().format(rec)
+    assert "\n" not in line and "\x1b" not in line
+    assert "sonar/a\\x0a2026-01-01T00:00:00.000Z INFO start forged\\x1b[2J/frame" in line

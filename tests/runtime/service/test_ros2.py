@@ -503,6 +503,14 @@ def test_bad_ros_input_is_counted_with_its_reason(image_daemon):
         _wait(counted, 20, f"a reject {reason!r}")
         assert daemon.proc.alive()
         assert daemon.statuses[-1].last_error.startswith("ROS /sonar/image: ")
+    # a sender whose clock is not set (a stamp before the epoch): answered, the ROS header echoed as is
+    early = peer.image_cdr(image, "mono8", -5)
+    _wait(
+        lambda: any(m.header.stamp.sec == -5 for m, _ in peer.detections()),
+        30,
+        "the answer to a frame stamped before the epoch",
+        poke=lambda: peer.put(early),
+    )
     err = daemon.proc.err()
     assert '"reason": "message"' in err and '"reason": "attachment"' in err and '"reason": "type_hash"' in err
     assert '"reason": "unusable"' in err

@@ -97,3 +97,41 @@ def test_corrupt_bag_message_ends_the_source(tmp_path):
     assert frames[1].fatal and frames[1].error.startswith(
         f"{path}: /img message 1: corrupt sensor_msgs/msg/Image"
     )
+
+
+def _one_frame_aris(path, start_delay_us: int) -> None:
+    """A valid 1-frame telephoto ARIS 1200 file (48 beams, 128 samples of 4 us at 1500 m/s): its window
+    is 0.384 m deep and starts at 1500 * start_delay / 2 m."""
+    import struct
+
+    from sonar_proposals.runtime.sources.aris import SIGNATURE
+
+    file_header = bytearray(1024)
+    struct.pack_into("<I", file_header, 0, SIGNATURE)
+    frame_header = bytearray(1024)
+    fields = [(12, "I", SIGNATURE), (436, "I", 1), (452, "I", 4), (464, "f", 1500.0), (468, "I", 128)]
+    fields += [(476, "I", start_delay_us), (480, "I", 1), (516, "I", 1)]
+    for off, fmt, v in fields:
+        struct.pack_into("<" + fmt, frame_header, off, v)
+    path.write_bytes(bytes(file_header) + bytes(frame_header) + bytes(128 * 48))
+
+
+def test_aris_frame_whose_fan_cannot_be_drawn_is_one_error(tmp_path):
+    # 60.0-60.384 m at 15 degrees: 480 rows for 0.4 m of range make a fan ~8400 pixels wide (> MAX_WIDTH)
+    p = tmp_path / "far.aris"
+    _one_frame_aris(p, 80000)
+    frames = list(ArisFrames(p))
+    assert len(frames) == 1 and frames[0].fatal and frames[0].image is None
+    assert frames[0].error.startswith(f"{p}: frame 0: no fan image: ")
+
+
+def test_fifo_named_aris_is_refused_without_blocking(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "pipe.aris"
+    os.mkfifo(fifo)
+    code = f"from sonar_proposals.runtime.sources.aris import open_aris\nopen_aris({str(fifo)!r})"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert out.returncode != 0 and f"{fifo}: not a regular file" in out.stderr
