@@ -85,7 +85,25 @@ class Received:
         return self.key.rsplit("/", 1)[-1]
 
 
-class RosPublisher:
+class _Endpoint:
+    """A Zenoh publisher or subscriber with its liveliness token; closing undeclares both, once."""
+
+    _lock: threading.Lock
+    _closed: bool
+    _token: Any
+    _entity: Any
+
+    def close(self) -> None:
+        """Undeclare the token, then the Zenoh entity (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._token.undeclare()
+            self._entity.undeclare()
+
+
+class RosPublisher(_Endpoint):
     """A ROS publisher: :meth:`put` sends CDR bytes with a fresh attachment (thread-safe)."""
 
     def __init__(self, session: Any, key: str, token: str, qos: Qos):
@@ -96,7 +114,7 @@ class RosPublisher:
         self._counter = SequenceCounter(self.gid)
         self._lock = threading.Lock()
         block = qos.reliability != BEST_EFFORT and qos.history == KEEP_ALL
-        self._pub = session.declare_publisher(
+        self._entity = session.declare_publisher(
             key,
             reliability=zenoh.Reliability.BEST_EFFORT if qos.best_effort else zenoh.Reliability.RELIABLE,
             congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
@@ -110,20 +128,11 @@ class RosPublisher:
             if self._closed:
                 raise ConfigError(f"ROS publisher on {self.key} is closed")
             att = self._counter.next(timestamp_ns)
-            self._pub.put(bytes(payload), attachment=att.encode())
+            self._entity.put(bytes(payload), attachment=att.encode())
         return att
 
-    def close(self) -> None:
-        """Undeclare the token, then the publisher (idempotent)."""
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-            self._token.undeclare()
-            self._pub.undeclare()
 
-
-class RosSubscriber:
+class RosSubscriber(_Endpoint):
     """A ROS subscriber: ``callback(Received)`` for each sample put on the topic, from any ROS distro."""
 
     def __init__(self, session: Any, key: str, token: str, callback: Callable[[Received], None]):
@@ -142,19 +151,10 @@ class RosSubscriber:
                 att, err = None, exc
             callback(Received(str(sample.key_expr), sample.payload.to_bytes(), att, err))
 
-        self._sub = session.declare_subscriber(key, on_sample)
+        self._entity = session.declare_subscriber(key, on_sample)
         self._token = session.liveliness().declare_token(token)
         self._closed = False
         self._lock = threading.Lock()
-
-    def close(self) -> None:
-        """Undeclare the token, then the subscriber (idempotent)."""
-        with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-            self._token.undeclare()
-            self._sub.undeclare()
 
 
 class RosParticipant:
