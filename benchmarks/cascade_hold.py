@@ -36,7 +36,7 @@ for n in names:
         assert f == 1
         b, sc = e.first.scored_windows(x)
         idx = candidates(sc, cfg)
-        kept = _suppress(b[idx], sc[idx], replace(cfg, top_k=_widen(cfg.top_k, R)))
+        kept = _suppress(b[idx], sc[idx], replace(cfg, top_k=_widen(cfg.top_k, R)), e.suppress)
         hb, hs = kept.boxes[:R], kept.scores[:R]
         new1, b1 = sec.score(x, hb, hs)
         bb, _ = rerank(kept.boxes, kept.scores, new1, 300, b1, cfg.nms_iou)

@@ -10,7 +10,13 @@ Each ``--model`` (a file or a bundled name; default: the bundled model) is timed
 one exists beside it, and with ``--threads`` intra-op threads (unpinned: on two cores; 0 skips it).
 One-thread cases run with the main thread pinned to one core; BLAS/OpenMP pools are limited to one
 thread. The cases are interleaved frame by frame and each figure is the best of ``--repeats`` passes per
-frame, mean over frames, so load from other processes spreads over all of them alike. "network" is the
+frame, mean over frames, so load from other processes spreads over all of them alike; multi-thread
+cases run last in each round and are followed by a pause of :data:`SPIN_PAUSE_S`, so that their
+pool's spinning threads are asleep before the next one-thread case (without it the case timed right
+after a 2-thread run loses up to a third of its core). ``--numpy-nms`` adds the first model with the
+numpy NMS of runtime/boxes.py instead of the engine's onnxruntime kernel (runtime/suppress.py): the
+engine as it was before that kernel. Each model's kernels (precision and layout: runtime/model.py, a
+trial at load) are printed with it. "network" is the
 onnxruntime run alone, "rest" the difference (validation, candidate selection, NMS, the rescorer).
 MACs per frame are counted from the ONNX graph for the working frame size (export/macs.py); the share
 of the core's peak is network MACs / network time / peak (runtime/cpu.py, whose assumptions are printed).
@@ -31,11 +37,13 @@ from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from sonar_proposals.runtime.boxes import nms  # noqa: E402
 from sonar_proposals.runtime.cpu import FP32_MACS_PER_CYCLE, INT8_MACS_PER_CYCLE, read_cpuinfo  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
 from sonar_proposals.runtime.model import int8_variant  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 
+SPIN_PAUSE_S = 0.02
 ALL_CORES = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
 ONE_CORE = {min(ALL_CORES)} if ALL_CORES else set()
 
@@ -84,9 +92,10 @@ def run_interleaved(cases: list[Case], frames, repeats: int) -> None:
         c.fn(frames[0])  # warm-up
         if c.net is not None:
             c.net(frames[0])
+    order = sorted(cases, key=lambda c: c.cores is ALL_CORES and len(ALL_CORES) > 1)  # multi-core last
     for _ in range(repeats):
         for i, f in enumerate(frames):
-            for c in cases:
+            for c in order:
                 set_cores(c.cores)
                 t = time.perf_counter()
                 c.fn(f)
@@ -95,6 +104,8 @@ def run_interleaved(cases: list[Case], frames, repeats: int) -> None:
                     t = time.perf_counter()
                     c.net(f)
                     c.net_s[i] = min(c.net_s[i], time.perf_counter() - t)
+                if c.cores is not ONE_CORE:
+                    time.sleep(SPIN_PAUSE_S)  # let the pool's spinning threads go to sleep
     set_cores(ONE_CORE)
 
 
@@ -109,6 +120,10 @@ def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], d
         Case(f"{name} fp32", lambda f: propose(f, cfg), lambda f: e1._run(f, cfg)),
         Case(f"{name} fp32 top-{cfg_alt.top_k}", lambda f: propose(f, cfg_alt)),
     ]
+    if args.numpy_nms and name == args.model_names[0]:
+        en = Engine(path, threads=1, precision="fp32", layout=e1.info.layout)
+        en.suppress = nms  # the numpy NMS, as the engine ran before runtime/suppress.py
+        cases.append(Case(f"{name} fp32 numpy-nms", lambda f: en.propose(f, cfg)))
     if int8_variant(path).is_file():
         e8 = Engine(path, threads=1, precision="int8")
         cases.append(Case(f"{name} int8", lambda f: e8.propose(f, cfg), lambda f: e8._run(f, cfg)))
@@ -126,6 +141,10 @@ def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], d
         )
     h, w = e1.working(np.zeros(frame_shape, np.uint8), cfg)[0].shape
     info = {"path": path, "cfg": cfg, "kib": path.stat().st_size / 1024, "wh": (w, h), "macs": None}
+    kernels = [f"1 thread {e1.info.precision} {e1.info.layout}"]
+    if args.threads > 1 and len(ALL_CORES) > 1:
+        kernels.append(f"{args.threads} threads {et.info.precision} {et.info.layout}")
+    info["kernels"] = ", ".join(kernels)
     if e1.info.rescorer is not None and e1.second is not None:
         info["kib"] += e1.info.rescorer.stat().st_size / 1024
     try:
@@ -155,6 +174,7 @@ def main(argv=None) -> None:
         "--threads", type=int, default=2, help="intra-op threads of the multi-core case (0: skip)"
     )
     ap.add_argument("--ghz", type=float, default=None, help="core clock for the peak (default: cpu MHz)")
+    ap.add_argument("--numpy-nms", action="store_true", help="also time the first model with the numpy NMS")
     args = ap.parse_args(argv)
     from sonar_proposals.runtime.model import resolve_model_path
 
@@ -162,6 +182,7 @@ def main(argv=None) -> None:
     source, frames = load_frames(args.data, args.frames)
     args.frames_list = frames
     models = [(m, resolve_model_path(m)) for m in (args.model or ["fast"])]
+    args.model_names = [m for m, _ in models]
     cpu = read_cpuinfo()
     h, w = frames[0].shape
     print(
@@ -199,7 +220,7 @@ def main(argv=None) -> None:
         print(
             f"\n{name}: {info['path']} ({info['kib']:.0f} KiB model + rescorer), working frame {ww[0]}x{ww[1]}, "
             f"top_k={c.top_k} nms={c.nms_iou} pre_nms={c.pre_nms} rescore={c.rescore}, "
-            f"{info['n']:.0f} proposals; "
+            f"{info['n']:.0f} proposals; kernels {info['kernels']}; "
             + (f"{macs / 1e9:.3f} GMAC per frame (network)" if macs else "MACs not counted")
         )
         for case in cases:

@@ -37,6 +37,10 @@ class ModelConfig:
     fc_hidden: int = 96
     head: str = "full"  # fast: "full" (Conv(H, 24x24)) or "separable" (Conv(rank, 24x1) Conv(H, 1x24))
     rank: int = 0  # separable: channels of the vertical pass; 0 with the full head
+    # fast: "pool" Conv(c0,3x3) Conv(c1,1x1) MP2 ..., or "stride" Conv(c0,3x3,stride 2) Conv(c1,1x1) ...:
+    # the first 2x downsampling by the first convolution instead of a pooling, so the 1x1 convolution
+    # and the pooling of full-resolution maps are gone (a quarter of the first stage's time, issue 15)
+    stem: str = "pool"
 
     def __post_init__(self) -> None:
         if self.arch not in ("tiny", "lenet", "fast"):
@@ -47,6 +51,8 @@ class ModelConfig:
             raise ConfigError("a separable head needs --arch fast and a positive rank")
         if self.head == "full" and self.rank:
             raise ConfigError(f"rank {self.rank} goes with a separable head only")
+        if self.stem not in ("pool", "stride") or (self.stem == "stride" and self.arch != "fast"):
+            raise ConfigError(f"stem {self.stem!r}: pool, or stride with --arch fast")
         want = 2 if self.arch == "lenet" else 4
         if len(self.channels) != want or min(self.channels) <= 0:
             raise ConfigError(f"{self.arch} needs {want} positive channel counts, got {self.channels}")
@@ -67,6 +73,8 @@ class ModelConfig:
         d = asdict(self)
         if self.head == "full":  # the fields of checkpoints before issue 15, so their exports stay identical
             del d["head"], d["rank"]
+        if self.stem == "pool":
+            del d["stem"]
         return d
 
     @classmethod
@@ -141,13 +149,16 @@ class LeNetObjectness(nn.Module):
         return torch.sigmoid(self.logits(x))
 
 
-def _tiny_features(c0: int, c1: int, c2: int, c3: int) -> nn.Sequential:
+def _tiny_features(c0: int, c1: int, c2: int, c3: int, stem: str = "pool") -> nn.Sequential:
+    """The tiny backbone; with ``stem="stride"`` the first convolution has stride 2 and the first
+    pooling is an identity (same layer indices, so ``pool`` weights load into it)."""
+    stride = stem == "stride"
     return nn.Sequential(
-        nn.Conv2d(1, c0, 3, padding=1),
+        nn.Conv2d(1, c0, 3, stride=2 if stride else 1, padding=1),
         nn.ReLU(),
         nn.Conv2d(c0, c1, 1),
         nn.ReLU(),
-        nn.MaxPool2d(2),
+        nn.Identity() if stride else nn.MaxPool2d(2),
         nn.Conv2d(c1, c2, 3, padding=1),
         nn.ReLU(),
         nn.Conv2d(c2, c3, 1),
@@ -167,7 +178,7 @@ class FastObjectness(nn.Module):
         super().__init__()
         self.cfg = cfg
         c3, f, hid, k = cfg.channels[-1], cfg.feature_size, cfg.fc_hidden, cfg.num_outputs
-        self.features = _tiny_features(*cfg.channels)
+        self.features = _tiny_features(*cfg.channels, stem=cfg.stem)
         if cfg.head == "separable":
             self.vertical = nn.Conv2d(c3, cfg.rank, (f, 1), bias=False)
             self.hidden = nn.Conv2d(cfg.rank, hid, (1, f))

@@ -3,10 +3,12 @@ optional second stage. numpy + onnxruntime only.
 
 ``Engine`` composes a :class:`~.stages.FirstStage` and an optional :class:`~.stages.SecondStage`
 (runtime/stages.py). The product's first stage is :class:`NetworkStage`: one onnxruntime session
-(CPUExecutionProvider, 1 intra-op thread by default; fp32, or the model's int8 variant where that is
-faster on this CPU: ``precision``, runtime/model.py) and the window table cached per frame size, so the
+(CPUExecutionProvider, 1 intra-op thread by default; fp32, or the model's int8 variant, with
+onnxruntime's blocked or plain kernels, whichever a trial at load finds faster on this CPU:
+``precision`` and ``layout``, runtime/model.py) and the window table cached per frame size, so the
 per-frame work is: validate, one ``session.run``, a top-k or threshold selection over the flattened
-maps, then NMS over the survivors. The second stage is the one the model names in its metadata
+maps, then NMS over the survivors (in onnxruntime's C++, runtime/suppress.py; the same indices as
+runtime/boxes.py :func:`~.boxes.nms`). The second stage is the one the model names in its metadata
 (runtime/rescore.py :func:`~.rescore.load_second_stage`, the rescorer) unless one is passed in: its
 best ``ProposalConfig.rescore`` proposals are re-ranked ahead of the rest.
 
@@ -42,6 +44,7 @@ from .model import ModelInfo, load_model
 from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
+from .suppress import Suppressor
 
 __all__ = [
     "DEFAULT_NMS",
@@ -94,9 +97,13 @@ class NetworkStage:
     """The first stage: the exported proposal network (one ONNX file, runtime/model.py)."""
 
     def __init__(
-        self, model_path: str | os.PathLike | None = None, threads: int = 1, precision: str = "auto"
+        self,
+        model_path: str | os.PathLike | None = None,
+        threads: int = 1,
+        precision: str = "auto",
+        layout: str = "auto",
     ):
-        self.session, self.info = load_model(model_path, threads, precision)
+        self.session, self.info = load_model(model_path, threads, precision, layout)
         self._cache: OrderedDict[tuple[int, int], _SizeCache] = OrderedDict()
 
     @property
@@ -171,13 +178,15 @@ class Engine:
         threads: int = 1,
         second: SecondStage | None = None,
         precision: str = "auto",
+        layout: str = "auto",
     ):
-        self.network = NetworkStage(model_path, threads, precision)
+        self.network = NetworkStage(model_path, threads, precision, layout)
         self.first: FirstStage = self.network
         self.info: ModelInfo = self.network.info
         self.second: SecondStage | None = (
             second if second is not None else load_second_stage(self.info, threads)
         )
+        self.suppress = Suppressor()
 
     @property
     def model_id(self) -> str:
@@ -243,9 +252,9 @@ class Engine:
         idx = candidates(scores, cfg)
         r = cfg.rescore if self.second is not None else 0
         if self.second is None or r == 0:
-            p = _suppress(boxes[idx], scores[idx], cfg)
+            p = _suppress(boxes[idx], scores[idx], cfg, self.suppress)
         else:  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
-            kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)))
+            kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)), self.suppress)
             p = self.second.rescore(x, kept, cfg)
         return p if f == 1 else Proposals(to_frame(p.boxes, f), p.scores)
 
@@ -279,15 +288,16 @@ def candidates(scores: np.ndarray, cfg: ProposalConfig) -> np.ndarray:
     return np.argpartition(scores, total - n)[total - n :] if 0 < n < total else np.arange(total)
 
 
-def _suppress(b: np.ndarray, s: np.ndarray, cfg: ProposalConfig) -> Proposals:
-    keep = nms(b, s, cfg.nms_iou, max_output=cfg.top_k)
+def _suppress(b: np.ndarray, s: np.ndarray, cfg: ProposalConfig, nms_fn=nms) -> Proposals:
+    keep = nms_fn(b, s, cfg.nms_iou, max_output=cfg.top_k)
     return Proposals(np.ascontiguousarray(b[keep]), np.ascontiguousarray(s[keep]))
 
 
-def select(boxes: np.ndarray, scores: np.ndarray, cfg: ProposalConfig) -> Proposals:
-    """Ranking (top k of the best ``pre_nms``) or thresholding (objectness >= T_o), then NMS."""
+def select(boxes: np.ndarray, scores: np.ndarray, cfg: ProposalConfig, nms_fn=nms) -> Proposals:
+    """Ranking (top k of the best ``pre_nms``) or thresholding (objectness >= T_o), then NMS
+    (``nms_fn``: runtime/boxes.py :func:`~.boxes.nms`, or the engine's :class:`~.suppress.Suppressor`)."""
     idx = candidates(scores, cfg)
-    return _suppress(boxes[idx], scores[idx], cfg)
+    return _suppress(boxes[idx], scores[idx], cfg, nms_fn)
 
 
 def _bilinear(grid: np.ndarray, ys: np.ndarray, xs: np.ndarray, h: int, w: int) -> np.ndarray:

@@ -2,10 +2,18 @@
 
 Precision (``load_model(..., precision=)``, ``Engine(..., precision=)``): ``fp32`` loads the file as
 given; ``int8`` its variant ``NAME.int8.onnx`` beside it (export-onnx --int8), ModelError if there is
-none; ``auto`` (the default) the int8 variant only where it exists, the CPU has integer dot-product
-instructions (runtime/cpu.py: avx512_vnni, avx_vnni, asimddp) and a trial at load (best of
-:data:`TRIAL_RUNS` runs of both on a zero frame of :data:`TRIAL_SIDE` pixels) finds it faster, else
-fp32. ``ModelInfo.precision`` and one INFO log line say which ran and why.
+none; ``auto`` (the default) also considers the int8 variant where it exists and the CPU has integer
+dot-product instructions (runtime/cpu.py: avx512_vnni, avx_vnni, asimddp).
+
+Layout (``layout=``): ``blocked`` lets onnxruntime rewrite convolutions into its channel-blocked NCHWc
+kernels (graph optimisation level "all"), ``plain`` keeps NCHW (level "extended"). Blocked kernels pad
+channels to the SIMD width (16 floats on AVX-512), which pays for wide layers and costs for narrow
+ones: the bundled ``fast`` (12-24 channels) runs faster blocked, narrower models plain. ``auto`` (the
+default) considers both.
+
+When more than one (precision, layout) pair is left, a trial at load (best of :data:`TRIAL_RUNS` runs
+of each on a zero frame of :data:`TRIAL_SIDE` pixels) picks the fastest. ``ModelInfo.precision``,
+``ModelInfo.layout`` and one INFO log line say which ran and why.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ from .windows import WindowConfig
 
 log = logging.getLogger(__name__)
 PRECISIONS = ("auto", "fp32", "int8")
+LAYOUTS = ("auto", "blocked", "plain")
 TRIAL_RUNS = 3
 TRIAL_SIDE = 256
 
@@ -54,6 +63,7 @@ class ModelInfo:
     rescorer: Path | None = None  # the rescoring stage's ONNX file (metadata ``rescorer``), if any
     full_scale: float = MODEL_FULL_SCALE  # input value of a full-scale pixel (``input`` metadata)
     precision: str = "fp32"  # the variant loaded: "fp32" (the file as given) or "int8" (NAME.int8.onnx)
+    layout: str = "blocked"  # onnxruntime's kernels: "blocked" (NCHWc) or "plain" (NCHW)
 
     @property
     def training(self) -> dict:
@@ -148,9 +158,10 @@ def first_line(exc: BaseException) -> str:
     return (text.splitlines()[0] if text else type(exc).__name__)[:200]
 
 
-def new_session(p: Path, threads: int, what: str = "model"):
-    """An onnxruntime CPU session with ``threads`` intra-op threads, run sequentially; ModelError
-    ("cannot load <what>") with one line if onnxruntime refuses the file."""
+def new_session(p: Path, threads: int, what: str = "model", layout: str = "blocked"):
+    """An onnxruntime CPU session with ``threads`` intra-op threads, run sequentially, ``layout``
+    ``blocked`` or ``plain`` (module docstring); ModelError ("cannot load <what>") with one line if
+    onnxruntime refuses the file."""
     import onnxruntime as ort
 
     if threads < 1:
@@ -160,6 +171,8 @@ def new_session(p: Path, threads: int, what: str = "model"):
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     opts.log_severity_level = 3
+    if layout == "plain":
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
     try:
         return ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises several private exception types
@@ -184,40 +197,57 @@ def _trial_ms(sess, side: int = TRIAL_SIDE, runs: int = TRIAL_RUNS) -> float:
     return best * 1000
 
 
-def choose_precision(p: Path, threads: int, precision: str):
-    """(file, session, precision, reason) for ``precision`` in :data:`PRECISIONS` (module docstring)."""
+def choose_precision(p: Path, threads: int, precision: str, layout: str = "auto"):
+    """(file, session, precision, layout, reason) for ``precision`` in :data:`PRECISIONS` and ``layout``
+    in :data:`LAYOUTS` (module docstring)."""
     if precision not in PRECISIONS:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if layout not in LAYOUTS:
+        raise ConfigError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
     q = int8_variant(p)
+    files, why = [(p, "fp32")], "asked for"
     if precision == "int8":
         if not q.is_file():
             raise ModelError(f"{q}: int8 variant not found")
-        return q, new_session(q, threads, "int8 model"), "int8", "asked for"
-    sess = new_session(p, threads, "model")
-    if precision == "fp32":
-        return p, sess, "fp32", "asked for"
-    if not q.is_file():
-        return p, sess, "fp32", f"no {q.name}"
-    if not has_int8_dot():
-        return p, sess, "fp32", "CPU without integer dot-product instructions"
-    s8 = new_session(q, threads, "int8 model")
-    try:
-        t32, t8 = _trial_ms(sess), _trial_ms(s8)
-    except Exception as exc:  # onnxruntime raises several private exception types
-        return p, sess, "fp32", f"{q.name} does not run ({first_line(exc)})"
-    trial = f"trial {t8:.1f} ms int8 vs {t32:.1f} ms fp32"
-    if t8 < t32:
-        return q, s8, "int8", f"{trial}, CPU with integer dot products"
-    return p, sess, "fp32", f"{trial}: int8 not faster"
+        files = [(q, "int8")]
+    elif precision == "auto":
+        if not q.is_file():
+            why = f"no {q.name}"
+        elif not has_int8_dot():
+            why = "CPU without integer dot-product instructions"
+        else:
+            files.append((q, "int8"))
+            why = "CPU with integer dot products"
+    layouts = ["blocked", "plain"] if layout == "auto" else [layout]
+    pairs = [(f, prec, lay) for f, prec in files for lay in layouts]
+    sessions = [
+        new_session(f, threads, "int8 model" if prec == "int8" else "model", lay) for f, prec, lay in pairs
+    ]
+    if len(pairs) == 1:
+        (f, prec, lay), s = pairs[0], sessions[0]
+        return f, s, prec, lay, f"{prec} {why}, {lay} asked for"
+    times = []
+    for s in sessions:
+        try:
+            times.append(_trial_ms(s))
+        except Exception:  # onnxruntime raises several private exception types
+            times.append(math.inf)  # a variant that does not run is not chosen (the first if none runs)
+    best = min(range(len(pairs)), key=lambda i: times[i])
+    f, prec, lay = pairs[best]
+    trial = ", ".join(f"{pp} {ll} {tt:.1f} ms" for (_, pp, ll), tt in zip(pairs, times))
+    return f, sessions[best], prec, lay, f"trial {trial}; {why}"
 
 
-def load_model(path: str | os.PathLike | None = None, threads: int = 1, precision: str = "auto"):
+def load_model(
+    path: str | os.PathLike | None = None, threads: int = 1, precision: str = "auto", layout: str = "auto"
+):
     """Return ``(onnxruntime.InferenceSession, ModelInfo)``; ModelError with one clear line otherwise.
-    ``precision``: ``auto``, ``fp32`` or ``int8`` (module docstring)."""
+    ``precision``: ``auto``, ``fp32`` or ``int8``; ``layout``: ``auto``, ``blocked`` or ``plain``
+    (module docstring)."""
     p = resolve_model_path(path)
     if not p.is_file():
         raise ModelError(f"{p}: model file not found")
-    p, sess, prec, why = choose_precision(p, threads, precision)
+    p, sess, prec, lay, why = choose_precision(p, threads, precision, layout)
     meta = dict(sess.get_modelmeta().custom_metadata_map)
     model_id, windows, outputs = parse_metadata(p, meta)
     inputs = sess.get_inputs()
@@ -237,11 +267,12 @@ def load_model(path: str | os.PathLike | None = None, threads: int = 1, precisio
         parse_rescorer(p, meta),
         parse_full_scale(p, meta),
         prec,
+        lay,
     )
-    log.info("model %s: %s %s (%s)", model_id, prec, p, why)
+    log.info("model %s: %s %s %s (%s)", model_id, prec, lay, p, why)
     return sess, info
 
 
 def read_metadata(path: str | os.PathLike) -> ModelInfo:
     """Model info without keeping a session (reads the file through onnxruntime)."""
-    return load_model(path, precision="fp32")[1]
+    return load_model(path, precision="fp32", layout="blocked")[1]

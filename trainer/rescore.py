@@ -3,7 +3,11 @@
 For every training frame (and its left-right mirror) the proposal model (an exported ONNX file) gives
 its best ``per_frame`` proposals after NMS; each is cropped (runtime/crops.py) and labelled with its
 best IoU against the frame's boxes. The rescorer (export/rescore.py) learns that IoU with binary
-cross-entropy on soft targets. Validation: the same on ``val_split`` frames (no mirror), loss and
+cross-entropy on soft targets, and (``box_deltas``) the deltas towards that box for proposals with
+IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that many jittered copies of
+every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0.2))) that teach the
+deltas only: the proposals alone give few examples close to the object, which is where the last few
+pixels of a tight box are learnt. Validation: the same on ``val_split`` frames (no mirror), loss and
 recall at 10 / 50 when the best ``rerank`` proposals are re-ranked.
 """
 
@@ -55,6 +59,7 @@ class RescoreTrainConfig:
     box_deltas: bool = True  # also learn to refine each proposal (4 deltas, smooth L1)
     reg_iou: float = 0.3  # proposals with at least this IoU learn deltas towards their box
     reg_weight: float = 1.0
+    jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
@@ -77,9 +82,33 @@ def parse_args(argv=None) -> RescoreTrainConfig:
     return RescoreTrainConfig(**vars(p.parse_args(argv)))
 
 
-def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None):
+JITTER_CENTRE = 0.1  # sd of a jittered box's centre shift, as a fraction of its side
+JITTER_LOG_SIDE = 0.2  # sd of the log of a jittered box's side scale
+
+
+def jittered(gt: np.ndarray, copies: int, shape: tuple[int, ...], rng) -> np.ndarray:
+    """``copies`` jittered versions of every box of ``gt`` (G, 4) inside a frame of ``shape``:
+    (copies * G, 4) float32, at least 2 pixels a side."""
+    if copies < 1 or gt.shape[0] == 0:
+        return np.zeros((0, 4), np.float32)
+    g = np.repeat(gt.astype(np.float32), copies, axis=0)
+    w, h = g[:, 2] - g[:, 0], g[:, 3] - g[:, 1]
+    cx = (g[:, 0] + g[:, 2]) / 2 + rng.normal(0, JITTER_CENTRE, len(g)) * w
+    cy = (g[:, 1] + g[:, 3]) / 2 + rng.normal(0, JITTER_CENTRE, len(g)) * h
+    w = w * np.exp(rng.normal(0, JITTER_LOG_SIDE, len(g)))
+    h = h * np.exp(rng.normal(0, JITTER_LOG_SIDE, len(g)))
+    b = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1)
+    b[:, 0::2] = np.clip(b[:, 0::2], 0, shape[1])
+    b[:, 1::2] = np.clip(b[:, 1::2], 0, shape[0])
+    ok = (b[:, 2] - b[:, 0] >= 2) & (b[:, 3] - b[:, 1] >= 2)
+    return b[ok].astype(np.float32)
+
+
+def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None, rng=None):
     """Crops (M, S, S) float16, extras (M, 3), target IoU (M,), delta targets (M, 4) towards each
-    proposal's best box, frame index (M,), and per frame the proposals (P, 4) and boxes (G, 4)."""
+    proposal's best box, frame index (M,), and per frame the proposals (P, 4) and boxes (G, 4); with
+    ``rng`` and ``cfg.jitter``, jittered boxes follow each frame's proposals (target IoU -1: deltas
+    only; their extras take the score of the proposal that overlaps them most)."""
     pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
     crops, extras, ious, deltas, index, props, gts = [], [], [], [], [], [], []
     for image, boxes in frames:
@@ -99,6 +128,14 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
             index.append(np.full(len(p), len(props)))
             props.append(p.boxes)
             gts.append(gt)
+            if rng is not None and cfg.jitter > 0 and gt.shape[0] and len(p):
+                j = jittered(gt, cfg.jitter, im.shape, rng)
+                crops.append(crop_boxes(im.astype(np.float32), j, cfg.size, cfg.context).astype(np.float16))
+                extras.append(rescore_extras(j, p.scores[box_iou(j, p.boxes).argmax(1)]))
+                iou = box_iou(j, gt)
+                ious.append(np.full(len(j), -1.0, np.float32))
+                deltas.append(encode_deltas(box_anchors(j), gt[iou.argmax(1)], DELTA_SCALE).T)
+                index.append(np.full(len(j), -1))
         if progress is not None:
             progress.update(1)
     k = cfg.size
@@ -148,14 +185,15 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
-        tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar)
+        tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng)
         vc, ve, vy, _, vi, vp, vg = proposal_crops(engine, val_frames, cfg, False, bar)
     if len(ty) == 0:
         raise DataError("the proposal model gave no proposals on the training frames")
     sample = tc[:: max(1, len(tc) // 2000)].astype(np.float32)
     norm = {"mean": float(sample.mean()), "std": float(sample.std() + 1e-6)}
     net = RescoreNet(RescoreConfig(cfg.size, cfg.context, tuple(cfg.channels), cfg.hidden, cfg.box_deltas))
-    tmask = ty >= cfg.reg_iou
+    tmask = (ty >= cfg.reg_iou) | (ty < 0)  # proposals near a box, and the jittered boxes
+    smask = ty >= 0  # the score is learnt on proposals only
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     steps = cfg.epochs * max(1, -(-len(ty) // cfg.batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)
@@ -182,8 +220,8 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
 
     before = rerank_recall(ve[:, 2], vi, vp, vg, cfg.rerank)  # the first stage's own order
     print(
-        f"rescorer: {sum(p.numel() for p in net.parameters())} parameters, {len(ty)} train / {len(vy)} "
-        f"val proposals; first stage val recall @10/@50 {before[0]:.3f}/{before[1]:.3f}",
+        f"rescorer: {sum(p.numel() for p in net.parameters())} parameters, {int(smask.sum())} train "
+        f"proposals + {int((~smask).sum())} jittered boxes / {len(vy)} val proposals; first stage val recall @10/@50 {before[0]:.3f}/{before[1]:.3f}",
         file=sys.stderr,
     )
     history, best = [], float("inf")
@@ -196,7 +234,12 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         ):
             j = np.sort(perm[i : i + cfg.batch_size])
             logit, d = net(*tensors(tc, te, j))
-            loss = torch.nn.functional.binary_cross_entropy_with_logits(logit, torch.from_numpy(ty[j]))
+            sm = torch.from_numpy(smask[j])
+            loss = (
+                torch.nn.functional.binary_cross_entropy_with_logits(logit[sm], torch.from_numpy(ty[j])[sm])
+                if bool(sm.any())
+                else logit.sum() * 0.0
+            )
             m = torch.from_numpy(tmask[j])
             if d is not None and bool(m.any()):
                 reg = torch.nn.functional.smooth_l1_loss(d[m], torch.from_numpy(td[j])[m], beta=1 / 9)

@@ -51,6 +51,7 @@ class TrainConfig:
     hidden: int | None = None  # fast: the head's hidden size (default FAST_HIDDEN)
     head: str = "full"  # fast: "full" Conv(H, 24x24) or "separable" Conv(rank, 24x1) Conv(H, 1x24)
     rank: int = 0  # separable head: channels of the vertical pass
+    stem: str = "pool"  # fast: "pool" (Conv 3x3, Conv 1x1, MaxPool) or "stride" (Conv 3x3 stride 2, Conv 1x1)
     hard_cells: int = 0  # frames, arch fast: also train the N cells with the largest error (trainer/hard.py)
     init: str | None = None  # start from this checkpoint's weights (a warm start with a fresh optimiser)
     keep_epochs: bool = False  # also save every epoch's weights as epoch<N>.pt
@@ -89,6 +90,12 @@ def parse_args(argv=None) -> TrainConfig:
     )
     p.add_argument(
         "--rank", type=positive_int, default=None, help="separable head: channels of its vertical pass"
+    )
+    p.add_argument(
+        "--stem",
+        choices=("pool", "stride"),
+        default=d.stem,
+        help="fast: first downsampling by a 2x max pooling, or by a stride-2 first convolution",
     )
     p.add_argument(
         "--no-box-deltas",
@@ -147,7 +154,9 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.channels:
         mcfg = dataclasses.replace(mcfg, channels=tuple(cfg.channels))
     if cfg.arch == "fast":
-        mcfg = dataclasses.replace(mcfg, fc_hidden=cfg.hidden or mcfg.fc_hidden, head=cfg.head, rank=cfg.rank)
+        mcfg = dataclasses.replace(
+            mcfg, fc_hidden=cfg.hidden or mcfg.fc_hidden, head=cfg.head, rank=cfg.rank, stem=cfg.stem
+        )
     if cfg.hard_cells and (cfg.input != "frames" or cfg.arch != "fast"):
         raise ConfigError("--hard-cells goes with --input frames --arch fast")
     mcfg = ModelConfig.from_dict(mcfg.to_dict())
@@ -380,7 +389,8 @@ def train(cfg: TrainConfig) -> dict:
 def _init_state(path: str, mcfg: ModelConfig) -> dict:
     """The weights of checkpoint ``path`` for a model of ``mcfg``: as stored, or, from a ``fast``
     checkpoint with the same head size, its backbone narrowed to ``mcfg.channels`` and a full head
-    factorised by SVD into a separable one (export/model.py)."""
+    factorised by SVD into a separable one (export/model.py); a ``pool`` stem's weights load into a
+    ``stride`` stem as they are (the same layers)."""
     blob = read_checkpoint(path)
     state = blob["state_dict"]
     try:
@@ -389,7 +399,10 @@ def _init_state(path: str, mcfg: ModelConfig) -> dict:
         raise CheckpointError(f"{path}: inconsistent checkpoint ({str(exc).splitlines()[0]})") from None
     if other == mcfg:
         return state
-    same = dataclasses.replace(other, channels=mcfg.channels, head=mcfg.head, rank=mcfg.rank) == mcfg
+    same = (
+        dataclasses.replace(other, channels=mcfg.channels, head=mcfg.head, rank=mcfg.rank, stem=mcfg.stem)
+        == mcfg
+    )
     if other.arch != "fast" or not same or (other.head == "separable" and other.rank != mcfg.rank):
         raise ConfigError(f"{path}: --init needs a fast checkpoint with this model's head size")
     if other.channels != mcfg.channels:

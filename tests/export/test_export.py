@@ -112,7 +112,7 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
     if "rescorer" in read_metadata(bundled).metadata:
         flags.append(f"--rescorer={files('sonar_proposals.trainer') / 'models' / f'{name}.rescore.pt'}")
     assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check", *flags]) == 0
-    a, b = Engine(bundled), Engine(tmp_path / "re.onnx")
+    a, b = Engine(bundled, layout="blocked"), Engine(tmp_path / "re.onnx", layout="blocked")  # same kernels
     ma, mb = dict(a.model.metadata), dict(b.model.metadata)
     if "rescorer" in ma:  # the file name differs (re.rescore.onnx); the rescorer itself must not
         assert json.loads(ma.pop("rescorer"))["model_id"] == json.loads(mb.pop("rescorer"))["model_id"]

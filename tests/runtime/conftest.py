@@ -1,6 +1,7 @@
 """Fixtures of the service tests (tests/runtime/service/, test_replay.py): real processes, real Zenoh on 127.0.0.1.
 
-Every fixture here is named ``svc_*`` so it cannot clash with fixtures of other runtime tests.
+Every service fixture here is named ``svc_*`` so it cannot clash with fixtures of other runtime tests;
+``reference_nms`` is the loop NMS that test_boxes.py and test_suppress.py check against.
 """
 
 from __future__ import annotations
@@ -17,6 +18,31 @@ from pathlib import Path
 import pytest
 
 ROUTER_SCRIPT = Path(__file__).with_name("svc_zenoh_router.py")
+
+
+def _loop_nms(boxes, scores, thr):
+    """Loop-based greedy NMS, written independently of the vectorised one."""
+    order = sorted(range(len(scores)), key=lambda i: (-scores[i], i))
+    keep = []
+    for i in order:
+        ok = True
+        for j in keep:
+            b, c = boxes[i], boxes[j]
+            iw = max(0.0, min(b[2], c[2]) - max(b[0], c[0]))
+            ih = max(0.0, min(b[3], c[3]) - max(b[1], c[1]))
+            inter = iw * ih
+            union = (b[2] - b[0]) * (b[3] - b[1]) + (c[2] - c[0]) * (c[3] - c[1]) - inter
+            if union > 0 and inter / union > thr:
+                ok = False
+                break
+        if ok:
+            keep.append(i)
+    return keep
+
+
+@pytest.fixture(scope="session")
+def reference_nms():
+    return _loop_nms
 
 
 def _free_port() -> int:

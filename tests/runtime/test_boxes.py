@@ -3,26 +3,6 @@ import pytest
 from sonar_proposals.runtime.boxes import box_iou, nms, xywh_to_xyxy, xyxy_to_xywh
 
 
-def reference_nms(boxes, scores, thr):
-    """Loop-based greedy NMS, written independently of the vectorised one."""
-    order = sorted(range(len(scores)), key=lambda i: (-scores[i], i))
-    keep = []
-    for i in order:
-        ok = True
-        for j in keep:
-            b, c = boxes[i], boxes[j]
-            iw = max(0.0, min(b[2], c[2]) - max(b[0], c[0]))
-            ih = max(0.0, min(b[3], c[3]) - max(b[1], c[1]))
-            inter = iw * ih
-            union = (b[2] - b[0]) * (b[3] - b[1]) + (c[2] - c[0]) * (c[3] - c[1]) - inter
-            if union > 0 and inter / union > thr:
-                ok = False
-                break
-        if ok:
-            keep.append(i)
-    return keep
-
-
 def test_iou_hand_computed():
     a = np.array([[0, 0, 10, 10]], np.float32)
     b = np.array([[5, 0, 15, 10], [0, 0, 10, 10], [20, 20, 30, 30], [0, 0, 5, 5]], np.float32)
@@ -46,7 +26,7 @@ def test_empty_in_empty_out():
 
 @pytest.mark.parametrize("seed", range(12))
 @pytest.mark.parametrize("thr", [0.0, 0.3, 0.5, 0.8, 1.0])
-def test_nms_matches_reference(seed, thr):
+def test_nms_matches_reference(reference_nms, seed, thr):
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 120))
     xy = rng.uniform(0, 100, (n, 2))
@@ -63,7 +43,7 @@ def test_nms_matches_reference(seed, thr):
 
 @pytest.mark.parametrize("seed", range(3))
 @pytest.mark.parametrize("block", [8, 64])
-def test_nms_over_many_sorted_chunks_matches_reference(seed, block):
+def test_nms_over_many_sorted_chunks_matches_reference(reference_nms, seed, block):
     """Enough boxes that the score order is built in several chunks (4 x block, then 4x more each),
     with ties across chunk boundaries."""
     rng = np.random.default_rng(100 + seed)

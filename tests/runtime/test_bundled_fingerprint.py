@@ -51,7 +51,7 @@ def card_recall() -> dict[str, tuple[float, ...]]:
 @pytest.mark.parametrize("name", sorted(PINNED))
 def test_bundled_model_fingerprint(val, name):
     frames, _ = val
-    engine = Engine(name)
+    engine = Engine(name, layout="blocked")  # the kernels the pins were made with (auto picks by trial)
     cfg = engine.default_config()
     digest = hashlib.sha256()
     for frame in frames:

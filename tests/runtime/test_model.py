@@ -64,7 +64,7 @@ def test_precision_int8_variant_beside_the_model(tmp_path, caplog):
         load_model(path, precision="int4")
     with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
         info = load_model(path)[1]
-    assert (info.precision, info.path) == ("fp32", path) and "(no m.int8.onnx)" in caplog.text
+    assert (info.precision, info.path) == ("fp32", path) and "no m.int8.onnx)" in caplog.text
     # an "int8 variant" that is a copy of the fp32 file with its own id: which file ran is visible
     proto = onnx.load(str(path))
     for p in proto.metadata_props:
@@ -77,8 +77,36 @@ def test_precision_int8_variant_beside_the_model(tmp_path, caplog):
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
         info = load_model(path)[1]  # auto: a timed trial where the CPU has dot products, else fp32
+    assert "trial" in caplog.text  # two layouts at least
     if has_int8_dot():
-        assert "trial" in caplog.text and info.path.name == f"m.{info.precision}.onnx".replace(".fp32", "")
+        assert info.path.name == f"m.{info.precision}.onnx".replace(".fp32", "")
     else:
         assert info.precision == "fp32" and "CPU without integer dot-product" in caplog.text
     assert Engine(path, precision="fp32").info.precision == "fp32"
+
+
+def test_layout_asked_for_or_chosen_by_trial(tmp_path, caplog):
+    import logging
+
+    import numpy as np
+    from sonar_proposals.runtime.errors import ConfigError
+    from sonar_proposals.runtime.model import load_model
+
+    path = rewrite(tmp_path)
+    with pytest.raises(ConfigError, match="layout must be one of auto, blocked, plain"):
+        load_model(path, layout="nhwc")
+    x = np.random.default_rng(0).uniform(0, 255, (1, 1, 200, 232)).astype(np.float32)
+    outs = {}
+    for layout in ("blocked", "plain"):
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+            sess, info = load_model(path, precision="fp32", layout=layout)
+        assert info.layout == layout and f"{layout} asked for" in caplog.text and "trial" not in caplog.text
+        outs[layout] = sess.run(None, {info.input_name: x})
+    for a, b in zip(outs["blocked"], outs["plain"]):  # the same network, other kernels
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4)
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+        info = load_model(path, precision="fp32")[1]
+    assert info.layout in ("blocked", "plain")
+    assert "trial fp32 blocked" in caplog.text and "fp32 plain" in caplog.text

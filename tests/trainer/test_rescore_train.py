@@ -39,3 +39,30 @@ def test_missing_model_is_one_line_exit_2(tmp_path, capsys):
         main(["--synthetic", "4", "--model", str(tmp_path / "none.onnx"), "--out", str(tmp_path / "o")]) == 2
     )
     assert "model file not found" in capsys.readouterr().err
+
+
+def test_jittered_boxes_stay_near_their_box_and_inside_the_frame():
+    from sonar_proposals.runtime.boxes import box_iou
+    from sonar_proposals.trainer.rescore import jittered
+
+    gt = np.array([[10, 20, 50, 100], [0, 0, 30, 30]], np.float32)
+    rng = np.random.default_rng(0)
+    j = jittered(gt, 200, (120, 60), rng)
+    assert j.dtype == np.float32 and 380 <= len(j) <= 400  # 2 x 200, a few too thin dropped
+    assert j[:, 0].min() >= 0 and j[:, 1].min() >= 0 and j[:, 2].max() <= 60 and j[:, 3].max() <= 120
+    best = box_iou(j, gt).max(1)
+    assert np.median(best) > 0.6 and (best > 0.3).mean() > 0.95  # sd 0.1 of the side, 0.2 in log size
+    assert jittered(gt, 0, (120, 60), rng).shape == (0, 4)
+    assert jittered(np.zeros((0, 4), np.float32), 3, (120, 60), rng).shape == (0, 4)
+
+
+def test_jitter_adds_delta_only_samples(tmp_path, capsys):
+    out = tmp_path / "rs"
+    args = ["--synthetic", "6", "--epochs", "1", "--per-frame", "10", "--size", "8", "--channels", "4",
+            "--hidden", "4", "--jitter", "3", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    m = [w for w in err.split(",") if "jittered boxes" in w]
+    assert m and int(m[0].split("+")[1].split()[0]) > 0  # "... N train proposals + M jittered boxes"
+    _, blob = load_rescorer(out / "best.pt")
+    assert blob["training"]["config"]["jitter"] == 3

@@ -1,0 +1,64 @@
+"""Greedy NMS in onnxruntime's C++: the engine's suppression of a frame's candidates.
+
+:class:`Suppressor` runs the one-node ``NonMaxSuppression`` graph shipped as runtime/kernels/nms.onnx
+(built by export/nms_graph.py). It returns exactly what :func:`~.boxes.nms` returns (the reference,
+checked against a loop in tests/runtime/test_suppress.py): indices of the kept boxes, best first, ties
+by lower index, a box suppressed when its IoU with a kept better box is strictly greater than ``iou``,
+at most ``max_output``. It is 4x faster than the numpy blocks for 100 kept boxes of 20000 candidates
+and 3x for 300 (docs/EXPERIMENTS.md, issue 15), which is what keeps top-k 300 near the top-k 100 time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .boxes import as_boxes
+from .errors import ModelError
+
+NMS_FILE = Path(__file__).with_name("kernels") / "nms.onnx"
+NMS_INPUTS = ("boxes", "scores", "max_output", "iou")
+NMS_OUTPUT = "selected"
+NMS_OPSET = 11
+
+
+class Suppressor:
+    """``Suppressor()(boxes, scores, iou, max_output)``: :func:`~.boxes.nms` in one ``session.run``."""
+
+    def __init__(self, path: Path = NMS_FILE):
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1  # the kernel is sequential
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises several private exception types
+            text = str(exc).strip().splitlines()
+            raise ModelError(
+                f"{path}: cannot load the NMS kernel ({text[0][:200] if text else exc})"
+            ) from None
+        names = tuple(i.name for i in self.session.get_inputs())
+        if names != NMS_INPUTS:
+            raise ModelError(f"{path}: NMS kernel inputs {list(names)}, expected {list(NMS_INPUTS)}")
+
+    def __call__(self, boxes, scores, iou: float, max_output: int | None = None) -> np.ndarray:
+        b = as_boxes(boxes)
+        s = np.ascontiguousarray(np.asarray(scores, dtype=np.float32).reshape(-1))
+        if s.shape[0] != b.shape[0]:
+            raise ValueError(f"{b.shape[0]} boxes but {s.shape[0]} scores")
+        if not 0.0 <= iou <= 1.0:
+            raise ValueError(f"NMS IoU threshold must be in [0, 1], got {iou}")
+        limit = b.shape[0] if max_output is None else int(max_output)
+        if b.shape[0] == 0 or limit <= 0:
+            return np.zeros(0, np.int64)
+        feeds = {
+            NMS_INPUTS[0]: b[None],
+            NMS_INPUTS[1]: s[None, None],
+            NMS_INPUTS[2]: np.array([limit], np.int64),
+            NMS_INPUTS[3]: np.array([iou], np.float32),
+        }
+        selected = self.session.run([NMS_OUTPUT], feeds)[0]  # (M, 3): batch, class, index
+        return np.ascontiguousarray(selected[:, 2], dtype=np.int64)

@@ -1,0 +1,75 @@
+"""The ``stride`` stem of ``fast`` (export/model.py): a stride-2 first convolution instead of the first
+max pooling; same layers and parameters as ``pool``, patch, dense and exported forms agree."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
+from sonar_proposals.export.cli import main  # noqa: E402
+from sonar_proposals.export.model import ModelConfig, build_model, cell_logits, count_parameters  # noqa: E402
+from sonar_proposals.runtime.engine import Engine  # noqa: E402
+from sonar_proposals.runtime.errors import ConfigError  # noqa: E402
+from sonar_proposals.runtime.windows import WindowConfig, padded_levels  # noqa: E402
+
+WIN = WindowConfig.grid(sizes=(24, 40), aspects=(0.5, 1.0, 2.0))
+POOL = ModelConfig(
+    arch="fast", num_outputs=WIN.num_shapes, channels=(6, 6, 8, 4), fc_hidden=8, head="separable", rank=3
+)
+STRIDE = dataclasses.replace(POOL, stem="stride")
+
+
+def test_config_round_trip_and_errors():
+    assert ModelConfig.from_dict(STRIDE.to_dict()) == STRIDE and STRIDE.to_dict()["stem"] == "stride"
+    assert "stem" not in POOL.to_dict()  # files written before the stem existed stay identical
+    assert count_parameters(build_model(STRIDE)) == count_parameters(build_model(POOL))
+    with pytest.raises(ConfigError, match="stem"):
+        dataclasses.replace(POOL, stem="conv")
+    with pytest.raises(ConfigError, match="stem"):
+        ModelConfig(arch="tiny", num_outputs=1, stem="stride")
+
+
+def test_pool_weights_load_and_the_first_conv_has_stride_2():
+    pool, stride = build_model(POOL), build_model(STRIDE)
+    stride.load_state_dict(pool.state_dict())  # same layer names and shapes
+    assert stride.features[0].stride == (2, 2) and isinstance(stride.features[4], torch.nn.Identity)
+    with torch.no_grad():
+        assert stride.features(torch.zeros(1, 1, 96, 96)).shape[2:] == (24, 24)  # stride 4, like pool
+
+
+def test_dense_form_equals_patch_form():
+    torch.manual_seed(1)
+    m = build_model(STRIDE).eval()
+    level = torch.randn(1, 1, 120, 136)
+    with torch.no_grad():
+        logits = m.dense(level)
+        assert logits.shape[1:] == (WIN.num_shapes, 120 // 4 - 23, 136 // 4 - 23)
+        rows, cols = logits.shape[2:]
+        r, c = torch.meshgrid(torch.arange(rows), torch.arange(cols), indexing="ij")
+        ref = cell_logits(m, level, r.reshape(-1), c.reshape(-1))
+        np.testing.assert_allclose(logits[0].permute(1, 2, 0).reshape(-1, ref.shape[1]), ref, atol=1e-4)
+
+
+def test_export_is_exact(tmp_path, capsys):
+    torch.manual_seed(0)
+    model = build_model(STRIDE)
+    path = tmp_path / "stride.pt"
+    save_checkpoint(path, model, STRIDE, WIN, {"mean": 40.0, "std": 25.0}, {}, {}, "test-stride")
+    assert main([str(path), "-o", str(tmp_path / "s.onnx")]) == 0
+    out = capsys.readouterr().out
+    diffs = [
+        float(ln.rsplit("max abs diff ", 1)[1].split()[0])
+        for ln in out.splitlines()
+        if ln[:3] in ("(a)", "(b)")
+    ]
+    assert len(diffs) == 2 and max(diffs) < 1e-5
+    frame = np.random.default_rng(0).integers(0, 256, (240, 200)).astype(np.uint8)
+    _, outs = Engine(tmp_path / "s.onnx")._run(frame)
+    model, _, windows, _ = load_checkpoint(path)
+    lv = torch.from_numpy((padded_levels(frame.astype(np.float32), windows)[0] - 40.0) / 25.0)[None, None]
+    with torch.no_grad():
+        np.testing.assert_allclose(outs[0], torch.sigmoid(model.dense(lv.float())).numpy(), atol=1e-5)
