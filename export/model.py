@@ -149,12 +149,27 @@ class LeNetObjectness(nn.Module):
         return torch.sigmoid(self.logits(x))
 
 
+class StrideConv(nn.Conv2d):
+    """3x3 convolution with stride 2 and one zero row and column before the input (none after): the
+    output of an H x W input is floor(H/2) x floor(W/2), as after ``Conv(3x3, padding 1)`` and a 2x
+    pooling, so the maps keep the pooling stem's geometry at every size (a symmetric padding would
+    give ceil(H/2) for odd H). Output cell i sees input rows 2i-1..2i+1. On even sizes it equals
+    ``Conv2d(..., stride=2, padding=1)``, the bottom padding never being read."""
+
+    def __init__(self, c_in: int, c_out: int):
+        super().__init__(c_in, c_out, 3, stride=2, padding=0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(nn.functional.pad(x, (1, 0, 1, 0)))
+
+
 def _tiny_features(c0: int, c1: int, c2: int, c3: int, stem: str = "pool") -> nn.Sequential:
-    """The tiny backbone; with ``stem="stride"`` the first convolution has stride 2 and the first
-    pooling is an identity (same layer indices, so ``pool`` weights load into it)."""
+    """The tiny backbone; with ``stem="stride"`` the first convolution has stride 2
+    (:class:`StrideConv`) and the first pooling is an identity (same layer indices, so ``pool``
+    weights load into it)."""
     stride = stem == "stride"
     return nn.Sequential(
-        nn.Conv2d(1, c0, 3, stride=2 if stride else 1, padding=1),
+        StrideConv(1, c0) if stride else nn.Conv2d(1, c0, 3, padding=1),
         nn.ReLU(),
         nn.Conv2d(c0, c1, 1),
         nn.ReLU(),

@@ -30,6 +30,7 @@ from ..export.model import (
 from ..runtime.argtypes import positive_int
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
+from .copypaste import object_bank, paste
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
@@ -65,6 +66,7 @@ class TrainConfig:
     flip: bool = True
     gain: float = 0.2
     exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
+    paste: int = 0  # frames input: paste 0..N objects of the training frames into each (trainer/copypaste.py)
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -126,6 +128,12 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--no-flip", dest="flip", action="store_false")
     p.add_argument("--gain", type=float, default=d.gain, help="log-gain augmentation range")
     p.add_argument("--exclude-classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
+    p.add_argument(
+        "--paste",
+        type=int,
+        default=d.paste,
+        help="frames input: paste 0..N objects of the training frames into each",
+    )
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -164,6 +172,11 @@ def train(cfg: TrainConfig) -> dict:
     train_frames, val_frames, desc = training_frames(
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames, cfg.exclude_classes
     )
+    if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
+        raise ConfigError("--paste goes with --input frames on the watertank data")
+    bank = object_bank(cfg.data, cfg.train_split, cfg.exclude_classes) if cfg.paste else []
+    if cfg.paste:
+        print(f"copy-paste: {len(bank)} objects, 0-{cfg.paste} pasted per training frame", file=sys.stderr)
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
     norm = {"mean": float(pix.mean()), "std": float(pix.std() + 1e-6)}
     vrng = np.random.default_rng(12345)
@@ -256,6 +269,8 @@ def train(cfg: TrainConfig) -> dict:
         opt.zero_grad(set_to_none=True)
         for k, i in enumerate(rng.permutation(len(train_frames))):
             img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
+            if bank:
+                img, boxes = paste(img, boxes, bank, cfg.paste, rng)
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
             cells = sample_cells(
                 boxes,

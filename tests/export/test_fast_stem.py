@@ -38,7 +38,14 @@ def test_pool_weights_load_and_the_first_conv_has_stride_2():
     stride.load_state_dict(pool.state_dict())  # same layer names and shapes
     assert stride.features[0].stride == (2, 2) and isinstance(stride.features[4], torch.nn.Identity)
     with torch.no_grad():
-        assert stride.features(torch.zeros(1, 1, 96, 96)).shape[2:] == (24, 24)  # stride 4, like pool
+        for h, w in ((96, 96), (97, 101), (99, 98), (5, 7)):  # odd sizes too: the pooling stem's maps
+            assert (
+                stride.features(torch.zeros(1, 1, h, w)).shape == pool.features(torch.zeros(1, 1, h, w)).shape
+            )
+        # on even sizes the one-sided padding is the symmetric one (its bottom row is never read)
+        x = torch.randn(1, 1, 40, 36)
+        sym = torch.nn.functional.conv2d(x, stride.features[0].weight, stride.features[0].bias, 2, 1)
+        np.testing.assert_allclose(stride.features[0](x), sym, atol=1e-6)
 
 
 def test_dense_form_equals_patch_form():
@@ -67,6 +74,9 @@ def test_export_is_exact(tmp_path, capsys):
         if ln[:3] in ("(a)", "(b)")
     ]
     assert len(diffs) == 2 and max(diffs) < 1e-5
+    for shape in ((240, 200), (241, 203), (97, 131), (193, 195)):  # odd and small frames keep the geometry
+        p = Engine(tmp_path / "s.onnx").propose(np.zeros(shape, np.uint8))
+        assert len(p) > 0 and np.all(p.boxes[:, 2] <= shape[1]) and np.all(p.boxes[:, 3] <= shape[0])
     frame = np.random.default_rng(0).integers(0, 256, (240, 200)).astype(np.uint8)
     _, outs = Engine(tmp_path / "s.onnx")._run(frame)
     model, _, windows, _ = load_checkpoint(path)

@@ -88,3 +88,8 @@ def test_separable_head_warm_started_from_a_full_head(tmp_path, capsys):
     assert "head size" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         parse_args(["--arch", "fast", "--head", "separable"])  # no --rank
+
+
+def test_paste_needs_real_frames(tmp_path, capsys):
+    assert main(["--arch", "fast", "--synthetic", "4", "--paste", "2", "--out", str(tmp_path / "o")]) == 2
+    assert "--paste goes with --input frames on the watertank data" in capsys.readouterr().err

@@ -2,8 +2,10 @@
 
 Folds (trainer/eval/folds.py): three groups of object classes that together withhold every object class
 once (Wall never), chosen so the reduced training sets stay large; ``--plan`` prints them and reruns the
-search. Per fold two models are trained with the bundled ``fast`` recipe, both stages
-(runtime/models/MODEL_CARD.md): the first stage ``sonar-train --arch fast ... --hard-cells 64 --epochs
+search. Per fold two models are trained with the from-scratch recipe of ``fast-hard-v2`` (the bundled
+``fast`` until issue 15, step 1 of today's recipe in runtime/models/MODEL_CARD.md; today's ``fast`` is
+warm-started from it, a model that saw every class, so it cannot stand for a fold), both stages: the
+first stage ``sonar-train --arch fast ... --hard-cells 64 --epochs
 16 --patience 6``, exported with pre-NMS 20000 (unchecked: the final export checks the same weights),
 the rescorer ``sonar-train-rescore ... --epochs 8 --rerank 100 --pre-nms 20000`` on its proposals, and
 both exported with the bundled defaults (``--default-rescore 100 --default-nms 0.5 --default-top-k 100
@@ -17,9 +19,9 @@ both exported with the bundled defaults (``--default-rescore 100 --default-nms 0
   count. (The literal reading, "the reduced frames with nothing withheld", is the fold's model itself:
   those frames hold no withheld object. The whole split would give it two thirds more frames.)
 
-Model selection as in the bundled recipe, never on val: of each model's frames the last ``--hold`` (100)
-are the validation split, the rest train. The first stage's last epoch is kept (``last.pt``: the bundled
-model kept its last epoch, 16, not the one with the lowest validation loss; should early stopping end a
+Model selection as in that recipe, never on val: of each model's frames the last ``--hold`` (100)
+are the validation split, the rest train. The first stage's last epoch is kept (``last.pt``: ``fast-hard-v2``
+kept its last epoch, 16, not the one with the lowest validation loss; should early stopping end a
 run sooner, the epoch it stopped at), and the rescorer with the best validation loss (``best.pt``).
 
 Scoring (trainer/eval/leaveout_report.py) on ``--val-split`` (splits/val.txt): Engine.propose with each

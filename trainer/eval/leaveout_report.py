@@ -213,8 +213,9 @@ def card(fold: dict, info: dict, commands: list[str]) -> str:
     lines = [
         f"# Leave-classes-out fold {fold['fold']}: {held} withheld",
         "",
-        f"- `{info['model']}` (model id `{info['model_id']}`): the bundled `fast` recipe, both stages "
-        f"(runtime/models/MODEL_CARD.md), on the {fold['frames']} frames of `splits/train.txt` that contain "
+        f"- `{info['model']}` (model id `{info['model_id']}`): the from-scratch recipe of `fast-hard-v2`, "
+        "both stages (step 1 of the bundled `fast`'s recipe, runtime/models/MODEL_CARD.md), on the "
+        f"{fold['frames']} frames of `splits/train.txt` that contain "
         f"none of {held} ({info['removed']} frames removed; the last {info['hold']} held out for "
         "validation). It never saw these classes, not even as background.",
         f"- `{info['reference']}` (model id `{info['reference_id']}`): the same recipe on {fold['frames']} "
