@@ -4,9 +4,9 @@ training frames at new places, scales and orientations (issue 16: objects the mo
 :func:`object_bank` cuts every labelled object of the training frames out of its frame: the pixels of
 its box where the frame's mask (``masks/NAME.png``: 0 background, 1-11 the classes) holds the box's
 class, dilated by one pixel so the object's rim comes along. :func:`paste` then puts 0..``count``
-random objects into a frame: each scaled by exp(U(-0.4, 0.4)), turned by a random multiple of 90
-degrees and mirrored half the time (so a tall bottle also appears lying, a wide wall standing: shapes
-no class has), placed where the whole box lies inside the sonar fan (pixels > 0) and off the frame's
+random objects into a frame: each scaled by exp(U(-0.4, 0.4)), mirrored half the time and, with
+``turn``, turned by a random multiple of 90 degrees (so a tall bottle also appears lying, a wide wall
+standing: shapes no class has, but with highlight and shadow on the wrong sides), placed where the whole box lies inside the sonar fan (pixels > 0) and off the frame's
 own boxes (IoU <= 0.1), and blended by the maximum of the two intensities under the mask (a sonar
 return adds to what is there; the background's speckle stays). Each pasted object's box is the
 bounding box of its pasted mask. Nothing is pasted into validation frames.
@@ -70,7 +70,7 @@ def _resize(a: np.ndarray, h: int, w: int) -> np.ndarray:
     return a[ys][:, xs]
 
 
-def paste(image: np.ndarray, boxes: np.ndarray, bank: list[Cutout], count: int, rng):
+def paste(image: np.ndarray, boxes: np.ndarray, bank: list[Cutout], count: int, rng, turn: bool = False):
     """``image`` (H, W) float32 and ``boxes`` (N, 4) with 0..``count`` objects of ``bank`` pasted
     (module docstring); returns new arrays, the inputs are not changed."""
     n = int(rng.integers(0, count + 1)) if bank and count > 0 else 0
@@ -82,8 +82,9 @@ def paste(image: np.ndarray, boxes: np.ndarray, bank: list[Cutout], count: int, 
     for _ in range(n):
         cut = bank[int(rng.integers(len(bank)))]
         pix, m = cut.pixels, cut.mask
-        k = int(rng.integers(4))
-        pix, m = np.rot90(pix, k), np.rot90(m, k)
+        if turn:
+            k = int(rng.integers(4))
+            pix, m = np.rot90(pix, k), np.rot90(m, k)
         if rng.random() < 0.5:
             pix, m = pix[:, ::-1], m[:, ::-1]
         s = float(np.exp(rng.uniform(-LOG_SCALE, LOG_SCALE)))

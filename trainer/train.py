@@ -67,6 +67,7 @@ class TrainConfig:
     gain: float = 0.2
     exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
     paste: int = 0  # frames input: paste 0..N objects of the training frames into each (trainer/copypaste.py)
+    paste_turn: bool = False  # pasted objects also turned by multiples of 90 degrees
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -133,6 +134,9 @@ def parse_args(argv=None) -> TrainConfig:
         type=int,
         default=d.paste,
         help="frames input: paste 0..N objects of the training frames into each",
+    )
+    p.add_argument(
+        "--paste-turn", action="store_true", help="also turn pasted objects by multiples of 90 degrees"
     )
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
@@ -270,7 +274,7 @@ def train(cfg: TrainConfig) -> dict:
         for k, i in enumerate(rng.permutation(len(train_frames))):
             img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
             if bank:
-                img, boxes = paste(img, boxes, bank, cfg.paste, rng)
+                img, boxes = paste(img, boxes, bank, cfg.paste, rng, cfg.paste_turn)
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
             cells = sample_cells(
                 boxes,

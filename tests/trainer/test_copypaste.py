@@ -19,8 +19,8 @@ def test_paste_puts_the_object_and_its_tight_box_inside_the_fan():
     boxes = np.array([[10, 20, 30, 40]], np.float32)
     rng = np.random.default_rng(0)
     pasted = 0
-    for _ in range(40):
-        img, out = paste(image, boxes, _bank(), 2, rng)
+    for k in range(40):
+        img, out = paste(image, boxes, _bank(), 2, rng, turn=k % 2 == 1)
         assert out[:1].tolist() == boxes.tolist() and image.max() == 50.0  # inputs unchanged
         for b in out[1:]:
             pasted += 1
@@ -29,6 +29,8 @@ def test_paste_puts_the_object_and_its_tight_box_inside_the_fan():
             assert box_iou(b[None], boxes)[0, 0] <= 0.1  # off the frame's own box
             sides = sorted((x2 - x1, y2 - y1))
             assert 4 <= sides[0] <= 10 and 5 <= sides[1] <= 13  # 6 x 8, scaled by exp(+-0.4), turned
+            if k % 2 == 0:  # not turned: still taller than wide
+                assert y2 - y1 > x2 - x1
             assert (img[y1:y2, x1:x2] == 200).mean() > 0.7  # the object, max-blended over 50
         outside = np.ones(img.shape, bool)
         for b in out[1:]:
@@ -56,6 +58,8 @@ def test_object_bank_cuts_masked_objects_and_skips_withheld_frames(data_root):
     bank = object_bank(data_root, str(split))
     assert len(bank) > 300  # val: 511 boxes; tiny or mask-less ones are skipped
     assert all(c.pixels.shape == c.mask.shape and c.mask.any() for c in bank)
-    assert np.mean([c.pixels[c.mask].mean() > c.pixels[~c.mask].mean() for c in bank if (~c.mask).any()]) > 0.8
+    assert (
+        np.mean([c.pixels[c.mask].mean() > c.pixels[~c.mask].mean() for c in bank if (~c.mask).any()]) > 0.8
+    )
     fewer = object_bank(data_root, str(split), exclude_classes=("Wall",))
     assert 0 < len(fewer) < len(bank)
