@@ -54,13 +54,7 @@ def nms(boxes, scores, iou: float, max_output: int | None = None, block: int = 2
     no kept i < j suppresses j; iterated from "all kept", it reaches the greedy answer), so the Python
     work is per block, not per box, and stops as soon as ``max_output`` boxes are kept.
     """
-    b = as_boxes(boxes)
-    s = np.asarray(scores, dtype=np.float32).reshape(-1)
-    if s.shape[0] != b.shape[0]:
-        raise ValueError(f"{b.shape[0]} boxes but {s.shape[0]} scores")
-    if not 0.0 <= iou <= 1.0:
-        raise ValueError(f"NMS IoU threshold must be in [0, 1], got {iou}")
-    limit = b.shape[0] if max_output is None else int(max_output)
+    b, s, limit = nms_inputs(boxes, scores, iou, max_output)
     if b.shape[0] == 0 or limit <= 0:
         return np.zeros(0, np.int64)
     kept: list[np.ndarray] = []
@@ -89,6 +83,18 @@ def nms(boxes, scores, iou: float, max_output: int | None = None, block: int = 2
             if n_kept >= limit:
                 return np.concatenate(kept).astype(np.int64)
     return np.concatenate(kept).astype(np.int64) if kept else np.zeros(0, np.int64)
+
+
+def nms_inputs(boxes, scores, iou: float, max_output: int | None) -> tuple[np.ndarray, np.ndarray, int]:
+    """The checked inputs of an NMS: boxes (N, 4) and scores (N,) float32 C-contiguous and the number of
+    boxes to keep at most; ValueError for mismatched lengths or an IoU threshold outside [0, 1]."""
+    b = as_boxes(boxes)
+    s = np.ascontiguousarray(np.asarray(scores, dtype=np.float32).reshape(-1))
+    if s.shape[0] != b.shape[0]:
+        raise ValueError(f"{b.shape[0]} boxes but {s.shape[0]} scores")
+    if not 0.0 <= iou <= 1.0:
+        raise ValueError(f"NMS IoU threshold must be in [0, 1], got {iou}")
+    return b, s, b.shape[0] if max_output is None else int(max_output)
 
 
 def _sorted_chunks(scores: np.ndarray, first: int):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .boxes import as_boxes
+from .boxes import nms_inputs
 from .errors import ModelError
 
 NMS_FILE = Path(__file__).with_name("kernels") / "nms.onnx"
@@ -45,13 +45,7 @@ class Suppressor:
             raise ModelError(f"{path}: NMS kernel inputs {list(names)}, expected {list(NMS_INPUTS)}")
 
     def __call__(self, boxes, scores, iou: float, max_output: int | None = None) -> np.ndarray:
-        b = as_boxes(boxes)
-        s = np.ascontiguousarray(np.asarray(scores, dtype=np.float32).reshape(-1))
-        if s.shape[0] != b.shape[0]:
-            raise ValueError(f"{b.shape[0]} boxes but {s.shape[0]} scores")
-        if not 0.0 <= iou <= 1.0:
-            raise ValueError(f"NMS IoU threshold must be in [0, 1], got {iou}")
-        limit = b.shape[0] if max_output is None else int(max_output)
+        b, s, limit = nms_inputs(boxes, scores, iou, max_output)
         if b.shape[0] == 0 or limit <= 0:
             return np.zeros(0, np.int64)
         feeds = {

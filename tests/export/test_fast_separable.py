@@ -98,11 +98,14 @@ def test_narrowed_backbone_keeps_the_strongest_channels():
         narrowed_backbone(state, (6, 6, 8, 2))
 
 
-def test_export_is_exact(tmp_path, capsys):
+@pytest.mark.parametrize("stem", ["pool", "stride"])
+def test_export_is_exact(tmp_path, capsys, stem):
+    """Also for the stride-2 stem (tests/export/test_fast_stem.py), at odd and small frame sizes."""
     torch.manual_seed(0)
-    model = build_model(SEP)
+    cfg = dataclasses.replace(SEP, stem=stem)
+    model = build_model(cfg)
     path = tmp_path / "sep.pt"
-    save_checkpoint(path, model, SEP, WIN, {"mean": 40.0, "std": 25.0}, {}, {}, "test-sep")
+    save_checkpoint(path, model, cfg, WIN, {"mean": 40.0, "std": 25.0}, {}, {}, "test-sep")
     assert main([str(path), "-o", str(tmp_path / "s.onnx")]) == 0
     out = capsys.readouterr().out
     diffs = [
@@ -112,6 +115,9 @@ def test_export_is_exact(tmp_path, capsys):
     ]
     assert len(diffs) == 2 and max(diffs) < 1e-5
     engine = Engine(tmp_path / "s.onnx")
+    for shape in ((241, 203), (97, 131), (193, 195)):  # odd and small frames keep the window geometry
+        p = engine.propose(np.zeros(shape, np.uint8))
+        assert len(p) > 0 and np.all(p.boxes[:, 2] <= shape[1]) and np.all(p.boxes[:, 3] <= shape[0])
     frame = np.random.default_rng(0).integers(0, 256, (240, 200)).astype(np.uint8)
     _, outs = engine._run(frame)
     model, _, windows, _ = load_checkpoint(path)

@@ -1,5 +1,6 @@
 """The ``stride`` stem of ``fast`` (export/model.py): a stride-2 first convolution instead of the first
-max pooling; same layers and parameters as ``pool``, patch, dense and exported forms agree."""
+max pooling; same layers and parameters as ``pool``, patch and dense forms agree (the exported form:
+tests/export/test_fast_separable.py)."""
 
 import dataclasses
 
@@ -9,12 +10,9 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnx")
 
-from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
-from sonar_proposals.export.cli import main  # noqa: E402
 from sonar_proposals.export.model import ModelConfig, build_model, cell_logits, count_parameters  # noqa: E402
-from sonar_proposals.runtime.engine import Engine  # noqa: E402
 from sonar_proposals.runtime.errors import ConfigError  # noqa: E402
-from sonar_proposals.runtime.windows import WindowConfig, padded_levels  # noqa: E402
+from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
 
 WIN = WindowConfig.grid(sizes=(24, 40), aspects=(0.5, 1.0, 2.0))
 POOL = ModelConfig(
@@ -59,27 +57,3 @@ def test_dense_form_equals_patch_form():
         r, c = torch.meshgrid(torch.arange(rows), torch.arange(cols), indexing="ij")
         ref = cell_logits(m, level, r.reshape(-1), c.reshape(-1))
         np.testing.assert_allclose(logits[0].permute(1, 2, 0).reshape(-1, ref.shape[1]), ref, atol=1e-4)
-
-
-def test_export_is_exact(tmp_path, capsys):
-    torch.manual_seed(0)
-    model = build_model(STRIDE)
-    path = tmp_path / "stride.pt"
-    save_checkpoint(path, model, STRIDE, WIN, {"mean": 40.0, "std": 25.0}, {}, {}, "test-stride")
-    assert main([str(path), "-o", str(tmp_path / "s.onnx")]) == 0
-    out = capsys.readouterr().out
-    diffs = [
-        float(ln.rsplit("max abs diff ", 1)[1].split()[0])
-        for ln in out.splitlines()
-        if ln[:3] in ("(a)", "(b)")
-    ]
-    assert len(diffs) == 2 and max(diffs) < 1e-5
-    for shape in ((240, 200), (241, 203), (97, 131), (193, 195)):  # odd and small frames keep the geometry
-        p = Engine(tmp_path / "s.onnx").propose(np.zeros(shape, np.uint8))
-        assert len(p) > 0 and np.all(p.boxes[:, 2] <= shape[1]) and np.all(p.boxes[:, 3] <= shape[0])
-    frame = np.random.default_rng(0).integers(0, 256, (240, 200)).astype(np.uint8)
-    _, outs = Engine(tmp_path / "s.onnx")._run(frame)
-    model, _, windows, _ = load_checkpoint(path)
-    lv = torch.from_numpy((padded_levels(frame.astype(np.float32), windows)[0] - 40.0) / 25.0)[None, None]
-    with torch.no_grad():
-        np.testing.assert_allclose(outs[0], torch.sigmoid(model.dense(lv.float())).numpy(), atol=1e-5)
