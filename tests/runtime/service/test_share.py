@@ -74,8 +74,9 @@ def test_two_services_answer_each_frame_once_and_the_survivor_takes_over(svc_spa
     image = np.zeros((192, 192), np.uint8)
 
     def round_answered(seq: int, expected: dict[str, str]) -> None:
-        for s in SONARS:
-            session.put(frame_key(s), encode_frame(Frame(seq, time.time_ns(), s, image)))
+        for s in SONARS:  # blocking: six 37 KB frames back to back may overrun a dropping queue
+            payload = encode_frame(Frame(seq, time.time_ns(), s, image))
+            session.put(frame_key(s), payload, congestion_control=zenoh.CongestionControl.BLOCK)
         svc_spawn.wait_for(lambda: {a[0] for a in answers if a[1] == seq} == set(SONARS), 30, f"round {seq}")
         time.sleep(0.5)  # a second answer would have come by now
         got = Counter((a[0], a[2]) for a in answers if a[1] == seq)
