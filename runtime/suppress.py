@@ -16,6 +16,7 @@ import numpy as np
 
 from .boxes import nms_inputs
 from .errors import ModelError
+from .model import new_session
 
 NMS_FILE = Path(__file__).with_name("kernels") / "nms.onnx"
 NMS_INPUTS = ("boxes", "scores", "max_output", "iou")
@@ -27,19 +28,7 @@ class Suppressor:
     """``Suppressor()(boxes, scores, iou, max_output)``: :func:`~.boxes.nms` in one ``session.run``."""
 
     def __init__(self, path: Path = NMS_FILE):
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1  # the kernel is sequential
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
-        try:
-            self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises several private exception types
-            text = str(exc).strip().splitlines()
-            raise ModelError(
-                f"{path}: cannot load the NMS kernel ({text[0][:200] if text else exc})"
-            ) from None
+        self.session = new_session(path, 1, "the NMS kernel")  # the kernel is sequential
         names = tuple(i.name for i in self.session.get_inputs())
         if names != NMS_INPUTS:
             raise ModelError(f"{path}: NMS kernel inputs {list(names)}, expected {list(NMS_INPUTS)}")
