@@ -150,13 +150,17 @@ def test_replay_process_frames_are_answered(stack):
 @pytest.mark.zenoh
 @pytest.mark.timeout(60)
 def test_malformed_frames_are_rejected_and_service_goes_on(stack):
+    import zenoh
+
     key = frame_key("bad")
     image, geom = _synth_geometry()
     good = encode_frame(Frame(7, time.time_ns(), "bad", image, geom))
     nan_image = image.astype(np.float32)
     nan_image[10, 10] = np.nan
     before = stack.idle_status().rejected
-    pub = stack.session.declare_publisher(key)
+    # Blocking congestion control: each of these must arrive (with the default, a busy link drops puts;
+    # CI once timed out waiting for the fourth reject).
+    pub = stack.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
     pub.put(b"garbage, not a frame")
     pub.put(good[:-10])  # valid header, pixel byte count mismatch
     pub.put(encode_frame(Frame(8, time.time_ns(), "other", image)))  # payload id differs from the key's
