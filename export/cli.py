@@ -29,6 +29,7 @@ class ExportConfig:
     default_pre_nms: int | None = None
     rescorer: str | None = None  # rescorer checkpoint (sonar-train-rescore): written as NAME.rescore.onnx
     default_rescore: int | None = None
+    default_max_side: int | None = None
 
 
 def parse_args(argv=None) -> ExportConfig:
@@ -55,6 +56,11 @@ def parse_args(argv=None) -> ExportConfig:
         type=non_negative_int,
         help="recommended proposals to re-rank, stored in the model",
     )
+    p.add_argument(
+        "--default-max-side",
+        type=non_negative_int,
+        help="working size stored in the model: longer frames are downscaled to it (0: never)",
+    )
     return ExportConfig(**vars(p.parse_args(argv)))
 
 
@@ -72,6 +78,7 @@ def run(cfg: ExportConfig) -> int:
         ("nms_iou", cfg.default_nms),
         ("pre_nms", cfg.default_pre_nms),
         ("rescore", cfg.default_rescore),
+        ("max_side", cfg.default_max_side),
     )
     defaults = {k: v for k, v in pairs if v is not None}
     meta = metadata(blob, windows, defaults)

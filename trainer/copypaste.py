@@ -10,6 +10,16 @@ standing: shapes no class has, but with highlight and shadow on the wrong sides)
 own boxes (IoU <= 0.1), and blended by the maximum of the two intensities under the mask (a sonar
 return adds to what is there; the background's speckle stays). Each pasted object's box is the
 bounding box of its pasted mask. Nothing is pasted into validation frames.
+
+Shadows (issue 16: pasted objects without one look like nothing a sonar sees): the range axis runs up
+these fan images (the apex lies below the bottom edge), so an object's acoustic shadow is the band above
+it. With ``shadow`` :func:`object_bank` measures it for every object (:func:`measured_shadow`: the median
+of the band above the box, as tall as the box, over the median beside that band), and :func:`paste`
+darkens the band above each pasted object's columns by that factor before the object is blended in.
+:func:`synthetic_cutout` makes generic objects instead (``synthetic``: the share of pasted objects that
+are made, not cut): a speckled ellipse or bar of random size, aspect and angle (the returns of
+runtime/synth.py's objects, turned) with a shadow 0.5-2 times its height, darkened to 0.1-0.5 - shapes
+and sizes no class need have, with the physics every object shares.
 """
 
 from __future__ import annotations
@@ -31,6 +41,9 @@ LOG_SCALE = 0.4
 class Cutout:
     pixels: np.ndarray  # (h, w) uint8, the object's box
     mask: np.ndarray  # (h, w) bool, the object's pixels
+    shadow: float = 1.0  # factor on the band above the pasted object (its acoustic shadow); 1: none
+    shadow_len: float = 0.0  # that band's height, in object heights
+    relative: bool = False  # pixels are multiples of the median of the fan pixels they are pasted on
 
 
 def _dilate(m: np.ndarray) -> np.ndarray:
@@ -42,9 +55,29 @@ def _dilate(m: np.ndarray) -> np.ndarray:
     return out
 
 
-def object_bank(data, split: str, exclude_classes: tuple[str, ...] = ()) -> list[Cutout]:
+def measured_shadow(image: np.ndarray, box) -> float:
+    """The darkening of the band above ``box`` (xyxy, as tall as the box) in ``image``: its median over
+    the median of the strips either side of it (each half the box wide), fan pixels (> 0) only, in
+    [0.05, 1]; 1.0 where the band or the strips are outside the fan."""
+    x1, y1, x2, y2 = (int(round(float(v))) for v in box)
+    h, w = y2 - y1, x2 - x1
+    a = max(y1 - h, 0)
+    band = image[a:y1, x1:x2]
+    side = np.concatenate(
+        [image[a:y1, max(x1 - w // 2, 0) : x1].ravel(), image[a:y1, x2 : x2 + w // 2].ravel()]
+    )
+    band, side = band[band > 0], side[side > 0]
+    if band.size < 4 or side.size < 4 or np.median(side) <= 0:
+        return 1.0
+    return float(np.clip(np.median(band) / np.median(side), 0.05, 1.0))
+
+
+def object_bank(
+    data, split: str, exclude_classes: tuple[str, ...] = (), shadow: bool = False
+) -> list[Cutout]:
     """Every object of ``split`` (a split name or list file) whose class is not excluded and whose
-    mask has pixels in its box. Frames holding an excluded class contribute nothing."""
+    mask has pixels in its box. Frames holding an excluded class contribute nothing. With ``shadow``
+    each carries its measured shadow (:func:`measured_shadow`, one object height long)."""
     root = resolve_root(data)
     drop = set(exclude_classes)
     bank = []
@@ -59,8 +92,49 @@ def object_bank(data, split: str, exclude_classes: tuple[str, ...] = ()) -> list
             c, d = int(np.floor(x1)), int(np.ceil(x2))
             m = mask[a:b, c:d] == CLASSES.index(lab) + 1
             if m.sum() >= MIN_SIDE * 2 and min(m.shape) >= MIN_SIDE:
-                bank.append(Cutout(np.ascontiguousarray(image[a:b, c:d]), _dilate(m)))
+                f = measured_shadow(image, (x1, y1, x2, y2)) if shadow else 1.0
+                bank.append(
+                    Cutout(np.ascontiguousarray(image[a:b, c:d]), _dilate(m), f, 1.0 if shadow else 0.0)
+                )
     return bank
+
+
+SYNTH_SIDE = (10.0, 120.0)  # a made object's longer side, pixels (log-uniform)
+SYNTH_GAIN = (1.5, 3.5)  # a made object's mean return over the local background's median
+SYNTH_SHADOW = (0.3, 0.7)  # its shadow's darkening
+
+
+def synthetic_cutout(rng) -> Cutout:
+    """A generic object (module docstring): an ellipse or a bar, longer side log-uniform in SYNTH_SIDE,
+    aspect 1-4, turned by any angle; Rayleigh speckle whose mean is SYNTH_GAIN times the background it
+    lands on (``relative``), falling to 0.6 of that away from the sonar (up), as runtime/synth.py's bars;
+    a shadow 0.5-2 heights long, darkened to SYNTH_SHADOW."""
+    long = float(np.exp(rng.uniform(np.log(SYNTH_SIDE[0]), np.log(SYNTH_SIDE[1]))))
+    a, b = long / 2, long / 2 / float(np.exp(rng.uniform(0.0, np.log(4.0))))  # half axes
+    t = rng.uniform(0, np.pi)
+    half = int(np.ceil(max(abs(a * np.cos(t)) + abs(b * np.sin(t)), abs(a * np.sin(t)) + abs(b * np.cos(t)))))
+    v, u = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32)
+    ur, vr = u * np.cos(t) + v * np.sin(t), -u * np.sin(t) + v * np.cos(t)
+    if rng.random() < 0.5:
+        mask = (ur / a) ** 2 + (vr / b) ** 2 <= 1.0
+    else:
+        mask = (np.abs(ur) <= a) & (np.abs(vr) <= max(b, 1.0))
+    ys, xs = np.nonzero(mask)
+    mask = mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+    ramp = np.linspace(0.6, 1.0, mask.shape[0], dtype=np.float32)[:, None]  # brightest facing the sonar
+    gain = rng.uniform(*SYNTH_GAIN) / np.sqrt(np.pi / 2)  # Rayleigh scale for that mean
+    pixels = (rng.rayleigh(gain, mask.shape) * ramp).astype(np.float32)
+    return Cutout(pixels, mask, float(rng.uniform(*SYNTH_SHADOW)), float(rng.uniform(0.5, 2.0)), True)
+
+
+def _cast_shadow(img: np.ndarray, m: np.ndarray, y: int, x: int, factor: float, length: float) -> None:
+    """Darken, in place, the ``length`` object heights above each column of mask ``m`` placed at (y, x)."""
+    if factor >= 1.0 or length <= 0:
+        return
+    n = int(round(length * m.shape[0]))
+    for c in np.nonzero(m.any(axis=0))[0]:
+        top = y + int(np.argmax(m[:, c]))
+        img[max(top - n, 0) : top, x + c] *= np.float32(factor)
 
 
 def _resize(a: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -70,17 +144,27 @@ def _resize(a: np.ndarray, h: int, w: int) -> np.ndarray:
     return a[ys][:, xs]
 
 
-def paste(image: np.ndarray, boxes: np.ndarray, bank: list[Cutout], count: int, rng, turn: bool = False):
-    """``image`` (H, W) float32 and ``boxes`` (N, 4) with 0..``count`` objects of ``bank`` pasted
-    (module docstring); returns new arrays, the inputs are not changed."""
-    n = int(rng.integers(0, count + 1)) if bank and count > 0 else 0
+def paste(
+    image: np.ndarray,
+    boxes: np.ndarray,
+    bank: list[Cutout],
+    count: int,
+    rng,
+    turn: bool = False,
+    synthetic: float = 0.0,
+):
+    """``image`` (H, W) float32 and ``boxes`` (N, 4) with 0..``count`` objects pasted (module docstring),
+    each made by :func:`synthetic_cutout` with probability ``synthetic``, else one of ``bank``; returns
+    new arrays, the inputs are not changed."""
+    n = int(rng.integers(0, count + 1)) if (bank or synthetic > 0) and count > 0 else 0
     if n == 0:
         return image, boxes
     img, out = image.copy(), [boxes]
     fan = image > 0
     hh, ww = image.shape
     for _ in range(n):
-        cut = bank[int(rng.integers(len(bank)))]
+        made = not bank or rng.random() < synthetic
+        cut = synthetic_cutout(rng) if made else bank[int(rng.integers(len(bank)))]
         pix, m = cut.pixels, cut.mask
         if turn:
             k = int(rng.integers(4))
@@ -99,6 +183,9 @@ def paste(image: np.ndarray, boxes: np.ndarray, bank: list[Cutout], count: int, 
             box = np.array([[x, y, x + w, y + h]], np.float32)
             if corners and (len(have) == 0 or box_iou(box, have).max() <= 0.1):
                 region = img[y : y + h, x : x + w]
+                if cut.relative:
+                    pix = np.clip(pix * np.float32(np.median(region[region > 0])), 0, 255)
+                _cast_shadow(img, m, y, x, cut.shadow, cut.shadow_len)
                 region[m] = np.maximum(region[m], pix[m])
                 ys, xs = np.nonzero(m)
                 out.append(

@@ -68,6 +68,8 @@ class TrainConfig:
     exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
     paste: int = 0  # frames input: paste 0..N objects of the training frames into each (trainer/copypaste.py)
     paste_turn: bool = False  # pasted objects also turned by multiples of 90 degrees
+    paste_shadow: bool = False  # pasted objects cast their measured shadow (the band above them)
+    paste_synthetic: float = 0.0  # share of pasted objects made (generic ellipses and bars), not cut
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -138,6 +140,15 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument(
         "--paste-turn", action="store_true", help="also turn pasted objects by multiples of 90 degrees"
     )
+    p.add_argument(
+        "--paste-shadow", action="store_true", help="pasted objects cast their measured acoustic shadow"
+    )
+    p.add_argument(
+        "--paste-synthetic",
+        type=float,
+        default=d.paste_synthetic,
+        help="share (0-1) of pasted objects made as generic shapes with a shadow instead of cut out",
+    )
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -178,9 +189,16 @@ def train(cfg: TrainConfig) -> dict:
     )
     if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
         raise ConfigError("--paste goes with --input frames on the watertank data")
-    bank = object_bank(cfg.data, cfg.train_split, cfg.exclude_classes) if cfg.paste else []
+    if not 0.0 <= cfg.paste_synthetic <= 1.0:
+        raise ConfigError(f"--paste-synthetic {cfg.paste_synthetic}: a share, 0 to 1")
+    cut = cfg.paste and cfg.paste_synthetic < 1.0
+    bank = object_bank(cfg.data, cfg.train_split, cfg.exclude_classes, cfg.paste_shadow) if cut else []
     if cfg.paste:
-        print(f"copy-paste: {len(bank)} objects, 0-{cfg.paste} pasted per training frame", file=sys.stderr)
+        print(
+            f"copy-paste: {len(bank)} objects, 0-{cfg.paste} pasted per training frame, "
+            f"{cfg.paste_synthetic:.0%} made",
+            file=sys.stderr,
+        )
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
     norm = {"mean": float(pix.mean()), "std": float(pix.std() + 1e-6)}
     vrng = np.random.default_rng(12345)
@@ -273,8 +291,8 @@ def train(cfg: TrainConfig) -> dict:
         opt.zero_grad(set_to_none=True)
         for k, i in enumerate(rng.permutation(len(train_frames))):
             img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
-            if bank:
-                img, boxes = paste(img, boxes, bank, cfg.paste, rng, cfg.paste_turn)
+            if cfg.paste:
+                img, boxes = paste(img, boxes, bank, cfg.paste, rng, cfg.paste_turn, cfg.paste_synthetic)
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
             cells = sample_cells(
                 boxes,

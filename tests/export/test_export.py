@@ -10,6 +10,7 @@ from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  
 from sonar_proposals.export.cli import main  # noqa: E402
 from sonar_proposals.export.model import ModelConfig, build_model  # noqa: E402
 from sonar_proposals.export.onnx_export import build_net, check_export, export_onnx, metadata  # noqa: E402
+from sonar_proposals.runtime.contract import DEFAULT_MAX_SIDE  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
 from sonar_proposals.runtime.model import BUNDLED_MODEL, read_metadata  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
@@ -107,7 +108,7 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
     assert ckpt.is_file() and bundled.is_file()
     defaults = read_metadata(bundled).defaults
     names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms",
-             "rescore": "--default-rescore"}  # fmt: skip
+             "rescore": "--default-rescore", "max_side": "--default-max-side"}  # fmt: skip
     flags = [f"{names[k]}={v}" for k, v in defaults.items()]
     if "rescorer" in read_metadata(bundled).metadata:
         flags.append(f"--rescorer={files('sonar_proposals.trainer') / 'models' / f'{name}.rescore.pt'}")
@@ -135,9 +136,15 @@ def test_recommended_defaults_travel_in_the_model(tmp_path):
     )
     engine = Engine(out)
     assert engine.model.defaults == {"top_k": 20, "nms_iou": 0.5}
+    assert engine.default_config().max_side == DEFAULT_MAX_SIDE  # not stored: the runtime's fallback
     cfg = engine.default_config()
     assert (cfg.top_k, cfg.nms_iou) == (20, 0.5)
     assert len(engine.propose(np.full((240, 200), 30, np.uint8))) == 20
     assert engine.default_config(nms_iou=0.3).nms_iou == 0.3
     thr = engine.default_config(threshold=0.5)
     assert thr.top_k is None and thr.threshold == 0.5
+    small = tmp_path / "s.onnx"
+    assert main([str(ckpt), "-o", str(small), "--no-check", "--default-max-side", "200"]) == 0
+    engine = Engine(small)
+    assert engine.model.defaults == {"max_side": 200} and engine.default_config().max_side == 200
+    assert engine.factor(480, 320) == 3  # 480 / 3 = 160 <= 200 < 240

@@ -3,7 +3,16 @@
 import numpy as np
 import pytest
 from sonar_proposals.runtime.boxes import box_iou
-from sonar_proposals.trainer.copypaste import Cutout, object_bank, paste
+from sonar_proposals.trainer.copypaste import (
+    SYNTH_GAIN,
+    SYNTH_SHADOW,
+    SYNTH_SIDE,
+    Cutout,
+    measured_shadow,
+    object_bank,
+    paste,
+    synthetic_cutout,
+)
 
 
 def _bank():
@@ -63,3 +72,58 @@ def test_object_bank_cuts_masked_objects_and_skips_withheld_frames(data_root):
     )
     fewer = object_bank(data_root, str(split), exclude_classes=("Wall",))
     assert 0 < len(fewer) < len(bank)
+
+
+def test_measured_shadow_is_the_band_above_over_the_strips_beside_it():
+    image = np.full((60, 60), 40.0, np.float32)
+    image[10:30, 20:30] = 10.0  # the band above the box (rows 10-29: as tall as the box), a quarter as bright
+    box = (20, 30, 30, 50)  # xyxy: 10 wide, 20 tall
+    assert measured_shadow(image, box) == pytest.approx(0.25)
+    image[10:30, 20:30] = 80.0  # brighter above: no shadow, clipped to 1
+    assert measured_shadow(image, box) == 1.0
+    image[:30] = 0.0  # the band is outside the fan
+    assert measured_shadow(image, box) == 1.0
+
+
+def test_synthetic_cutouts_are_generic_shapes_with_a_shadow():
+    rng = np.random.default_rng(2)
+    cuts = [synthetic_cutout(rng) for _ in range(200)]
+    sides = np.array([max(c.mask.shape) for c in cuts])  # turned: 1/sqrt(2) to sqrt(2) of the longer side
+    assert sides.min() >= SYNTH_SIDE[0] / np.sqrt(2) - 1 and sides.max() <= SYNTH_SIDE[1] * np.sqrt(2) + 3
+    assert np.median(sides) > 2 * SYNTH_SIDE[0]  # log-uniform: not all small
+    assert all(c.relative and c.pixels.shape == c.mask.shape and c.mask.any() for c in cuts)
+    assert all(SYNTH_SHADOW[0] <= c.shadow <= SYNTH_SHADOW[1] and 0.5 <= c.shadow_len <= 2.0 for c in cuts)
+    assert all(
+        c.mask[0].any() and c.mask[-1].any() and c.mask[:, 0].any() and c.mask[:, -1].any() for c in cuts
+    )
+    gains = np.array([c.pixels[c.mask].mean() for c in cuts if c.mask.sum() > 200])
+    assert SYNTH_GAIN[0] * 0.6 < gains.min() and gains.max() < SYNTH_GAIN[1] * 1.1  # ramp 0.6-1.0
+
+
+def test_pasted_shadow_darkens_the_band_above_and_relative_pixels_follow_the_background():
+    image = np.zeros((100, 60), np.float32)
+    image[5:95, 5:55] = 50.0
+    mask = np.zeros((10, 6), bool)
+    mask[:, 2:4] = True  # a 2-pixel-wide rod
+    cut = Cutout(np.full((10, 6), 2.0, np.float32), mask, shadow=0.5, shadow_len=1.5, relative=True)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        img, out = paste(image, np.zeros((0, 4), np.float32), [cut], 1, rng)
+        if len(out) == 0:
+            continue
+        x1, y1, x2, y2 = out[0].astype(int)
+        assert x2 - x1 >= 1 and (img[y1:y2, x1:x2] == 100.0).all()  # 2 x the background's median 50
+        above = img[max(y1 - 15, 0) : y1, x1:x2]  # 1.5 x the pasted height above: 25 in the fan
+        assert np.isin(above, (0.0, 25.0)).all() and (above == 25.0).any()
+        assert (img == 50.0).sum() + (img == 0.0).sum() + (img == 100.0).sum() + (
+            img == 25.0
+        ).sum() == img.size
+
+
+def test_paste_makes_objects_without_a_bank():
+    image = np.full((200, 200), 30.0, np.float32)
+    rng = np.random.default_rng(4)
+    boxes = np.zeros((0, 4), np.float32)
+    got = [paste(image, boxes, [], 3, rng, synthetic=1.0)[1] for _ in range(20)]
+    assert sum(len(b) for b in got) > 15
+    assert paste(image, boxes, [], 3, rng, synthetic=0.0)[0] is image
