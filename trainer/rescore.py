@@ -7,7 +7,9 @@ cross-entropy on soft targets, and (``box_deltas``) the deltas towards that box 
 IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that many jittered copies of
 every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0.2))) that teach the
 deltas only: the proposals alone give few examples close to the object, which is where the last few
-pixels of a tight box are learnt. Validation: the same on ``val_split`` frames (no mirror), loss and
+pixels of a tight box are learnt. ``paste`` puts 0..N objects into every training frame first
+(trainer/copypaste.py: cut from the training frames' masks, or made with probability
+``paste_synthetic``), as ``sonar-train --paste`` does for the first stage. Validation: the same on ``val_split`` frames (no mirror), loss and
 recall at 10 / 50 when the best ``rerank`` proposals are re-ranked.
 """
 
@@ -30,6 +32,7 @@ from ..runtime.engine import Engine, ProposalConfig
 from ..runtime.errors import SonarRuntimeError
 from ..runtime.rescore import refine_boxes
 from ..runtime.rescore import rerank as rerank_head
+from .copypaste import object_bank, paste
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
@@ -60,6 +63,8 @@ class RescoreTrainConfig:
     reg_iou: float = 0.3  # proposals with at least this IoU learn deltas towards their box
     reg_weight: float = 1.0
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
+    paste: int = 0  # training frames: paste 0..N objects into each first (trainer/copypaste.py)
+    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut from masks
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
@@ -104,14 +109,20 @@ def jittered(gt: np.ndarray, copies: int, shape: tuple[int, ...], rng) -> np.nda
     return b[ok].astype(np.float32)
 
 
-def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None, rng=None):
+def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None, rng=None, bank=()):
     """Crops (M, S, S) float16, extras (M, 3), target IoU (M,), delta targets (M, 4) towards each
     proposal's best box, frame index (M,), and per frame the proposals (P, 4) and boxes (G, 4); with
     ``rng`` and ``cfg.jitter``, jittered boxes follow each frame's proposals (target IoU -1: deltas
-    only; their extras take the score of the proposal that overlaps them most)."""
+    only; their extras take the score of the proposal that overlaps them most). With ``rng`` and
+    ``cfg.paste``, objects (of ``bank``, or made) are pasted into each frame before its mirror is made."""
     pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
     crops, extras, ious, deltas, index, props, gts = [], [], [], [], [], [], []
     for image, boxes in frames:
+        if rng is not None and cfg.paste > 0:
+            img, boxes = paste(
+                image.astype(np.float32), boxes, list(bank), cfg.paste, rng, False, cfg.paste_synthetic
+            )
+            image = np.clip(np.rint(img), 0, 255).astype(np.uint8)  # the engine reads float32 as 0..1
         for im, gt in [(image, boxes)] + ([flip_lr(image, boxes)] if flip else []):
             im = np.ascontiguousarray(im)
             p = engine.propose(im, pcfg)
@@ -184,8 +195,12 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     train_frames, val_frames, desc = training_frames(
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
+    if not 0.0 <= cfg.paste_synthetic <= 1.0:
+        raise DataError(f"--paste-synthetic {cfg.paste_synthetic}: a share, 0 to 1")
+    cut = cfg.paste > 0 and cfg.paste_synthetic < 1.0 and not cfg.synthetic
+    bank = object_bank(cfg.data, cfg.train_split) if cut else []
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
-        tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng)
+        tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank)
         vc, ve, vy, _, vi, vp, vg = proposal_crops(engine, val_frames, cfg, False, bar)
     if len(ty) == 0:
         raise DataError("the proposal model gave no proposals on the training frames")

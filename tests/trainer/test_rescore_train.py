@@ -66,3 +66,20 @@ def test_jitter_adds_delta_only_samples(tmp_path, capsys):
     assert m and int(m[0].split("+")[1].split()[0]) > 0  # "... N train proposals + M jittered boxes"
     _, blob = load_rescorer(out / "best.pt")
     assert blob["training"]["config"]["jitter"] == 3
+
+
+def test_paste_adds_objects_to_the_training_frames_only():
+    from sonar_proposals.runtime.engine import Engine
+    from sonar_proposals.runtime.synth import synth_frame
+    from sonar_proposals.trainer.rescore import RescoreTrainConfig, proposal_crops
+
+    frames = [(f.image, f.boxes) for f in (synth_frame(s) for s in range(4))]
+    own = sum(len(b) for _, b in frames)
+    engine = Engine("fast")
+    cfg = RescoreTrainConfig(per_frame=20, paste=3, paste_synthetic=1.0)
+    rng = np.random.default_rng(0)
+    *_, gts = proposal_crops(engine, frames, cfg, False, rng=rng)
+    assert sum(len(g) for g in gts) > own  # 0-3 made objects per frame
+    assert all(len(g) >= len(b) for g, (_, b) in zip(gts, frames))
+    *_, plain = proposal_crops(engine, frames, cfg, False)  # no rng (validation): nothing pasted
+    assert [len(g) for g in plain] == [len(b) for _, b in frames]

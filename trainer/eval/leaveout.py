@@ -10,7 +10,10 @@ first stage ``sonar-train --arch fast ... --hard-cells 64 --epochs
 the rescorer ``sonar-train-rescore ... --epochs 8 --rerank 100 --pre-nms 20000`` on its proposals, and
 both exported with the bundled defaults (``--default-rescore 100 --default-nms 0.5 --default-top-k 100
 --default-pre-nms 20000``). The command runs them in-process (their ``parse_args`` and ``train`` /
-``train_rescorer`` / ``run``); each fold's card lists them as command lines. The two models of a fold:
+``train_rescorer`` / ``run``); each fold's card lists them as command lines. ``--paste N
+--paste-synthetic P`` adds copy-paste augmentation to both stages (trainer/copypaste.py; issue 16:
+made generic objects, ``--paste 2 --paste-synthetic 1``, lift the withheld classes most), and is
+recorded in the fold's settings. The two models of a fold:
 
 - the fold's *model*: every frame of the training split that contains a withheld class is removed (the
   objects are not merely unlabelled: the model never sees them);
@@ -92,8 +95,12 @@ class LeaveOutConfig:
     score_only: bool = False
     force: bool = False
     publish: str | None = None
+    paste: int = 0  # both stages: 0..N objects pasted into each training frame (trainer/copypaste.py)
+    paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
 
     def __post_init__(self):
+        if self.paste < 0 or not 0.0 <= self.paste_synthetic <= 1.0:
+            raise ConfigError("--paste must be >= 0 and --paste-synthetic a share, 0 to 1")
         if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
             raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
@@ -123,6 +130,13 @@ def parse_args(argv=None) -> LeaveOutConfig:
     p.add_argument("--hold", type=positive_int, default=d.hold, help="held-out frames for model selection")
     p.add_argument("--seed", type=int, default=d.seed, help="seed of the reference frames")
     p.add_argument("--threads", type=positive_int, default=d.threads)
+    p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
+    p.add_argument(
+        "--paste-synthetic",
+        type=float,
+        default=d.paste_synthetic,
+        help="both stages: share of pasted objects made as generic shapes (--paste-synthetic P)",
+    )
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
     p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
     p.add_argument(
@@ -158,8 +172,10 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     lists = ["--train-split", str(wd / "train.txt"), "--val-split", str(wd / "hold.txt")]
     common = [*(["--data", cfg.data] if cfg.data else []), *lists, "--threads", str(cfg.threads)]
     last, stage1, rs = str(wd / "stage1" / "last.pt"), str(wd / "stage1.onnx"), wd / "rescore"
+    paste = ["--paste", str(cfg.paste), "--paste-synthetic", str(cfg.paste_synthetic)] if cfg.paste else []
     first = [
         *FIRST_STAGE,
+        *paste,
         *common,
         "--epochs",
         str(cfg.epochs),
@@ -170,6 +186,7 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     ]
     second = [
         *RESCORER,
+        *paste,
         "--epochs",
         str(cfg.rescore_epochs),
         "--out",
@@ -216,7 +233,8 @@ def train_model(fd: Path, kind: str, names: list[str], k: int, cfg: LeaveOutConf
 def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
     """The sonar-leave-out command line that trains fold ``k`` as ``cfg`` does."""
     d, argv = LeaveOutConfig(), ["--fold", str(k)]
-    for name in ("data", "train_split", "out", "epochs", "rescore_epochs", "hold", "seed", "threads"):
+    names = ("data", "train_split", "out", "epochs", "rescore_epochs", "hold", "seed", "threads", "paste")
+    for name in (*names, "paste_synthetic"):
         if getattr(cfg, name) != getattr(d, name):
             argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
     return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
@@ -224,7 +242,10 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
 
 def _settings(k: int, cfg: LeaveOutConfig) -> dict:
     keep = ("train_split", "epochs", "rescore_epochs", "hold", "seed")
-    return {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
+    out = {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
+    if cfg.paste:  # absent otherwise, so folds made before --paste existed keep their settings
+        out.update(paste=cfg.paste, paste_synthetic=cfg.paste_synthetic)
+    return out
 
 
 def run_fold(frames, k: int, cfg: LeaveOutConfig) -> bool:

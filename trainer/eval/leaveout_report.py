@@ -207,6 +207,18 @@ def plot(folds: list[dict], path: Path) -> None:
     tmp.replace(path)
 
 
+def _paste_words(settings: dict) -> str:
+    """How a fold's recipe pasted objects (trainer/copypaste.py), or nothing."""
+    n = settings.get("paste", 0)
+    if not n:
+        return ""
+    made = settings.get("paste_synthetic", 0.0)
+    return (
+        f" with 0-{n} objects pasted into every training frame of both stages, {made:.0%} of them made "
+        "(generic ellipses and bars with a shadow, trainer/copypaste.py)"
+    )
+
+
 def card(fold: dict, info: dict, commands: list[str]) -> str:
     """A fold folder's README.md: what was withheld, what each model saw, how it was made and scored."""
     held = ", ".join(fold["withheld"])
@@ -214,7 +226,9 @@ def card(fold: dict, info: dict, commands: list[str]) -> str:
         f"# Leave-classes-out fold {fold['fold']}: {held} withheld",
         "",
         f"- `{info['model']}` (model id `{info['model_id']}`): the from-scratch recipe of `fast-hard-v2`, "
-        "both stages (step 1 of the bundled `fast`'s recipe, runtime/models/MODEL_CARD.md), on the "
+        "both stages (step 1 of the bundled `fast`'s recipe, runtime/models/MODEL_CARD.md)"
+        + _paste_words(info.get("settings", {}))
+        + ", on the "
         f"{fold['frames']} frames of `splits/train.txt` that contain "
         f"none of {held} ({info['removed']} frames removed; the last {info['hold']} held out for "
         "validation). It never saw these classes, not even as background.",

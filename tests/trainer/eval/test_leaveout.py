@@ -61,6 +61,20 @@ def test_steps_are_the_bundled_recipe(tmp_path):
         20000,
     )
     assert e2.check
+    assert (t.paste, t.paste_synthetic) == (0, 0.0)
+
+
+def test_paste_reaches_the_first_stage_and_the_settings(tmp_path):
+    from sonar_proposals.trainer.eval.leaveout import _settings, leaveout_command
+
+    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1"])
+    first = train.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[0][1])
+    assert (first.paste, first.paste_synthetic) == (2, 1.0)
+    second = rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[2][1])
+    assert (second.paste, second.paste_synthetic) == (2, 1.0)
+    assert _settings(1, cfg)["paste"] == 2 and _settings(1, cfg)["paste_synthetic"] == 1.0
+    assert "paste" not in _settings(1, parse_args([]))  # folds made before --paste keep their settings
+    assert "--paste 2 --paste-synthetic 1.0" in leaveout_command(1, cfg)
 
 
 def test_errors_are_one_line_exit_2(tiny_data, tmp_path, capsys):

@@ -69,3 +69,11 @@ def test_ranks_file_round_trip(tmp_path):
     (tmp_path / "bad.csv").write_text("frame,class\na,Can\n")
     with pytest.raises(DataError, match="bad.csv: not a sonar-leave-out ranks file"):
         read_ranks(tmp_path / "bad.csv")
+
+
+def test_card_words_for_pasted_objects():
+    from sonar_proposals.trainer.eval.leaveout_report import _paste_words
+
+    assert _paste_words({"hold": 100}) == "" and _paste_words({"paste": 0}) == ""
+    words = _paste_words({"paste": 2, "paste_synthetic": 1.0})
+    assert "0-2 objects pasted" in words and "100% of them made" in words
