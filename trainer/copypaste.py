@@ -6,9 +6,10 @@ its box where the frame's mask (``masks/NAME.png``: 0 background, 1-11 the class
 class, dilated by one pixel so the object's rim comes along. :func:`paste` then puts 0..``count``
 random objects into a frame: each scaled by exp(U(-0.4, 0.4)), mirrored half the time and, with
 ``turn``, turned by a random multiple of 90 degrees (so a tall bottle also appears lying, a wide wall
-standing: shapes no class has, but with highlight and shadow on the wrong sides), placed where the whole box lies inside the sonar fan (pixels > 0) and off the frame's
-own boxes (IoU <= 0.1), and blended by the maximum of the two intensities under the mask (a sonar
-return adds to what is there; the background's speckle stays). Each pasted object's box is the
+standing: shapes no class has, but with highlight and shadow on the wrong sides), placed where the
+whole box lies inside the sonar fan (pixels > 0) and off the frame's own boxes (IoU <= 0.1), and
+blended by the maximum of the two intensities under the mask (a sonar return adds to what is there;
+the background's speckle stays). Each pasted object's box is the
 bounding box of its pasted mask. Nothing is pasted into validation frames.
 
 Shadows (issue 16: pasted objects without one look like nothing a sonar sees): the range axis runs up
@@ -18,8 +19,10 @@ of the band above the box, as tall as the box, over the median beside that band)
 darkens the band above each pasted object's columns by that factor before the object is blended in.
 :func:`synthetic_cutout` makes generic objects instead (``synthetic``: the share of pasted objects that
 are made, not cut): a speckled ellipse or bar of random size, aspect and angle (the returns of
-runtime/synth.py's objects, turned) with a shadow 0.5-2 times its height, darkened to 0.1-0.5 - shapes
-and sizes no class need have, with the physics every object shares.
+runtime/synth.py's objects, turned), 1.5-3.5 times as bright as the background it lands on, with a
+shadow 0.5-2 times its height, darkened to 0.3-0.7 - shapes and sizes no class need have, with the
+physics every object shares. Made objects in both stages are what lifted the classes never seen
+(docs/RESULTS.md, section 10b); cut-out ones, turned or not, did not (section 10a).
 """
 
 from __future__ import annotations

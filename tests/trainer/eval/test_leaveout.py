@@ -151,6 +151,10 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
         "1",
         "--hold",
         "2",
+        "--paste",
+        "2",
+        "--paste-synthetic",
+        "1",
     ]
     assert main([*args, "--publish", str(pub)]) == 0
     fd = out / "fold-1"
@@ -178,9 +182,11 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
     card = (pub / "fold-1" / "README.md").read_text()
     assert "Bottle, Tire withheld" in card and "`leaveout-f1-ref+leaveout-f1-ref-rescore`" in card
     assert (
-        f"sonar-leave-out --fold 1 --data {tiny_data} --out {out} --epochs 1 --rescore-epochs 1 --hold 2"
-        in card
+        f"sonar-leave-out --fold 1 --data {tiny_data} --out {out} --epochs 1 --rescore-epochs 1 --hold 2 "
+        "--paste 2 --paste-synthetic 1.0" in card
     )
+    assert "with 0-2 objects pasted into every training frame of both stages" in card
+    assert json.loads((fd / "run.json").read_text())["settings"]["paste"] == 2
     table = (out / "leaveout.md").read_text()
     assert "| 1 | Bottle, Tire | 6 |" in table and "| mean |" in table
     assert (out / "leaveout.png").stat().st_size > 1000
@@ -198,5 +204,7 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
     assert main(args) == 0
     assert time.perf_counter() - t0 < 10 and (fd / "model.onnx").stat().st_mtime_ns == stamp
     capsys.readouterr()
-    assert main([*args[:-1], "3"]) == 2
+    assert main([*args[:-5], "3", *args[-4:]]) == 2  # --hold 3
+    assert "fold-1/run.json: made with other settings" in capsys.readouterr().err
+    assert main(args[:-4]) == 2  # without the pasting
     assert "fold-1/run.json: made with other settings" in capsys.readouterr().err
