@@ -1,0 +1,96 @@
+"""Frames per second of one engine against two engines working at once, in threads and in processes.
+
+    python benchmarks/parallel_frames.py [--model fast] [--frames 40] [--repeats 3]
+
+Issue 15 asks for 1.6x from two cores. One onnxruntime session with two intra-op threads does not give
+it on a narrow network (benchmarks/speed.py ``--threads 2``); this measures the other way a vehicle
+computer with two cores can use them: two frames in flight (one per sonar, say), each engine on one
+thread. Cases, each the best of ``--repeats``: one engine doing all frames; two engines in two Python
+threads of one process, each half the frames; two processes, each an engine doing half the frames
+(after a barrier, so the loads are not timed). Prints frames/s and the ratio to one engine.
+"""
+
+import argparse
+import multiprocessing as mp
+import threading
+import time
+from pathlib import Path
+
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.png import read_png
+
+D = Path("../shared/data/watertank")
+
+
+def frames(n: int):
+    names = (D / "splits" / "val.txt").read_text().split()[:n]
+    return [read_png(D / "images" / f"{name}.png") for name in names]
+
+
+def run_all(engine, fs) -> None:
+    cfg = engine.default_config()
+    for f in fs:
+        engine.propose(f, cfg)
+
+
+def one(model: str, fs) -> float:
+    e = Engine(model, threads=1)
+    run_all(e, fs[:2])  # warm
+    t = time.perf_counter()
+    run_all(e, fs)
+    return len(fs) / (time.perf_counter() - t)
+
+
+def two_threads(model: str, fs) -> float:
+    es = [Engine(model, threads=1) for _ in range(2)]
+    for e in es:
+        run_all(e, fs[:2])
+    halves = [fs[0::2], fs[1::2]]
+    ts = [threading.Thread(target=run_all, args=(e, h)) for e, h in zip(es, halves)]
+    t = time.perf_counter()
+    for th in ts:
+        th.start()
+    for th in ts:
+        th.join()
+    return len(fs) / (time.perf_counter() - t)
+
+
+def _proc(model, fs, barrier, out):
+    e = Engine(model, threads=1)
+    run_all(e, fs[:2])
+    barrier.wait()
+    t = time.perf_counter()
+    run_all(e, fs)
+    out.put((t, time.perf_counter()))
+
+
+def two_processes(model: str, fs) -> float:
+    ctx = mp.get_context("spawn")
+    barrier, out = ctx.Barrier(2), ctx.Queue()
+    ps = [ctx.Process(target=_proc, args=(model, h, barrier, out)) for h in (fs[0::2], fs[1::2])]
+    for p in ps:
+        p.start()
+    spans = [out.get() for _ in ps]
+    for p in ps:
+        p.join()
+    return len(fs) / (max(b for _, b in spans) - min(a for a, _ in spans))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", default="fast")
+    p.add_argument("--frames", type=int, default=40)
+    p.add_argument("--repeats", type=int, default=3)
+    a = p.parse_args()
+    fs = frames(a.frames)
+    print(f"{a.model}: {len(fs)} val frames 320x480, one onnxruntime thread per engine, best of {a.repeats}")
+    base = None
+    for name, fn in (("one engine", one), ("two engines, two threads", two_threads),
+                     ("two engines, two processes", two_processes)):  # fmt: skip
+        fps = max(fn(a.model, fs) for _ in range(a.repeats))
+        base = base or fps
+        print(f"  {name}: {fps:.1f} frames/s ({fps / base:.2f}x)")
+
+
+if __name__ == "__main__":
+    main()
