@@ -4,9 +4,9 @@
 
 Takes the best 100 first-stage proposals (no rescoring) of the first 40 of the first 896 training frames
 (never val) under MODEL (default: the bundled ``fast``), crops them as the engine does, calibrates a
-static QDQ (per channel) copy of MODEL's rescorer on the first 32 frames' crops (runs/int8/rescore.*),
-and prints the median ``session.run`` of both on the other 8 frames' crops (5 passes, interleaved) with
-the largest score difference.
+static QDQ (per channel) copy of MODEL's rescorer on the first 32 frames' crops (export/quantize.py,
+runs/int8/rescore.int8.onnx), and prints the median ``session.run`` of both on the other 8 frames'
+crops (5 passes, interleaved) with the largest score difference.
 """
 
 import os
@@ -15,12 +15,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
-from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
-from onnxruntime.quantization.shape_inference import quant_pre_process
+from sonar_proposals.export.quantize import quantize_feeds
 from sonar_proposals.runtime.contract import CROPS_INPUT, EXTRAS_INPUT, rescore_extras
 from sonar_proposals.runtime.crops import crop_boxes
 from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.model import new_session
 from sonar_proposals.runtime.png import read_png
 
 os.sched_setaffinity(0, {0})
@@ -38,29 +37,10 @@ for name in (D / "splits" / "train.txt").read_text().split()[:40]:
         {CROPS_INPUT: crops.astype(np.float32), EXTRAS_INPUT: rescore_extras(p.boxes[:100], p.scores[:100])}
     )
 
-
-class Reader(CalibrationDataReader):
-    def __init__(self):
-        self.it = iter(feeds[:32])
-
-    def get_next(self):
-        return next(self.it, None)
-
-
 os.makedirs("runs/int8", exist_ok=True)
-src, pre, q = str(engine.model.rescorer), "runs/int8/rescore.pre.onnx", "runs/int8/rescore.int8.onnx"
-quant_pre_process(src, pre, skip_symbolic_shape=True)
-quantize_static(pre, q, Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
-                activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)  # fmt: skip
-
-
-def session(path):
-    o = ort.SessionOptions()
-    o.intra_op_num_threads = o.inter_op_num_threads = 1
-    return ort.InferenceSession(path, o, providers=["CPUExecutionProvider"])
-
-
-a, b = session(src), session(q)
+src, q = engine.model.rescorer, Path("runs/int8/rescore.int8.onnx")
+quantize_feeds(src, q, feeds[:32])
+a, b = (new_session(p, 1, "the rescorer") for p in (src, q))
 ta, tb, err = [], [], 0.0
 for _ in range(5):
     for f in feeds[32:]:

@@ -30,16 +30,24 @@ def calibration_frames(folder: str | None, count: int = 32, names: str | None = 
 
 
 def quantize(fp32_path: Path, int8_path: Path, frames: list[np.ndarray]) -> Path:
+    """``int8_path``: ``fp32_path`` (a proposal network) as static int8, calibrated on ``frames``."""
+    return quantize_feeds(
+        fp32_path, int8_path, [{FRAME_INPUT: f[None, None]} for f in frames]
+    )  # (1, 1, H, W)
+
+
+def quantize_feeds(fp32_path: Path, int8_path: Path, feeds: list[dict[str, np.ndarray]]) -> Path:
+    """``int8_path``: any of the project's ONNX files as static int8 (QDQ, per channel, uint8
+    activations, int8 weights), calibrated on ``feeds`` (input name -> array), metadata copied."""
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     class Reader(CalibrationDataReader):
         def __init__(self):
-            self.it = iter(frames)
+            self.it = iter(feeds)
 
         def get_next(self):
-            f = next(self.it, None)
-            return None if f is None else {FRAME_INPUT: f[None, None]}  # (1, 1, H, W)
+            return next(self.it, None)
 
     pre = int8_path.with_name(int8_path.stem + ".pre.onnx")
     try:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..runtime.boxes import box_iou
+from ..runtime.errors import ConfigError
 from ..runtime.png import read_png
 from .data import CLASSES, read_boxes, read_split, resolve_root
 
@@ -100,6 +101,29 @@ def object_bank(
                     Cutout(np.ascontiguousarray(image[a:b, c:d]), _dilate(m), f, 1.0 if shadow else 0.0)
                 )
     return bank
+
+
+def check_paste(count: int, synthetic: float) -> None:
+    """ConfigError unless ``count`` (objects pasted per frame) >= 0 and ``synthetic`` (the share made) is 0..1."""
+    if count < 0 or not 0.0 <= synthetic <= 1.0:
+        raise ConfigError(f"--paste {count} --paste-synthetic {synthetic}: a count >= 0 and a share, 0 to 1")
+
+
+def paste_bank(
+    data,
+    split: str,
+    count: int,
+    synthetic: float,
+    exclude_classes: tuple[str, ...] = (),
+    shadow: bool = False,
+) -> list[Cutout]:
+    """The cut-out objects :func:`paste` draws from for ``count`` objects a frame, ``synthetic`` of them
+    made: empty when nothing is pasted or every object is made (no frame is read then); the settings
+    checked by :func:`check_paste`."""
+    check_paste(count, synthetic)
+    if count == 0 or synthetic >= 1.0:
+        return []
+    return object_bank(data, split, exclude_classes, shadow)
 
 
 SYNTH_SIDE = (10.0, 120.0)  # a made object's longer side, pixels (log-uniform)

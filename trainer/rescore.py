@@ -32,7 +32,7 @@ from ..runtime.engine import Engine, ProposalConfig
 from ..runtime.errors import SonarRuntimeError
 from ..runtime.rescore import refine_boxes
 from ..runtime.rescore import rerank as rerank_head
-from .copypaste import object_bank, paste
+from .copypaste import paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
@@ -109,7 +109,7 @@ def jittered(gt: np.ndarray, copies: int, shape: tuple[int, ...], rng) -> np.nda
     return b[ok].astype(np.float32)
 
 
-def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None, rng=None, bank=()):
+def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None, rng=None, bank=None):
     """Crops (M, S, S) float16, extras (M, 3), target IoU (M,), delta targets (M, 4) towards each
     proposal's best box, frame index (M,), and per frame the proposals (P, 4) and boxes (G, 4); with
     ``rng`` and ``cfg.jitter``, jittered boxes follow each frame's proposals (target IoU -1: deltas
@@ -120,7 +120,7 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
     for image, boxes in frames:
         if rng is not None and cfg.paste > 0:
             img, boxes = paste(
-                image.astype(np.float32), boxes, list(bank), cfg.paste, rng, False, cfg.paste_synthetic
+                image.astype(np.float32), boxes, bank or [], cfg.paste, rng, False, cfg.paste_synthetic
             )
             image = np.clip(np.rint(img), 0, 255).astype(np.uint8)  # the engine reads float32 as 0..1
         for im, gt in [(image, boxes)] + ([flip_lr(image, boxes)] if flip else []):
@@ -195,10 +195,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     train_frames, val_frames, desc = training_frames(
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
-    if not 0.0 <= cfg.paste_synthetic <= 1.0:
-        raise DataError(f"--paste-synthetic {cfg.paste_synthetic}: a share, 0 to 1")
-    cut = cfg.paste > 0 and cfg.paste_synthetic < 1.0 and not cfg.synthetic
-    bank = object_bank(cfg.data, cfg.train_split) if cut else []
+    bank = [] if cfg.synthetic else paste_bank(cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic)
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
         tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank)
         vc, ve, vy, _, vi, vp, vg = proposal_crops(engine, val_frames, cfg, False, bar)

@@ -30,7 +30,7 @@ from ..export.model import (
 from ..runtime.argtypes import positive_int
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
-from .copypaste import object_bank, paste
+from .copypaste import paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
@@ -189,10 +189,9 @@ def train(cfg: TrainConfig) -> dict:
     )
     if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
         raise ConfigError("--paste goes with --input frames on the watertank data")
-    if not 0.0 <= cfg.paste_synthetic <= 1.0:
-        raise ConfigError(f"--paste-synthetic {cfg.paste_synthetic}: a share, 0 to 1")
-    cut = cfg.paste and cfg.paste_synthetic < 1.0
-    bank = object_bank(cfg.data, cfg.train_split, cfg.exclude_classes, cfg.paste_shadow) if cut else []
+    bank = paste_bank(
+        cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic, cfg.exclude_classes, cfg.paste_shadow
+    )
     if cfg.paste:
         print(
             f"copy-paste: {len(bank)} objects, 0-{cfg.paste} pasted per training frame, "

@@ -61,6 +61,7 @@ from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, SonarRuntimeError
 from .. import rescore as rescore_trainer
 from .. import train as first_trainer
+from ..copypaste import check_paste
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from . import leaveout_report as report
@@ -99,8 +100,7 @@ class LeaveOutConfig:
     paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
 
     def __post_init__(self):
-        if self.paste < 0 or not 0.0 <= self.paste_synthetic <= 1.0:
-            raise ConfigError("--paste must be >= 0 and --paste-synthetic a share, 0 to 1")
+        check_paste(self.paste, self.paste_synthetic)
         if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
             raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
