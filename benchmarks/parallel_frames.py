@@ -6,7 +6,8 @@ Issue 15 asks for 1.6x from two cores. One onnxruntime session with two intra-op
 it on a narrow network (benchmarks/speed.py ``--threads 2``); this measures the other way a vehicle
 computer with two cores can use them: two frames in flight (one per sonar, say), each engine on one
 thread. Cases, each the best of ``--repeats``: one engine doing all frames; two engines in two Python
-threads of one process, each half the frames; two processes, each an engine doing half the frames
+threads of one process, each half the frames; the same through runtime/pool.py (``EnginePool`` with two
+workers, frames handed out in order as ``sonar-detect --threads 2`` does); two processes, each an engine doing half the frames
 (after a barrier, so the loads are not timed). Prints frames/s and the ratio to one engine.
 """
 
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.png import read_png
+from sonar_proposals.runtime.pool import EnginePool
 
 D = Path("../shared/data/watertank")
 
@@ -55,6 +57,17 @@ def two_threads(model: str, fs) -> float:
     return len(fs) / (time.perf_counter() - t)
 
 
+def pool_threads(model: str, fs) -> float:
+    """``--threads 2`` of sonar-detect and sonar-proposald: runtime/pool.py's EnginePool over the stream."""
+    with EnginePool(model, workers=2) as pool:
+        cfg = pool.engine.default_config()
+        list(pool.map(lambda e, f: e.propose(f, cfg), fs[:4]))  # warm both
+        t = time.perf_counter()
+        for _ in pool.map(lambda e, f: e.propose(f, cfg), fs):
+            pass
+        return len(fs) / (time.perf_counter() - t)
+
+
 def _proc(model, fs, barrier, out):
     e = Engine(model, threads=1)
     run_all(e, fs[:2])
@@ -86,6 +99,7 @@ def main() -> None:
     print(f"{a.model}: {len(fs)} val frames 320x480, one onnxruntime thread per engine, best of {a.repeats}")
     base = None
     for name, fn in (("one engine", one), ("two engines, two threads", two_threads),
+                     ("EnginePool, 2 workers (--threads 2)", pool_threads),
                      ("two engines, two processes", two_processes)):  # fmt: skip
         fps = max(fn(a.model, fs) for _ in range(a.repeats))
         base = base or fps

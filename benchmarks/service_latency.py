@@ -9,9 +9,9 @@ synthetic frames and subscribes to the ProposalSets, so one clock measures
 ``latency = receipt of the ProposalSet - Frame.stamp_ns`` (stamp taken just before the put).
 
 1. ``--frames`` frames at ``--rate`` Hz: end-to-end latency p50/p90/p99/max, frames dropped.
-2. A flood (``--flood-rate`` Hz, far above what one engine thread handles, congestion control BLOCK;
+2. A flood (``--flood-rate`` Hz, far above what the daemon's workers handle, congestion control BLOCK;
    not back to back, which would take the CPU from the engine) for ``--flood-seconds``: the
-   processed-frames-per-second of one engine thread = the highest sustainable rate; then
+   processed frames per second of its ``--threads`` workers = the highest sustainable rate; then
    ``--frames`` frames at 90 % of that rate, to check that nothing is dropped there.
 """
 
@@ -178,7 +178,7 @@ def main(argv=None) -> None:
             print(
                 f"\nflood {args.flood_seconds:g} s: {sent} frames in, {done} processed, {after.dropped - before.dropped} dropped"
             )
-            print(f"  throughput (one engine, {args.threads} thread): {fps:.2f} frames/s")
+            print(f"  throughput ({args.threads} worker(s), one engine each): {fps:.2f} frames/s")
             safe = 0.9 * fps
             seqs, s0, s1 = b.at_rate(images, min(args.frames, max(20, int(safe * 8))), safe)
             lat = [b.latencies[s] for s in seqs if s in b.latencies]

@@ -7,13 +7,19 @@ EdgeBoxes, all interleaved in one run.
 Each ``--model`` (a file or a bundled name; default: the bundled model) is timed as
 ``Engine.propose(frame)`` with its default settings (top-k, NMS, pre-NMS, rescore: ``export-onnx
 --default-*``), and also at top-k 300 (``--top-k-alt``), with its int8 variant ``NAME.int8.onnx`` when
-one exists beside it, and with ``--threads`` intra-op threads (unpinned: on two cores; 0 skips it).
+one exists beside it, and on ``--threads N`` cores (unpinned; 0 skips it) two ways: as ``sonar-detect
+--threads N`` and ``sonar-proposald --threads N`` run, N engines with one thread each answering N
+frames at once (runtime/pool.py; a timed call is a stream of :data:`POOL_RUN` x N copies of the frame
+and the figure is its time / (POOL_RUN x N), i.e. frames per second, not the time of one frame), and as one engine with N onnxruntime intra-op threads.
 One-thread cases run with the main thread pinned to one core; BLAS/OpenMP pools are limited to one
 thread. The cases are interleaved frame by frame and each figure is the best of ``--repeats`` passes per
 frame, mean over frames, so load from other processes spreads over all of them alike; multi-thread
 cases run last in each round and are followed by a pause of :data:`SPIN_PAUSE_S`, so that their
 pool's spinning threads are asleep before the next one-thread case (without it the case timed right
-after a 2-thread run loses up to a third of its core). ``--numpy-nms`` adds the first model with the
+after a 2-thread run loses up to a third of its core). Each timed call follows an untimed call of the
+same case on the same frame, so every case runs with its own data in the caches, as an engine does in
+a stream of frames, whatever case ran before it (timed cold, the two-engine case after EdgeBoxes ran
+20% slower than after another engine). ``--numpy-nms`` adds the first model with the
 numpy NMS of runtime/boxes.py instead of the engine's onnxruntime kernel (runtime/suppress.py): the
 engine as it was before that kernel. Each model's kernels (precision and layout: runtime/model.py, a
 trial at load) are printed with it. "network" is the
@@ -41,9 +47,12 @@ from sonar_proposals.runtime.boxes import nms  # noqa: E402
 from sonar_proposals.runtime.cpu import FP32_MACS_PER_CYCLE, INT8_MACS_PER_CYCLE, read_cpuinfo  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
 from sonar_proposals.runtime.model import int8_variant  # noqa: E402
+from sonar_proposals.runtime.pool import EnginePool  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 
 SPIN_PAUSE_S = 0.02
+POOL_RUN = 4  # frames per worker in one timed call of the N-engine case (a short stream: the workers
+# wait for each other only at its end)
 ALL_CORES = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
 ONE_CORE = {min(ALL_CORES)} if ALL_CORES else set()
 
@@ -73,18 +82,21 @@ class Case:
     fn: object  # frame -> anything
     net: object | None = None  # frame -> the network run alone
     cores: set = field(default_factory=lambda: ONE_CORE)
+    per_call: int = 1  # frames one call of fn answers (the engine-pool case: one per worker)
     total: np.ndarray | None = None
     net_s: np.ndarray | None = None
 
     def ms(self) -> float:
-        return float(self.total.mean() * 1000)
+        """Milliseconds per frame: per call divided by the frames a call answers."""
+        return float(self.total.mean() * 1000 / self.per_call)
 
     def net_ms(self) -> float:
         return float(self.net_s.mean() * 1000) if self.net_s is not None else float("nan")
 
 
 def run_interleaved(cases: list[Case], frames, repeats: int) -> None:
-    """Best of ``repeats`` per frame for each case, the cases taking turns frame by frame."""
+    """Best of ``repeats`` per frame for each case, the cases taking turns frame by frame; each timed call
+    follows an untimed one of the same case on the same frame."""
     for c in cases:
         c.total = np.full(len(frames), np.inf)
         c.net_s = None if c.net is None else np.full(len(frames), np.inf)
@@ -97,6 +109,7 @@ def run_interleaved(cases: list[Case], frames, repeats: int) -> None:
         for i, f in enumerate(frames):
             for c in order:
                 set_cores(c.cores)
+                c.fn(f)  # untimed: the case's own data in the caches, as in a stream of frames
                 t = time.perf_counter()
                 c.fn(f)
                 c.total[i] = min(c.total[i], time.perf_counter() - t)
@@ -128,12 +141,22 @@ def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], d
         e8 = Engine(path, threads=1, precision="int8")
         cases.append(Case(f"{name} int8", lambda f: e8.propose(f, cfg), lambda f: e8._run(f, cfg)))
     if args.threads > 1 and len(ALL_CORES) > 1:
-        set_cores(ALL_CORES)  # the pool's threads inherit all cores
-        et = Engine(path, threads=args.threads, precision="fp32")
+        n = args.threads
+        pool = EnginePool(path, workers=n, precision="fp32", layout=e1.info.layout)
+        cases.append(
+            Case(
+                f"{name} fp32 {n} threads",
+                lambda f: list(pool.map(lambda e, x: e.propose(x, cfg), [f] * (POOL_RUN * n))),
+                cores=ALL_CORES,
+                per_call=POOL_RUN * n,
+            )
+        )
+        set_cores(ALL_CORES)  # the intra-op pool's threads inherit all cores
+        et = Engine(path, threads=n, precision="fp32", layout=e1.info.layout)
         set_cores(ONE_CORE)
         cases.append(
             Case(
-                f"{name} fp32 {args.threads} threads",
+                f"{name} fp32 1 engine {n} intra-op threads",
                 lambda f: et.propose(f, cfg),
                 lambda f: et._run(f, cfg),
                 cores=ALL_CORES,
@@ -141,10 +164,7 @@ def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], d
         )
     h, w = e1.working(np.zeros(frame_shape, np.uint8), cfg)[0].shape
     info = {"path": path, "cfg": cfg, "kib": path.stat().st_size / 1024, "wh": (w, h), "macs": None}
-    kernels = [f"1 thread {e1.info.precision} {e1.info.layout}"]
-    if args.threads > 1 and len(ALL_CORES) > 1:
-        kernels.append(f"{args.threads} threads {et.info.precision} {et.info.layout}")
-    info["kernels"] = ", ".join(kernels)
+    info["kernels"] = f"{e1.info.precision} {e1.info.layout}"
     if e1.info.rescorer is not None and e1.second is not None:
         info["kib"] += e1.info.rescorer.stat().st_size / 1024
     try:
@@ -170,9 +190,7 @@ def main(argv=None) -> None:
         "--pre-nms", type=int, default=None, help="candidates entering NMS (default: the model's)"
     )
     ap.add_argument("--rescore", type=int, default=None, help="proposals re-ranked (default: the model's)")
-    ap.add_argument(
-        "--threads", type=int, default=2, help="intra-op threads of the multi-core case (0: skip)"
-    )
+    ap.add_argument("--threads", type=int, default=2, help="cores of the multi-core cases (0: skip them)")
     ap.add_argument("--ghz", type=float, default=None, help="core clock for the peak (default: cpu MHz)")
     ap.add_argument("--numpy-nms", action="store_true", help="also time the first model with the numpy NMS")
     args = ap.parse_args(argv)
@@ -187,7 +205,7 @@ def main(argv=None) -> None:
     h, w = frames[0].shape
     print(
         f"{len(frames)} frames {w}x{h} from {source}; 1-thread cases pinned to CPU {min(ONE_CORE or {0})}, "
-        f"{args.threads}-thread case on CPUs {sorted(ALL_CORES)}; best of {args.repeats} passes per frame, "
+        f"{args.threads}-thread cases on CPUs {sorted(ALL_CORES)}; best of {args.repeats} passes per frame, "
         "cases interleaved frame by frame"
     )
     ghz = args.ghz if args.ghz is not None else (cpu.mhz / 1000 if cpu.mhz else None)
@@ -233,7 +251,7 @@ def main(argv=None) -> None:
                 parts.append(f"network {net:.1f} ms, rest {ms - net:.1f} ms")
                 pk = peak8 if case.label.endswith("int8") else peak
                 if macs and pk:
-                    threads = args.threads if case.cores is ALL_CORES else 1
+                    threads = args.threads if case.cores is ALL_CORES else 1  # the intra-op case
                     parts.append(
                         f"{macs / (net / 1000) / 1e9:.1f} GMAC/s = {macs / (net / 1000) / (pk * threads):.0%} of peak"
                     )
@@ -243,12 +261,17 @@ def main(argv=None) -> None:
             print("; ".join(parts))
         base = by[f"{name} fp32"].ms()
         alt = [x for x in cases if x.label.startswith(f"{name} fp32 top-")]
-        thr = [x for x in cases if x.label == f"{name} fp32 {args.threads} threads"]
         ratios = (
             [f"top-{args.top_k_alt} takes {alt[0].ms() / base:.2f}x the top-{c.top_k} time"] if alt else []
         )
-        if thr:
-            ratios.append(f"{args.threads} threads {base / thr[0].ms():.2f}x faster than 1")
+        n = args.threads
+        for label, what in (
+            (f"{n} threads", f"{n} threads ({n} engines)"),
+            (f"1 engine {n} intra-op threads", f"1 engine with {n} intra-op threads"),
+        ):
+            thr = by.get(f"{name} fp32 {label}")
+            if thr is not None:
+                ratios.append(f"{what} {base / thr.ms():.2f}x the frames/s of 1")
         print("  " + "; ".join(ratios))
     if eb_ms:
         print(f"\nedgeboxes: {eb_ms:.1f} ms/frame, {1000 / eb_ms:.1f} frames/s")

@@ -27,10 +27,11 @@ from pathlib import Path
 
 from .argtypes import non_negative_int, positive_int, top_k, unit_float
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
-from .engine import Engine
+from .engine import Engine, ProposalConfig
 from .errors import ImageError, SonarRuntimeError, SourceError
 from .listfile import read_stems
-from .sources.frames import ArisFrames, BagFrames, FrameSource, PngFrames
+from .pool import EnginePool
+from .sources.frames import ArisFrames, BagFrames, FrameSource, PngFrames, SourceFrame
 
 
 @dataclass(frozen=True)
@@ -71,7 +72,13 @@ def parse_args(argv=None) -> DetectConfig:
         "--nms", type=unit_float, help=f"NMS IoU (default: the model's recommendation, else {DEFAULT_NMS})"
     )
     p.add_argument("--out", help="output file (default: stdout)")
-    p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument(
+        "--threads",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="cores to use: N engines, N frames at once, output in order (runtime/pool.py; default 1)",
+    )
     p.add_argument(
         "--rescore", type=non_negative_int, help="best proposals re-ranked by the model's rescorer (0: off)"
     )
@@ -139,10 +146,26 @@ def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=N
     return json.dumps(rec)
 
 
+def detect_line(engine: Engine, frame: SourceFrame, pcfg: ProposalConfig) -> tuple[str, str | None]:
+    """One frame's JSON line, and its error (None if it was read and proposed)."""
+    error = frame.error
+    if frame.image is not None and error is None:
+        try:
+            props = engine.propose(frame.image, pcfg)
+        except ImageError as exc:
+            error = str(exc)
+    if error is not None or frame.image is None:
+        error = error or "no image"
+        return json.dumps({"image": frame.name, "error": error}), error
+    h, w = frame.image.shape
+    return proposals_json(frame.name, w, h, props.boxes, props.scores, frame.geometry), None
+
+
 def run(cfg: DetectConfig) -> int:
     try:
         source = open_source(cfg)
-        engine = Engine(cfg.model, threads=cfg.threads)
+        pool = EnginePool(cfg.model, workers=cfg.threads)
+        engine = pool.engine
         pcfg = engine.default_config(
             top_k=cfg.top_k,
             threshold=cfg.threshold,
@@ -160,22 +183,14 @@ def run(cfg: DetectConfig) -> int:
         return 2
     frames, failed, t0 = 0, 0, time.perf_counter()
     try:
-        for frame in source:
+        for line, error in pool.map(lambda e, f: detect_line(e, f, pcfg), source):
             frames += 1
-            error = frame.error
-            if frame.image is not None:
-                try:
-                    props = engine.propose(frame.image, pcfg)
-                except ImageError as exc:
-                    error = str(exc)
-            if error is not None or frame.image is None:
+            if error is not None:
                 failed += 1
                 print(f"sonar-detect: {error}", file=sys.stderr)
-                out.write(json.dumps({"image": frame.name, "error": error}) + "\n")
-                continue
-            h, w = frame.image.shape
-            out.write(proposals_json(frame.name, w, h, props.boxes, props.scores, frame.geometry) + "\n")
+            out.write(line + "\n")
     finally:
+        pool.close()
         if out is not sys.stdout:
             out.close()
     secs = time.perf_counter() - t0

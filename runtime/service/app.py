@@ -1,8 +1,10 @@
-"""The Service of ``sonar-proposald``: receive (Zenoh callback threads), worker (engine), Status.
+"""The Service of ``sonar-proposald``: receive (Zenoh callback threads), workers (engines), Status.
 
 Zenoh's callback threads only decode a sample (``protocol.client.decode_sample``) and put it in its
-sonar's slot (latest frame wins); one worker thread runs the engine and publishes ProposalSets; the
-main thread (:mod:`.main`) publishes Status every ``--status-period`` seconds.
+sonar's slot (latest frame wins); ``--threads N`` worker threads, each with its own engine (one
+onnxruntime thread, runtime/pool.py says why), take frames and publish ProposalSets, a sonar's answers
+in the order its frames were taken (slots.Turns); the main thread (:mod:`.main`) publishes Status
+every ``--status-period`` seconds.
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from ...protocol import MAX_PROPOSALS, MAX_STRING, DecodeError, ProposalSet, Status, sonar_id_from_key
@@ -32,6 +36,15 @@ LOG_KINDS = {  # limiter kind -> (log event, what the summary line counts)
 }
 
 
+@dataclass(frozen=True)
+class Failed:
+    """A frame whose processing failed: the reject's message, its LOG_KINDS kind, the unexpected error."""
+
+    message: str
+    kind: str
+    exc: BaseException | None = None
+
+
 class Publisher(Protocol):
     def publish(self, msg: Any) -> None: ...
 
@@ -43,8 +56,13 @@ def clip_text(text: str, limit: int = MAX_STRING) -> str:
 
 
 class Service:
-    def __init__(self, cfg: ServiceConfig, engine: Engine):
-        self.cfg, self.engine = cfg, engine
+    def __init__(self, cfg: ServiceConfig, engines: Engine | Sequence[Engine]):
+        """``engines``: one per worker (``--threads``); the first one's model and defaults serve all."""
+        self.engines = list(engines) if isinstance(engines, Sequence) else [engines]
+        if not self.engines:
+            raise ValueError("Service needs at least one engine")
+        self.cfg, self.engine = cfg, self.engines[0]
+        engine = self.engine
         self.service_id = cfg.effective_service_id
         self.model_id = clip_text(engine.model_id)
         top_k = cfg.top_k if cfg.top_k is not None or cfg.threshold is None else MAX_PROPOSALS
@@ -61,11 +79,11 @@ class Service:
         self.logs_limited = KindLimiter(LOG_BURST, LOG_WINDOW_S)
         self.sharing = Sharing(self.service_id) if cfg.share else None
         self.stop = threading.Event()
-        self.hurry = threading.Event()  # a third signal: shutdown stops waiting for the frame in hand
+        self.hurry = threading.Event()  # a third signal: shutdown stops waiting for the frames in hand
         self.started = time.monotonic()
         self.publish_lock = threading.Lock()
-        self.in_hand = False  # the worker holds a frame (guarded by publish_lock)
-        self.abandoned = False  # shutdown gave up on the frame in hand: do not publish it
+        self.in_hand: dict[int, PendingFrame] = {}  # frames the workers hold, by id (guarded by publish_lock)
+        self.abandoned = False  # shutdown gave up on the frames in hand: publish none of them
         self.ros: Any = None  # the RosBridge under --ros2 (set by main.run): answers frames from ROS
 
     # ------------------------------------------------------------------ zenoh side (callback threads)
@@ -128,7 +146,9 @@ class Service:
         except ValueError:
             return None
 
-    def reject(self, message: str, kind: str = "error", exc_info: bool = False, **fields: Any) -> None:
+    def reject(
+        self, message: str, kind: str = "error", exc_info: bool | BaseException = False, **fields: Any
+    ) -> None:
         """Count a rejected frame; log it unless ``kind`` (a key of :data:`LOG_KINDS`) is over its rate."""
         with self.stats.lock:
             self.stats.rejected += 1
@@ -137,51 +157,78 @@ class Service:
             level = logging.ERROR if exc_info else logging.WARNING
             log_event(logger, level, "rejected", message, exc_info=exc_info, error=message, **fields)
 
-    # ------------------------------------------------------------------ worker thread
+    # ------------------------------------------------------------------ worker threads
 
-    def worker(self, publisher: Publisher) -> None:
+    def worker(self, publisher: Publisher, engine: Engine | None = None) -> None:
+        """Take frames and answer them with ``engine`` (default: the first) until stopped or closed."""
         limit = self.cfg.max_frames
         while limit is None or self.stats.processed < limit:
             item = self.slots.take()
             if item is None:
                 return
             with self.publish_lock:
-                self.in_hand = True
+                self.in_hand[id(item)] = item
             try:
-                self.process(item, publisher)
+                self.process(item, publisher, engine)
             except Exception as exc:  # noqa: BLE001 - e.g. stdout closed under --demo; keep serving
                 log_event(logger, logging.ERROR, "error", "worker error", exc_info=True, error=repr(exc))
             finally:
                 with self.publish_lock:
-                    self.in_hand = False
+                    self.in_hand.pop(id(item), None)
 
-    def _settle_rejected(self, message: str, kind: str, exc_info: bool = False, **fields: Any) -> None:
-        """Count the frame in hand as rejected, unless shutdown already counted it as dropped."""
+    def abandon(self) -> int:
+        """Shutdown gives up on the frames in hand: none of them is published or counted from now on;
+        returns how many there were (the caller counts them as dropped)."""
         with self.publish_lock:
-            if self.abandoned:
-                return
-            self.in_hand = False
-            self.reject(message, kind, exc_info=exc_info, **fields)
+            self.abandoned = True
+            n = len(self.in_hand)
+            self.in_hand.clear()
+        self.slots.turns.wake()
+        return n
 
-    def process(self, item: PendingFrame, publisher: Publisher) -> None:
+    def process(self, item: PendingFrame, publisher: Publisher, engine: Engine | None = None) -> None:
+        """Propose for one frame, then, in its sonar's turn, publish the answer or count the reject."""
+        sonar = item.frame.sonar_id
+        try:
+            outcome = self._propose(item, engine or self.engine)
+            if item.turn is not None and not self.slots.turns.wait(sonar, item.turn, lambda: self.abandoned):
+                return  # shutdown abandoned it: counted as dropped there
+            self._settle(item, outcome, publisher)
+        finally:
+            if item.turn is not None:
+                self.slots.turns.leave(sonar, item.turn)
+
+    def _propose(self, item: PendingFrame, engine: Engine) -> ProposalSet | Failed:
+        """The frame's ProposalSet, or why it failed (for :meth:`reject`, once it is the frame's turn)."""
         f = item.frame
-        fields = {"sonar": f.sonar_id, "seq": f.seq, "key": item.key}
         t0 = time.monotonic_ns()
         try:
-            props = self.engine.propose(f.image, self.proposal_config)
+            props = engine.propose(f.image, self.proposal_config)
             boxes, scores = props.boxes[:MAX_PROPOSALS], props.scores[:MAX_PROPOSALS]
             rng, bearing = f.geometry.boxes_range_bearing(boxes) if f.geometry is not None else (None, None)
             ns = time.monotonic_ns() - t0
-            pset = ProposalSet(f.seq, f.stamp_ns, f.sonar_id, self.model_id, ns, boxes, scores, rng, bearing)
+            return ProposalSet(f.seq, f.stamp_ns, f.sonar_id, self.model_id, ns, boxes, scores, rng, bearing)
         except ImageError as exc:
-            return self._settle_rejected(f"bad frame {f.sonar_id}#{f.seq}: {exc}", "unusable", **fields)
+            return Failed(f"bad frame {f.sonar_id}#{f.seq}: {exc}", "unusable")
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the service
-            msg = f"error processing {f.sonar_id}#{f.seq}: {exc!r}"
-            return self._settle_rejected(msg, "error", exc_info=True, **fields)
+            return Failed(f"error processing {f.sonar_id}#{f.seq}: {exc!r}", "error", exc)
+
+    def _settle(self, item: PendingFrame, outcome: ProposalSet | Failed, publisher: Publisher) -> None:
+        f = item.frame
+        fields = {"sonar": f.sonar_id, "seq": f.seq, "key": item.key}
         with self.publish_lock:
             if self.abandoned:  # shutdown gave up on this frame and counted it as dropped
                 return
-            self.in_hand = False
+            self.in_hand.pop(id(item), None)
+            limit = self.cfg.max_frames
+            if limit is not None and self.stats.processed >= limit:  # another worker answered the last
+                with self.stats.lock:
+                    self.stats.dropped += 1
+                return
+            if isinstance(outcome, Failed):
+                exc_info = outcome.exc if outcome.exc is not None else False
+                return self.reject(outcome.message, outcome.kind, exc_info=exc_info, **fields)
+            pset = outcome
             try:
                 publisher.publish(pset)
             except Exception as exc:  # noqa: BLE001 - EncodeError (e.g. a NaN score) or a Zenoh error
@@ -193,12 +240,12 @@ class Service:
                 self.stats.processed += 1
                 self.stats.latencies.append(latency_ms)
                 processed = self.stats.processed
-        ms, n = ns / 1e6, len(scores)
+        ms, n = pset.processing_ns / 1e6, len(pset.scores)
         log_event(logger, logging.DEBUG, "proposals", "published proposals", n=n, ms=round(ms, 2), **fields)
         if self.cfg.demo:
-            top = f"{float(scores[0]):.3f}" if n else "-"
+            top = f"{float(pset.scores[0]):.3f}" if n else "-"
             print(f"{f.sonar_id} seq={f.seq} proposals={n} top={top} {ms:.1f} ms", flush=True)
-        if self.cfg.max_frames is not None and processed >= self.cfg.max_frames:
+        if limit is not None and processed >= limit:
             self.stop.set()
 
     def _answer_ros(self, item: PendingFrame, pset: ProposalSet, fields: dict[str, Any]) -> None:

@@ -18,6 +18,7 @@ from ...protocol.session import add_zenoh_arguments
 from .. import argtypes
 from ..argtypes import non_negative_int, positive_int
 from ..errors import ConfigError
+from ..pool import MAX_WORKERS
 from ..ros2.names import validate_domain, validate_namespace, validate_node_name, validate_topic
 
 DEFAULT_STATUS_PERIOD = 1.0
@@ -77,8 +78,8 @@ class ServiceConfig:
 
     def __post_init__(self) -> None:
         """Check what the command line checks, for configs built in code (ConfigError naming the field)."""
-        if self.threads < 1:
-            raise ConfigError(f"ServiceConfig.threads must be >= 1, got {self.threads!r}")
+        if not 1 <= self.threads <= MAX_WORKERS:
+            raise ConfigError(f"ServiceConfig.threads must be 1..{MAX_WORKERS}, got {self.threads!r}")
         for name in ("status_period", "demo_rate"):
             value = getattr(self, name)
             if not value > 0:
@@ -184,7 +185,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
     )
     e.add_argument(
-        "--threads", type=positive_int, default=1, metavar="N", help="onnxruntime threads (default 1)"
+        "--threads",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="cores to use: N workers, each its own engine, N frames at once (runtime/pool.py; default 1)",
     )
     k = p.add_argument_group("keys")
     k.add_argument(

@@ -75,9 +75,15 @@ def setup_logging(log_format: str = "text", level: str = "INFO") -> None:
 
 
 def log_event(
-    logger: logging.Logger, level: int, event: str, message: str, exc_info: bool = False, **fields: Any
+    logger: logging.Logger,
+    level: int,
+    event: str,
+    message: str,
+    exc_info: bool | BaseException = False,
+    **fields: Any,
 ) -> None:
-    """Log one event line; ``fields`` (sonar, seq, key, n, ms, error, ...) become JSON fields / ``k=v``."""
+    """Log one event line; ``fields`` (sonar, seq, key, n, ms, error, ...) become JSON fields / ``k=v``.
+    ``exc_info``: True (the exception being handled) or an exception, whose traceback is logged too."""
     if logger.isEnabledFor(level):
         kept = {k: v for k, v in fields.items() if v is not None}
         logger.log(level, message, exc_info=exc_info, extra={"event": event, "fields": kept})

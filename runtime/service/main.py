@@ -1,9 +1,9 @@
 """``sonar-proposald``'s life: load the model, open the session (retrying), serve, stop within bounds.
 
 SIGTERM/SIGINT set the Service's stop event; shutdown stops accepting frames, waits at most
-``STOP_GRACE_S`` for the frame in hand, publishes a last Status and closes the session. The handlers
+``STOP_GRACE_S`` for the frames in hand, publishes a last Status and closes the session. The handlers
 stay installed until shutdown ends, then the signals are ignored until the process has exited, so a
-second signal during shutdown changes nothing (exit 0); a third cuts the wait for the frame in hand short.
+second signal during shutdown changes nothing (exit 0); a third cuts the wait for the frames in hand short.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import numpy as np
 from ...protocol import ProtocolError, frame_key, frames_wildcard
 from ..engine import Engine, ProposalConfig
 from ..errors import ModelError, SonarRuntimeError
+from ..pool import EnginePool
 from .app import Service
 from .config import ServiceConfig, parse_config
 from .demo import demo_loop
@@ -27,7 +28,7 @@ from .logs import log_event, setup_logging
 from .ros import RosBridge, RosOptions
 
 logger = logging.getLogger(__name__)
-STOP_GRACE_S = 0.5  # how long shutdown waits for the frame in hand before dropping it
+STOP_GRACE_S = 0.5  # how long shutdown waits for the frames in hand before dropping them
 RETRY_LOG_EVERY = 30  # while the session cannot open: log the 1st attempt, then every 30th
 ROS_LOG_PERIOD_S = (
     30.0  # under --ros2: a "ros" status line with the counts, at most this often, if they changed
@@ -67,7 +68,7 @@ def _link_state(session: Any) -> tuple[int, int]:
 
 
 def install_signal_handlers(svc: Service) -> None:
-    """SIGTERM/SIGINT stop ``svc``; from the third on, shutdown also stops waiting for the frame in hand.
+    """SIGTERM/SIGINT stop ``svc``; from the third on, shutdown also stops waiting for the frames in hand.
 
     The handlers are not restored when serving ends (:func:`run` then ignores the signals): a signal
     arriving while the session closes or the interpreter exits must not turn into KeyboardInterrupt
@@ -99,8 +100,14 @@ def run(svc: Service) -> int:
         proposals = ProposalPublisher(session, cfg.prefix, svc.service_id)  # attachment: who answered
         statuses = StatusPublisher(session, cfg.prefix)
         share = start_sharing(svc, session)
-        worker = threading.Thread(target=svc.worker, args=(proposals,), name="proposald-worker", daemon=True)
-        worker.start()
+        workers = [
+            threading.Thread(
+                target=svc.worker, args=(proposals, e), name=f"proposald-worker-{i}", daemon=True
+            )
+            for i, e in enumerate(svc.engines)
+        ]
+        for w in workers:
+            w.start()
         keys = [frame_key(s, cfg.prefix) for s in cfg.sonars] or [frames_wildcard(cfg.prefix)]
         subs = [session.declare_subscriber(k, svc.on_sample) for k in keys]
         ros = start_ros(svc, session)
@@ -121,10 +128,11 @@ def run(svc: Service) -> int:
             msg,
             service=svc.service_id,
             model=svc.model_id,
+            workers=len(svc.engines),
             zid=str(session.zid()),
         )
         status_loop(svc, session, statuses)
-        return shutdown(svc, session, subs + share, worker, statuses, proposals, demo, ros)
+        return shutdown(svc, session, subs + share, workers, statuses, proposals, demo, ros)
     finally:
         svc.stop.set()  # however run ends, the worker and demo threads stop
         # Served: from here the process only exits. Python's finalization (with Zenoh's threads, 0.1 s and
@@ -198,13 +206,13 @@ def shutdown(
     svc: Service,
     session: Any,
     subs: list[Any],
-    worker: threading.Thread,
+    workers: list[threading.Thread],
     statuses: Any,
     proposals: Any,
     demo: threading.Thread | None,
     ros: RosBridge | None = None,
 ) -> int:
-    """Stop accepting, finish (or drop) the frame in hand, publish a last Status, close the session."""
+    """Stop accepting, finish (or drop) the frames in hand, publish a last Status, close the session."""
     import zenoh
 
     for sub in subs:
@@ -216,12 +224,11 @@ def shutdown(
         ros.close_input()
     pending = svc.slots.close()
     deadline = time.monotonic() + STOP_GRACE_S
-    while worker.is_alive() and not svc.hurry.is_set() and time.monotonic() < deadline:
-        worker.join(0.02)
-    with svc.publish_lock:
-        if worker.is_alive() and svc.in_hand:
-            svc.abandoned = True
-            pending += 1
+    for w in workers:
+        while w.is_alive() and not svc.hurry.is_set() and time.monotonic() < deadline:
+            w.join(0.02)
+    if any(w.is_alive() for w in workers):
+        pending += svc.abandon()
     with svc.stats.lock:
         svc.stats.dropped += pending
     if demo is not None:
@@ -250,16 +257,18 @@ def start_ros(svc: Service, session: Any) -> RosBridge | None:
     return ros
 
 
-def load_engine(cfg: ServiceConfig) -> Engine:
-    """Load the model and run one test inference; ModelError (one line) if it is unusable."""
-    engine = Engine(cfg.model, threads=cfg.threads)
+def load_engines(cfg: ServiceConfig) -> list[Engine]:
+    """One engine per worker (``--threads``, runtime/pool.py), the first tried by one test inference;
+    ModelError (one line) if the model is unusable."""
+    engines = EnginePool(cfg.model, workers=cfg.threads).engines
+    engine = engines[0]
     try:
         h, w = engine.min_size()
         engine.propose(np.zeros((h, w), np.uint8), ProposalConfig(top_k=1))
     except Exception as exc:  # noqa: BLE001 - a model that loads but cannot run is incompatible
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ModelError(f"{engine.info.path}: test inference failed ({first[:200]})") from None
-    return engine
+    return engines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -275,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if cfg.ros2:
             RosOptions.from_config(cfg)  # a bad $ROS_DOMAIN_ID or a missing ros2 extra: one line, exit 2
-        svc = Service(cfg, load_engine(cfg))
+        svc = Service(cfg, load_engines(cfg))
     except SonarRuntimeError as exc:
         print(f"sonar-proposald: error: {exc}", file=sys.stderr)
         return 2

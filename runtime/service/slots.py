@@ -1,10 +1,12 @@
-"""The service's hand-over between Zenoh's threads and its worker: latest-frame-wins slots, and counters."""
+"""The service's hand-over between Zenoh's threads and its workers: latest-frame-wins slots, the order
+in which answers leave, and counters."""
 
 from __future__ import annotations
 
 import threading
 from collections import deque
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,13 +21,59 @@ class PendingFrame:
     frame: Frame
     key: str
     received_ns: int  # time.monotonic_ns() at receipt
+    turn: int | None = field(default=None, kw_only=True)  # set by LatestSlots.take (Turns.enter)
+
+
+class Turns:
+    """Answers of one sonar leave in the order its frames were taken, whichever worker finishes first.
+
+    ``enter`` gives a frame its turn (LatestSlots.take does, under its lock, so turns follow the order
+    of taking); ``wait`` blocks until every earlier frame of that sonar has left, or ``give_up()`` is
+    true (shutdown abandoned the frames in hand: :meth:`wake`); ``leave`` must follow every ``enter``.
+    Memory: one entry per frame in hand, none for a sonar with nothing in hand.
+    """
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._next = 0
+        self._queues: dict[str, deque[int]] = {}
+
+    def enter(self, sonar: str) -> int:
+        with self._cond:
+            turn, self._next = self._next, self._next + 1
+            self._queues.setdefault(sonar, deque()).append(turn)
+            return turn
+
+    def wait(self, sonar: str, turn: int, give_up: Callable[[], bool]) -> bool:
+        """True once ``turn`` is its sonar's oldest in hand; False if ``give_up()`` became true first."""
+        with self._cond:
+            self._cond.wait_for(lambda: give_up() or self._queues[sonar][0] == turn)
+            return self._queues[sonar][0] == turn and not give_up()
+
+    def leave(self, sonar: str, turn: int) -> None:
+        with self._cond:
+            q = self._queues[sonar]
+            q.remove(turn)
+            if not q:
+                del self._queues[sonar]
+            self._cond.notify_all()
+
+    def wake(self) -> None:
+        """Make every ``wait`` look at ``give_up`` again."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def in_hand(self) -> int:
+        with self._cond:
+            return sum(len(q) for q in self._queues.values())
 
 
 class LatestSlots:
     """At most one pending frame per sonar; ``put`` replaces (and reports) an older unprocessed one.
 
     ``take`` serves sonars in the order their pending frame first arrived, so one fast sonar cannot
-    starve the others.
+    starve the others, and gives the frame its turn in :attr:`turns`: with several workers a sonar's
+    next frame can be taken while its previous one is still in hand, and its answer waits for that one.
     """
 
     def __init__(self, max_sonars: int = MAX_PENDING_SONARS):
@@ -33,6 +81,7 @@ class LatestSlots:
         self._pending: dict[str, PendingFrame] = {}
         self._max = max_sonars
         self._closed = False
+        self.turns = Turns()
 
     def put(self, sonar: str, item: PendingFrame) -> str | None:
         """Store ``item``; returns None, ``"replaced"`` (an older frame was dropped) or ``"refused"``."""
@@ -50,7 +99,9 @@ class LatestSlots:
             self._cond.wait_for(lambda: self._pending or self._closed, timeout)
             if self._closed or not self._pending:
                 return None
-            return self._pending.pop(next(iter(self._pending)))
+            item = self._pending.pop(next(iter(self._pending)))
+            item.turn = self.turns.enter(item.frame.sonar_id)
+            return item
 
     def close(self) -> int:
         """Refuse further frames, wake ``take``; returns the number of pending frames discarded."""

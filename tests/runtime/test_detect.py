@@ -56,6 +56,18 @@ def test_missing_folder_and_model(tmp_path, capsys):
     assert "model file not found" in capsys.readouterr().err
 
 
+def test_two_threads_give_the_same_lines_in_the_same_order(tmp_path, capsys):
+    d = _folder(tmp_path, 5)
+    (d / "frame-2.png").write_bytes(b"not a png")  # an error line keeps its place too
+    outs = {}
+    for threads in ("1", "2"):
+        assert main(["--images", str(d), "--threads", threads]) == 1
+        outs[threads] = capsys.readouterr().out.splitlines()
+    assert outs["1"] == outs["2"] and len(outs["2"]) == 5
+    assert [json.loads(x)["image"] for x in outs["2"]] == [f"frame-{i}" for i in range(5)]
+    assert "error" in json.loads(outs["2"][2])
+
+
 # ------------------------------------------------------------------ ARIS recordings and ROS bags
 
 REF_ARIS = Path(__file__).resolve().parents[2].parent / "shared" / "ref" / "aris" / "sample.aris"
@@ -91,7 +103,7 @@ def _aris_geometry(path: Path) -> FanGeometry:
 
 
 def test_aris_recording_gives_one_line_per_frame_with_range_bearing(aris_sample, capsys):
-    assert main(["--aris", str(aris_sample), "--top-k", "5"]) == 0
+    assert main(["--aris", str(aris_sample), "--top-k", "5", "--threads", "2"]) == 0
     cap = capsys.readouterr()
     recs = _records(cap.out)
     assert [r["image"] for r in recs] == [f"sample#{i}" for i in range(6)]

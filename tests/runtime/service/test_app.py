@@ -119,3 +119,101 @@ def test_clip_text_never_cuts_a_character():
     assert clip_text("abc", 3) == "abc" and clip_text("abcd", 3) == "abc"
     assert clip_text("aé", 2) == "a"  # é is 2 UTF-8 bytes: it does not fit after "a"
     assert len(clip_text("x" * 300).encode()) == 255
+
+
+class _GatedEngine(_StubEngine):
+    """Proposes after its frame's gate opens (seq -> Event; no gate: at once) and notes the finish order."""
+
+    def __init__(self, gates, finished):
+        from sonar_proposals.runtime.engine import Proposals
+
+        super().__init__(Proposals(np.array([[0, 0, 4, 4]], np.float32), np.array([0.9], np.float32)))
+        self.gates, self.finished = gates, finished
+
+    def propose(self, image, config):
+        seq = int(image[0, 0])
+        if seq in self.gates:
+            assert self.gates[seq].wait(10)
+        self.finished.append(seq)
+        return super().propose(image, config)
+
+
+def _two_workers(cfg, gates):
+    import threading
+
+    finished, out = [], _ListPublisher()
+    svc = Service(cfg, [_GatedEngine(gates, finished), _GatedEngine(gates, finished)])
+    workers = [threading.Thread(target=svc.worker, args=(out, e), daemon=True) for e in svc.engines]
+    for w in workers:
+        w.start()
+    return svc, workers, finished, out
+
+
+def _wait(predicate, what, timeout=10.0):
+    import time
+
+    end = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        time.sleep(0.005)
+
+
+def _send(svc, sonar, seq):
+    image = np.full((20, 20), seq, np.uint8)  # the gated engine reads its seq from the pixels
+    assert svc.receive(f"sonar/{sonar}/frame", _frame(image, seq=seq, sonar=sonar)) == "queued"
+
+
+def test_two_workers_answer_a_sonar_in_order_though_the_later_frame_finishes_first():
+    import threading
+
+    gate = threading.Event()
+    svc, workers, finished, out = _two_workers(ServiceConfig(service_id="t", threads=2), {1: gate})
+    _send(svc, "s1", 1)
+    _wait(lambda: svc.slots.turns.in_hand() == 1, "frame 1 taken")
+    _send(svc, "s1", 2)  # taken by the other worker while frame 1 is in hand
+    _wait(lambda: finished == [2], "frame 2 proposed")
+    assert out == []  # frame 2 waits for frame 1's answer
+    gate.set()
+    _wait(lambda: len(out) == 2, "both answers")
+    assert finished == [2, 1] and [p.seq for p in out] == [1, 2]
+    assert (svc.stats.processed, svc.stats.dropped, svc.slots.turns.in_hand()) == (2, 0, 0)
+    svc.slots.close()
+    for w in workers:
+        w.join(5)
+        assert not w.is_alive()
+
+
+def test_abandon_drops_every_frame_in_hand_and_nothing_is_published_after():
+    import threading
+
+    gate = threading.Event()
+    svc, workers, finished, out = _two_workers(ServiceConfig(service_id="t", threads=2), {1: gate})
+    _send(svc, "s1", 1)
+    _wait(lambda: svc.slots.turns.in_hand() == 1, "frame 1 taken")
+    _send(svc, "s1", 2)
+    _wait(lambda: finished == [2], "frame 2 waiting for its turn")
+    svc.slots.close()
+    assert svc.abandon() == 2  # the slow frame and the one waiting behind it
+    gate.set()  # the slow frame finishes after shutdown gave up on it
+    for w in workers:
+        w.join(5)
+        assert not w.is_alive()
+    assert finished == [2, 1]
+    assert out == [] and svc.stats.processed == 0 and svc.stats.rejected == 0
+    assert svc.slots.turns.in_hand() == 0 and svc.in_hand == {}
+
+
+def test_max_frames_with_two_workers_publishes_exactly_that_many():
+    import threading
+
+    gate = threading.Event()
+    cfg = ServiceConfig(service_id="t", threads=2, max_frames=1)
+    svc, workers, finished, out = _two_workers(cfg, {1: gate, 2: gate})
+    _send(svc, "a", 1)
+    _send(svc, "b", 2)
+    _wait(lambda: svc.slots.turns.in_hand() == 2, "both frames taken")
+    gate.set()
+    for w in workers:
+        w.join(5)
+        assert not w.is_alive()
+    assert len(out) == 1 and svc.stats.processed == 1 and svc.stats.dropped == 1 and svc.stop.is_set()

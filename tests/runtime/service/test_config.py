@@ -47,7 +47,8 @@ def test_bad_flags_exit_2(argv, capsys):
 @pytest.mark.parametrize(
     "field, value, problem",
     [
-        ("threads", 0, "threads must be >= 1, got 0"),
+        ("threads", 0, r"threads must be 1\.\.64, got 0"),
+        ("threads", 65, r"threads must be 1\.\.64, got 65"),
         ("status_period", 0.0, "status_period must be > 0, got 0.0"),
         ("demo_rate", -1.0, "demo_rate must be > 0, got -1.0"),
         ("log_format", "xml", "log_format must be one of"),

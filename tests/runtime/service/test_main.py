@@ -271,6 +271,54 @@ def test_demo_then_sigterm_exits_0_with_a_final_status(svc_spawn):
         session.close()
 
 
+@pytest.mark.zenoh
+@pytest.mark.timeout(90)
+def test_two_workers_answer_a_sonar_in_order_and_account_for_every_frame(svc_spawn):
+    import zenoh
+    from sonar_proposals.protocol import ProposalSubscriber, StatusSubscriber
+
+    endpoint = f"tcp/127.0.0.1:{svc_spawn.free_port()}"
+    flags = f"-l {endpoint} --no-multicast-scouting --service-id svc-two --threads 2 --log-format json"
+    daemon = svc_spawn.python(DAEMON, *flags.split(), "--status-period", "0.2", name="two-workers")
+    svc_spawn.wait_for(lambda: '"start"' in daemon.err() or not daemon.alive(), 45, "the daemon to start")
+    assert '"workers": 2' in daemon.err(), daemon.err()
+    session = zenoh.open(zenoh_config(mode="peer", connect=[endpoint], no_multicast_scouting=True))
+    statuses: list[Status] = []
+    seqs: list[int] = []
+    subs = [
+        StatusSubscriber(session, "svc-two", callback=statuses.append),
+        ProposalSubscriber(session, "two", callback=lambda p: seqs.append(p.seq)),
+    ]
+    pub = session.declare_publisher(frame_key("two"), congestion_control=zenoh.CongestionControl.BLOCK)
+    try:
+        svc_spawn.wait_for(lambda: statuses, 20, "a Status")
+        rng = np.random.default_rng(1)
+        n = 300
+        for seq in range(n):  # about as fast as two workers go: both busy, some frames dropped
+            pub.put(
+                encode_frame(Frame(seq, time.time_ns(), "two", rng.integers(0, 255, (240, 192), np.uint8)))
+            )
+            time.sleep(0.002)
+        svc_spawn.wait_for(lambda: seqs and seqs[-1] == n - 1, 30, "the last frame answered")
+        time.sleep(0.3)
+        print(f"two workers: {len(seqs)} of {n} frames answered")
+        assert seqs == sorted(set(seqs)) and len(seqs) >= 2  # in order, none twice
+        t_signal = time.time_ns()
+        daemon.popen.send_signal(signal.SIGTERM)
+        assert daemon.wait(10) == 0, daemon.err()
+        final = svc_spawn.wait_for(
+            lambda: [s for s in statuses if s.stamp_ns >= t_signal], 5, "a final Status"
+        )[-1]
+        assert final.frames_in == n and final.processed == len(seqs) and final.rejected == 0
+        assert final.processed + final.dropped == n
+        assert "Traceback" not in daemon.err()
+    finally:
+        pub.undeclare()
+        for s in subs:
+            s.close()
+        session.close()
+
+
 @pytest.mark.timeout(90)
 def test_unusable_model_exits_2_with_one_line(tmp_path):
     corrupt = tmp_path / "corrupt.onnx"

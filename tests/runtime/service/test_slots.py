@@ -27,3 +27,55 @@ def test_stats_percentiles():
     s.latencies.extend([10.0, 20.0, 30.0, 40.0, 50.0])
     # numpy's linear interpolation: rank (n - 1) * q = 4 * q -> 2.0, 3.6, 3.96
     assert s.percentiles() == (30.0, 46.0, 49.6)
+
+
+def _taken(slots: LatestSlots, sonar: str, seq: int):
+    slots.put(sonar, PendingFrame(Frame(seq, 0, sonar, np.zeros((2, 2), np.uint8)), "k", 0))
+    return slots.take(0)
+
+
+def test_turns_follow_the_order_frames_were_taken_per_sonar():
+    import threading
+
+    slots = LatestSlots()
+    a1, b1, a2 = _taken(slots, "a", 1), _taken(slots, "b", 1), _taken(slots, "a", 2)
+    turns = slots.turns
+    assert (a1.turn, b1.turn, a2.turn) == (0, 1, 2) and turns.in_hand() == 3
+    left = []
+
+    def answer(item):
+        assert turns.wait(item.frame.sonar_id, item.turn, lambda: False)
+        left.append((item.frame.sonar_id, item.frame.seq))
+        turns.leave(item.frame.sonar_id, item.turn)
+
+    late = threading.Thread(target=answer, args=(a2,))  # a's second frame finished first: it waits
+    late.start()
+    late.join(0.1)
+    assert late.is_alive() and left == []
+    answer(b1)  # another sonar's frame does not wait for a's
+    assert left == [("b", 1)]
+    answer(a1)
+    late.join(5)
+    assert left == [("b", 1), ("a", 1), ("a", 2)] and turns.in_hand() == 0
+    assert turns._queues == {}  # nothing kept for sonars with nothing in hand
+
+
+def test_a_waiting_turn_gives_up_when_woken_by_shutdown():
+    import threading
+
+    slots = LatestSlots()
+    first, second = _taken(slots, "a", 1), _taken(slots, "a", 2)
+    gave_up, result = threading.Event(), []
+    waiter = threading.Thread(
+        target=lambda: result.append(slots.turns.wait("a", second.turn, gave_up.is_set))
+    )
+    waiter.start()
+    waiter.join(0.1)
+    assert waiter.is_alive()
+    gave_up.set()
+    slots.turns.wake()
+    waiter.join(5)
+    assert result == [False]
+    slots.turns.leave("a", second.turn)
+    slots.turns.leave("a", first.turn)
+    assert slots.turns.in_hand() == 0
