@@ -48,6 +48,7 @@ class Cutout:
     shadow: float = 1.0  # factor on the band above the pasted object (its acoustic shadow); 1: none
     shadow_len: float = 0.0  # that band's height, in object heights
     relative: bool = False  # pixels are multiples of the median of the fan pixels they are pasted on
+    boxed_shadow: bool = False  # the pasted object's box takes in its shadow (an upright object)
 
 
 def _dilate(m: np.ndarray) -> np.ndarray:
@@ -103,10 +104,14 @@ def object_bank(
     return bank
 
 
-def check_paste(count: int, synthetic: float) -> None:
-    """ConfigError unless ``count`` (objects pasted per frame) >= 0 and ``synthetic`` (the share made) is 0..1."""
+def check_paste(
+    count: int, synthetic: float, shapes: tuple[str, ...] = ("ellipse", "bar")
+) -> None:  # BASIC_SHAPES
+    """ConfigError unless ``count`` (objects pasted per frame) >= 0, ``synthetic`` (the share made) is
+    0..1 and ``shapes`` names made shapes (:func:`check_shapes`)."""
     if count < 0 or not 0.0 <= synthetic <= 1.0:
         raise ConfigError(f"--paste {count} --paste-synthetic {synthetic}: a count >= 0 and a share, 0 to 1")
+    check_shapes(shapes)
 
 
 def paste_bank(
@@ -129,29 +134,89 @@ def paste_bank(
 SYNTH_SIDE = (10.0, 120.0)  # a made object's longer side, pixels (log-uniform)
 SYNTH_GAIN = (1.5, 3.5)  # a made object's mean return over the local background's median
 SYNTH_SHADOW = (0.3, 0.7)  # its shadow's darkening
+SHAPES = ("ellipse", "bar", "ring", "beads", "upright")  # what synthetic_cutout can make
+BASIC_SHAPES = ("ellipse", "bar")  # the shapes of section 10b (the default)
 
 
-def synthetic_cutout(rng) -> Cutout:
-    """A generic object (module docstring): an ellipse or a bar, longer side log-uniform in SYNTH_SIDE,
-    aspect 1-4, turned by any angle; Rayleigh speckle whose mean is SYNTH_GAIN times the background it
-    lands on (``relative``), falling to 0.6 of that away from the sonar (up), as runtime/synth.py's bars;
-    a shadow 0.5-2 heights long, darkened to SYNTH_SHADOW."""
-    long = float(np.exp(rng.uniform(np.log(SYNTH_SIDE[0]), np.log(SYNTH_SIDE[1]))))
-    a, b = long / 2, long / 2 / float(np.exp(rng.uniform(0.0, np.log(4.0))))  # half axes
-    t = rng.uniform(0, np.pi)
+def check_shapes(shapes: tuple[str, ...]) -> tuple[str, ...]:
+    """``shapes`` if it is a non-empty set of :data:`SHAPES`, else ConfigError naming the bad one."""
+    if not shapes:
+        raise ConfigError(f"--paste-shapes: name at least one of {', '.join(SHAPES)}")
+    for k in shapes:
+        if k not in SHAPES:
+            raise ConfigError(f"--paste-shapes: unknown shape {k!r} (one of {', '.join(SHAPES)})")
+    return tuple(dict.fromkeys(shapes))
+
+
+def shapes_arg(text: str) -> tuple[str, ...]:
+    """argparse type of ``--paste-shapes``: comma-separated names of :data:`SHAPES`."""
+    import argparse
+
+    try:
+        return check_shapes(tuple(k.strip() for k in text.split(",") if k.strip()))
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--paste-shapes: ")) from None
+
+
+def _turned_grid(a: float, b: float, t: float):
+    """Pixel grid around a shape with half axes ``a``, ``b`` turned by ``t``: coordinates along them."""
     half = int(np.ceil(max(abs(a * np.cos(t)) + abs(b * np.sin(t)), abs(a * np.sin(t)) + abs(b * np.cos(t)))))
     v, u = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32)
-    ur, vr = u * np.cos(t) + v * np.sin(t), -u * np.sin(t) + v * np.cos(t)
-    if rng.random() < 0.5:
-        mask = (ur / a) ** 2 + (vr / b) ** 2 <= 1.0
+    return u * np.cos(t) + v * np.sin(t), -u * np.sin(t) + v * np.cos(t)
+
+
+def _beads(rng, long: float) -> np.ndarray:
+    """Discs of one radius (1.5-4 px) a radius or two apart along a bent line ``long`` px long."""
+    r = float(rng.uniform(1.5, 4.0))
+    n = max(int(long / (r * rng.uniform(1.5, 2.5))), 3)
+    t0, bend = rng.uniform(0, 2 * np.pi), rng.uniform(-2.0, 2.0) / long
+    step = long / n
+    ang = t0 + bend * step * np.arange(n)
+    cy, cx = np.cumsum(step * np.sin(ang)), np.cumsum(step * np.cos(ang))
+    cy, cx = cy - cy.min() + r + 1, cx - cx.min() + r + 1
+    v, u = np.mgrid[0 : int(cy.max() + r + 2), 0 : int(cx.max() + r + 2)].astype(np.float32)
+    mask = np.zeros(v.shape, bool)
+    for y, x in zip(cy, cx, strict=True):
+        mask |= (v - y) ** 2 + (u - x) ** 2 <= r * r
+    return mask
+
+
+def synthetic_cutout(rng, shapes: tuple[str, ...] = BASIC_SHAPES) -> Cutout:
+    """A generic object (module docstring), one of ``shapes`` drawn alike: an ``ellipse`` or a ``bar``,
+    longer side log-uniform in SYNTH_SIDE, aspect 1-4, turned by any angle; a ``ring`` (such an ellipse
+    with a hole of 0.4-0.75 of it); ``beads`` (small discs along a bent line that long); an ``upright``
+    object (a narrow return along the range axis, 8-40 px, whose shadow, 1-4 times as long and darkened
+    to 0.15-0.5, is part of its box, as boxes are drawn round standing objects). Rayleigh speckle whose
+    mean is SYNTH_GAIN times the background it lands on (``relative``), falling to 0.6 of that away
+    from the sonar (up), as runtime/synth.py's bars; a shadow 0.5-2 heights long, darkened to
+    SYNTH_SHADOW (an upright object's: above)."""
+    kind = shapes[int(rng.integers(len(shapes)))]
+    long = float(np.exp(rng.uniform(np.log(SYNTH_SIDE[0]), np.log(SYNTH_SIDE[1]))))
+    shadow, shadow_len = float(rng.uniform(*SYNTH_SHADOW)), float(rng.uniform(0.5, 2.0))
+    if kind == "upright":
+        h = float(np.exp(rng.uniform(np.log(8.0), np.log(40.0))))
+        w = h / float(rng.uniform(1.5, 5.0))
+        v, u = np.mgrid[0 : max(int(round(h)), 2), 0 : max(int(round(w)), 2)].astype(np.float32)
+        mask = ((u + 0.5 - w / 2) / (w / 2)) ** 2 + ((v + 0.5 - h / 2) / (h / 2)) ** 2 <= 1.0
+        shadow, shadow_len = float(rng.uniform(0.15, 0.5)), float(rng.uniform(1.0, 4.0))
+    elif kind == "beads":
+        mask = _beads(rng, long)
     else:
-        mask = (np.abs(ur) <= a) & (np.abs(vr) <= max(b, 1.0))
+        a, b = long / 2, long / 2 / float(np.exp(rng.uniform(0.0, np.log(4.0))))  # half axes
+        ur, vr = _turned_grid(a, b, rng.uniform(0, np.pi))
+        inside = (ur / a) ** 2 + (vr / b) ** 2
+        if kind == "ellipse":
+            mask = inside <= 1.0
+        elif kind == "ring":
+            mask = (inside <= 1.0) & (inside >= rng.uniform(0.4, 0.75) ** 2) if b >= 3 else inside <= 1.0
+        else:
+            mask = (np.abs(ur) <= a) & (np.abs(vr) <= max(b, 1.0))
     ys, xs = np.nonzero(mask)
     mask = mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
     ramp = np.linspace(0.6, 1.0, mask.shape[0], dtype=np.float32)[:, None]  # brightest facing the sonar
     gain = rng.uniform(*SYNTH_GAIN) / np.sqrt(np.pi / 2)  # Rayleigh scale for that mean
     pixels = (rng.rayleigh(gain, mask.shape) * ramp).astype(np.float32)
-    return Cutout(pixels, mask, float(rng.uniform(*SYNTH_SHADOW)), float(rng.uniform(0.5, 2.0)), True)
+    return Cutout(pixels, mask, shadow, shadow_len, True, kind == "upright")
 
 
 def _cast_shadow(img: np.ndarray, m: np.ndarray, y: int, x: int, factor: float, length: float) -> None:
@@ -179,10 +244,11 @@ def paste(
     rng,
     turn: bool = False,
     synthetic: float = 0.0,
+    shapes: tuple[str, ...] = BASIC_SHAPES,
 ):
     """``image`` (H, W) float32 and ``boxes`` (N, 4) with 0..``count`` objects pasted (module docstring),
-    each made by :func:`synthetic_cutout` with probability ``synthetic``, else one of ``bank``; returns
-    new arrays, the inputs are not changed."""
+    each made by :func:`synthetic_cutout` (of ``shapes``) with probability ``synthetic``, else one of
+    ``bank``; returns new arrays, the inputs are not changed."""
     n = int(rng.integers(0, count + 1)) if (bank or synthetic > 0) and count > 0 else 0
     if n == 0:
         return image, boxes
@@ -191,7 +257,7 @@ def paste(
     hh, ww = image.shape
     for _ in range(n):
         made = not bank or rng.random() < synthetic
-        cut = synthetic_cutout(rng) if made else bank[int(rng.integers(len(bank)))]
+        cut = synthetic_cutout(rng, shapes) if made else bank[int(rng.integers(len(bank)))]
         pix, m = cut.pixels, cut.mask
         if turn:
             k = int(rng.integers(4))
@@ -204,10 +270,14 @@ def paste(
             continue
         pix, m = _resize(pix, h, w).astype(np.float32), _resize(m, h, w)
         have = np.concatenate(out)
+        up = int(round(cut.shadow_len * h)) if cut.boxed_shadow else 0  # box rows above the object
+        if h + up >= hh:
+            continue
         for _ in range(MAX_TRIES):
-            y, x = int(rng.integers(0, hh - h + 1)), int(rng.integers(0, ww - w + 1))
-            corners = fan[y, x] and fan[y, x + w - 1] and fan[y + h - 1, x] and fan[y + h - 1, x + w - 1]
-            box = np.array([[x, y, x + w, y + h]], np.float32)
+            y, x = int(rng.integers(up, hh - h + 1)), int(rng.integers(0, ww - w + 1))
+            t = y - up
+            corners = fan[t, x] and fan[t, x + w - 1] and fan[y + h - 1, x] and fan[y + h - 1, x + w - 1]
+            box = np.array([[x, t, x + w, y + h]], np.float32)
             if corners and (len(have) == 0 or box_iou(box, have).max() <= 0.1):
                 region = img[y : y + h, x : x + w]
                 if cut.relative:
@@ -215,8 +285,7 @@ def paste(
                 _cast_shadow(img, m, y, x, cut.shadow, cut.shadow_len)
                 region[m] = np.maximum(region[m], pix[m])
                 ys, xs = np.nonzero(m)
-                out.append(
-                    np.array([[x + xs.min(), y + ys.min(), x + xs.max() + 1, y + ys.max() + 1]], np.float32)
-                )
+                top = y + ys.min() - up if up else y + ys.min()
+                out.append(np.array([[x + xs.min(), top, x + xs.max() + 1, y + ys.max() + 1]], np.float32))
                 break
     return img, np.concatenate(out).astype(np.float32)

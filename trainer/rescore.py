@@ -32,7 +32,7 @@ from ..runtime.engine import Engine, ProposalConfig
 from ..runtime.errors import SonarRuntimeError
 from ..runtime.rescore import refine_boxes
 from ..runtime.rescore import rerank as rerank_head
-from .copypaste import paste, paste_bank
+from .copypaste import BASIC_SHAPES, SHAPES, check_paste, paste, paste_bank, shapes_arg
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
@@ -65,6 +65,7 @@ class RescoreTrainConfig:
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
     paste: int = 0  # training frames: paste 0..N objects into each first (trainer/copypaste.py)
     paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut from masks
+    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/copypaste.py SHAPES)
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
@@ -82,6 +83,8 @@ def parse_args(argv=None) -> RescoreTrainConfig:
             p.add_argument("--no-box-deltas", dest="box_deltas", action="store_false")
         elif name == "channels":
             p.add_argument(flag, type=lambda s: tuple(int(x) for x in s.split(",")), default=v)
+        elif name == "paste_shapes":
+            p.add_argument(flag, type=shapes_arg, default=v, metavar="LIST", help=f"of {','.join(SHAPES)}")
         else:
             p.add_argument(flag, type=type(v) if v is not None else str, default=v)
     return RescoreTrainConfig(**vars(p.parse_args(argv)))
@@ -120,7 +123,14 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
     for image, boxes in frames:
         if rng is not None and cfg.paste > 0:
             img, boxes = paste(
-                image.astype(np.float32), boxes, bank or [], cfg.paste, rng, False, cfg.paste_synthetic
+                image.astype(np.float32),
+                boxes,
+                bank or [],
+                cfg.paste,
+                rng,
+                False,
+                cfg.paste_synthetic,
+                cfg.paste_shapes,
             )
             image = np.clip(np.rint(img), 0, 255).astype(np.uint8)  # the engine reads float32 as 0..1
         for im, gt in [(image, boxes)] + ([flip_lr(image, boxes)] if flip else []):
@@ -195,6 +205,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     train_frames, val_frames, desc = training_frames(
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
+    check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes)
     bank = [] if cfg.synthetic else paste_bank(cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic)
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
         tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank)

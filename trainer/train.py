@@ -30,7 +30,7 @@ from ..export.model import (
 from ..runtime.argtypes import positive_int
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
-from .copypaste import paste, paste_bank
+from .copypaste import BASIC_SHAPES, SHAPES, check_paste, paste, paste_bank, shapes_arg
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
@@ -69,7 +69,8 @@ class TrainConfig:
     paste: int = 0  # frames input: paste 0..N objects of the training frames into each (trainer/copypaste.py)
     paste_turn: bool = False  # pasted objects also turned by multiples of 90 degrees
     paste_shadow: bool = False  # pasted objects cast their measured shadow (the band above them)
-    paste_synthetic: float = 0.0  # share of pasted objects made (generic ellipses and bars), not cut
+    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut
+    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/copypaste.py SHAPES)
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -149,6 +150,13 @@ def parse_args(argv=None) -> TrainConfig:
         default=d.paste_synthetic,
         help="share (0-1) of pasted objects made as generic shapes with a shadow instead of cut out",
     )
+    p.add_argument(
+        "--paste-shapes",
+        type=shapes_arg,
+        default=d.paste_shapes,
+        metavar="LIST",
+        help=f"shapes made, comma-separated, of {','.join(SHAPES)} (default {','.join(BASIC_SHAPES)})",
+    )
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -189,13 +197,14 @@ def train(cfg: TrainConfig) -> dict:
     )
     if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
         raise ConfigError("--paste goes with --input frames on the watertank data")
+    check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes)
     bank = paste_bank(
         cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic, cfg.exclude_classes, cfg.paste_shadow
     )
     if cfg.paste:
         print(
             f"copy-paste: {len(bank)} objects, 0-{cfg.paste} pasted per training frame, "
-            f"{cfg.paste_synthetic:.0%} made",
+            f"{cfg.paste_synthetic:.0%} made ({','.join(cfg.paste_shapes)})",
             file=sys.stderr,
         )
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
@@ -291,7 +300,9 @@ def train(cfg: TrainConfig) -> dict:
         for k, i in enumerate(rng.permutation(len(train_frames))):
             img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
             if cfg.paste:
-                img, boxes = paste(img, boxes, bank, cfg.paste, rng, cfg.paste_turn, cfg.paste_synthetic)
+                img, boxes = paste(
+                    img, boxes, bank, cfg.paste, rng, cfg.paste_turn, cfg.paste_synthetic, cfg.paste_shapes
+                )
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
             cells = sample_cells(
                 boxes,

@@ -127,3 +127,55 @@ def test_paste_makes_objects_without_a_bank():
     got = [paste(image, boxes, [], 3, rng, synthetic=1.0)[1] for _ in range(20)]
     assert sum(len(b) for b in got) > 15
     assert paste(image, boxes, [], 3, rng, synthetic=0.0)[0] is image
+
+
+def test_each_made_shape_has_its_look():
+    from sonar_proposals.trainer.copypaste import SHAPES
+
+    rng = np.random.default_rng(5)
+    for kind in SHAPES:
+        cuts = [synthetic_cutout(rng, (kind,)) for _ in range(60)]
+        assert all(c.relative and c.pixels.shape == c.mask.shape and c.mask.any() for c in cuts), kind
+        assert all(c.boxed_shadow == (kind == "upright") for c in cuts), kind
+    rings = [synthetic_cutout(rng, ("ring",)) for _ in range(60)]
+    # a ring with half axes >= 3 px has a hole: its centre pixel is not part of it
+    holed = [c for c in rings if min(c.mask.shape) >= 12]
+    assert holed and all(not c.mask[c.mask.shape[0] // 2, c.mask.shape[1] // 2] for c in holed)
+    beads = [synthetic_cutout(rng, ("beads",)) for _ in range(60)]
+    assert np.median([c.mask.mean() for c in beads]) < 0.5  # discs along a line: mostly empty box
+    ups = [synthetic_cutout(rng, ("upright",)) for _ in range(200)]
+    assert all(c.mask.shape[0] > c.mask.shape[1] for c in ups)  # long along the range axis
+    assert all(0.15 <= c.shadow <= 0.5 and 1.0 <= c.shadow_len <= 4.0 for c in ups)
+    assert all(8 - 1 <= c.mask.shape[0] <= 40 + 1 for c in ups)
+
+
+def test_an_upright_objects_box_takes_in_its_shadow():
+    image = np.zeros((200, 120), np.float32)
+    image[5:195, 5:115] = 50.0
+    mask = np.ones((12, 8), bool)
+    cut = Cutout(np.full((12, 8), 2.0, np.float32), mask, 0.2, 2.0, relative=True, boxed_shadow=True)
+    rng = np.random.default_rng(1)
+    seen = 0
+    for _ in range(30):
+        img, out = paste(image, np.zeros((0, 4), np.float32), [cut], 1, rng)
+        if len(out) == 0:
+            continue
+        seen += 1
+        x1, y1, x2, y2 = out[0].astype(int)
+        h = y2 - y1
+        base = img[y2 - h // 3 : y2, x1:x2]  # the object: 2 x the background's median
+        band = img[y1 : y2 - h // 3 - 1, x1:x2]  # above it, inside the box: its shadow, 0.2 x 50
+        assert h == 3 * (h // 3) and (base == 100.0).all() and (band == 10.0).all()
+        assert y1 >= 5 and (img[:y1, x1:x2] != 10.0).all()  # the shadow ends where the box does
+    assert seen > 8
+
+
+def test_shapes_are_checked():
+    from sonar_proposals.runtime.errors import ConfigError
+    from sonar_proposals.trainer.copypaste import check_paste, shapes_arg
+
+    assert shapes_arg("ring, beads,ring") == ("ring", "beads")
+    with pytest.raises(Exception, match="unknown shape 'cube'"):
+        shapes_arg("ring,cube")
+    with pytest.raises(ConfigError, match="name at least one"):
+        check_paste(1, 1.0, ())

@@ -61,7 +61,7 @@ from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, SonarRuntimeError
 from .. import rescore as rescore_trainer
 from .. import train as first_trainer
-from ..copypaste import check_paste
+from ..copypaste import BASIC_SHAPES, SHAPES, check_paste, shapes_arg
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from . import leaveout_report as report
@@ -98,9 +98,10 @@ class LeaveOutConfig:
     publish: str | None = None
     paste: int = 0  # both stages: 0..N objects pasted into each training frame (trainer/copypaste.py)
     paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
+    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
 
     def __post_init__(self):
-        check_paste(self.paste, self.paste_synthetic)
+        check_paste(self.paste, self.paste_synthetic, self.paste_shapes)
         if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
             raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
@@ -136,6 +137,13 @@ def parse_args(argv=None) -> LeaveOutConfig:
         type=float,
         default=d.paste_synthetic,
         help="both stages: share of pasted objects made as generic shapes (--paste-synthetic P)",
+    )
+    p.add_argument(
+        "--paste-shapes",
+        type=shapes_arg,
+        default=d.paste_shapes,
+        metavar="LIST",
+        help=f"both stages: the shapes made, of {','.join(SHAPES)} (default {','.join(BASIC_SHAPES)})",
     )
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
     p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
@@ -173,6 +181,8 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     common = [*(["--data", cfg.data] if cfg.data else []), *lists, "--threads", str(cfg.threads)]
     last, stage1, rs = str(wd / "stage1" / "last.pt"), str(wd / "stage1.onnx"), wd / "rescore"
     paste = ["--paste", str(cfg.paste), "--paste-synthetic", str(cfg.paste_synthetic)] if cfg.paste else []
+    if cfg.paste and cfg.paste_shapes != BASIC_SHAPES:
+        paste += ["--paste-shapes", ",".join(cfg.paste_shapes)]
     first = [
         *FIRST_STAGE,
         *paste,
@@ -237,6 +247,8 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
     for name in (*names, "paste_synthetic"):
         if getattr(cfg, name) != getattr(d, name):
             argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
+    if cfg.paste_shapes != d.paste_shapes:
+        argv += ["--paste-shapes", ",".join(cfg.paste_shapes)]
     return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
 
 
@@ -245,6 +257,8 @@ def _settings(k: int, cfg: LeaveOutConfig) -> dict:
     out = {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
     if cfg.paste:  # absent otherwise, so folds made before --paste existed keep their settings
         out.update(paste=cfg.paste, paste_synthetic=cfg.paste_synthetic)
+        if cfg.paste_shapes != BASIC_SHAPES:  # absent for the shapes of section 10b, as before
+            out.update(paste_shapes=list(cfg.paste_shapes))
     return out
 
 

@@ -213,9 +213,11 @@ def _paste_words(settings: dict) -> str:
     if not n:
         return ""
     made = settings.get("paste_synthetic", 0.0)
+    shapes = settings.get("paste_shapes", ["ellipse", "bar"])
+    what = "ellipses and bars" if shapes == ["ellipse", "bar"] else ", ".join(shapes)
     return (
         f" with 0-{n} objects pasted into every training frame of both stages, {made:.0%} of them made "
-        "(generic ellipses and bars with a shadow, trainer/copypaste.py)"
+        f"(generic {what} with a shadow, trainer/copypaste.py)"
     )
 
 
