@@ -2,17 +2,16 @@
 
 Each epoch re-samples cells from every training frame (positives by the paper's rules, fresh random
 negatives), crops them from the padded pyramid and fits the network to their target objectness.
-Early stopping on the validation loss; ``last.pt`` allows resuming, ``best.pt`` is the result.
+Early stopping on the validation loss; ``last.pt`` allows resuming, ``best.pt`` is the result. The
+configuration and command line: trainer/train_config.py.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,148 +26,18 @@ from ..export.model import (
     feature_cell_logits,
     narrowed_backbone,
 )
-from ..runtime.argtypes import positive_int
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
-from .copypaste import BASIC_SHAPES, SHAPES, check_paste, paste, paste_bank, shapes_arg
+from .copypaste import check_paste, paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
 from .patches import augment, build_patches
 from .targets import frame_ious, sample_cells
+from .train_config import TrainConfig, parse_args
 from .windowsets import resolve_windows
 
-
-@dataclass(frozen=True)
-class TrainConfig:
-    data: str | None = None  # watertank folder (default: $SONAR_DATA or ../shared/data/watertank)
-    train_split: str = "train"
-    val_split: str = "val"
-    synthetic: int = 0  # >0: train on this many synthetic frames instead (val: a quarter as many)
-    arch: str = "tiny"
-    channels: tuple[int, ...] | None = None  # override the architecture's widths
-    windows: str = "grid21"  # preset, JSON file or model carrying a window configuration
-    input: str = "frames"  # "frames": backbone over whole levels, loss at sampled cells; "crops": 96x96 crops
-    hidden: int | None = None  # fast: the head's hidden size (default FAST_HIDDEN)
-    head: str = "full"  # fast: "full" Conv(H, 24x24) or "separable" Conv(rank, 24x1) Conv(H, 1x24)
-    rank: int = 0  # separable head: channels of the vertical pass
-    stem: str = "pool"  # fast: "pool" (Conv 3x3, Conv 1x1, MaxPool) or "stride" (Conv 3x3 stride 2, Conv 1x1)
-    hard_cells: int = 0  # frames, arch fast: also train the N cells with the largest error (trainer/hard.py)
-    init: str | None = None  # start from this checkpoint's weights (a warm start with a fresh optimiser)
-    keep_epochs: bool = False  # also save every epoch's weights as epoch<N>.pt
-    frames_per_step: int = 1
-    epochs: int = 30
-    batch_size: int = 64
-    lr: float = 0.001  # the paper used 0.01; here Adam at 0.01 collapses to a constant output
-    patience: int = 3
-    num_negatives: int = 10
-    max_positives: int = 64
-    flip: bool = True
-    gain: float = 0.2
-    exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
-    paste: int = 0  # frames input: paste 0..N objects of the training frames into each (trainer/copypaste.py)
-    paste_turn: bool = False  # pasted objects also turned by multiples of 90 degrees
-    paste_shadow: bool = False  # pasted objects cast their measured shadow (the band above them)
-    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut
-    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/copypaste.py SHAPES)
-    max_frames: int = 0  # >0: use only the first N training frames (quick runs)
-    seed: int = 0
-    threads: int = 1
-    out: str = "runs/tiny"
-    resume: bool = False
-    model_id: str = ""
-
-
-def parse_args(argv=None) -> TrainConfig:
-    p = argparse.ArgumentParser(prog="sonar-train", description=__doc__.splitlines()[0])
-    d = TrainConfig()
-    p.add_argument("--data", default=d.data, help="watertank data folder")
-    p.add_argument("--train-split", default=d.train_split)
-    p.add_argument("--val-split", default=d.val_split)
-    p.add_argument("--synthetic", type=int, default=d.synthetic, help="train on N synthetic frames")
-    p.add_argument("--arch", choices=("tiny", "lenet", "fast"), default=d.arch)
-    p.add_argument("--hidden", type=int, default=d.hidden, help="fast: hidden size of the head")
-    p.add_argument(
-        "--head",
-        choices=("full", "separable"),
-        default=d.head,
-        help="fast: full Conv(H, 24x24) head, or separable Conv(rank, 24x1) Conv(H, 1x24)",
-    )
-    p.add_argument(
-        "--rank", type=positive_int, default=None, help="separable head: channels of its vertical pass"
-    )
-    p.add_argument(
-        "--stem",
-        choices=("pool", "stride"),
-        default=d.stem,
-        help="fast: first downsampling by a 2x max pooling, or by a stride-2 first convolution",
-    )
-    p.add_argument(
-        "--no-box-deltas",
-        action="store_true",
-        help="accepted for old command lines: first-stage box deltas no longer exist (docs/EXPERIMENTS.md)",
-    )
-    p.add_argument(
-        "--hard-cells", type=int, default=d.hard_cells, help="frames: also train the N worst cells per frame"
-    )
-    p.add_argument("--init", default=d.init, help="initial weights from this checkpoint")
-    p.add_argument("--keep-epochs", action="store_true", help="also save epoch<N>.pt every epoch")
-    p.add_argument("--channels", type=lambda s: tuple(int(x) for x in s.split(",")), default=d.channels)
-    p.add_argument("--windows", default=d.windows, help="window preset, .json, .pt or .onnx")
-    p.add_argument(
-        "--input",
-        choices=("frames", "crops"),
-        default=d.input,
-        help="frames: run the backbone over whole pyramid levels and train the sampled cells "
-        "(fast, the runtime's computation); crops: the paper's 96x96 crops",
-    )
-    p.add_argument("--frames-per-step", type=int, default=d.frames_per_step)
-    p.add_argument("--epochs", type=int, default=d.epochs)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--patience", type=int, default=d.patience)
-    p.add_argument("--num-negatives", type=int, default=d.num_negatives)
-    p.add_argument("--max-positives", type=int, default=d.max_positives)
-    p.add_argument("--no-flip", dest="flip", action="store_false")
-    p.add_argument("--gain", type=float, default=d.gain, help="log-gain augmentation range")
-    p.add_argument("--exclude-classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
-    p.add_argument(
-        "--paste",
-        type=int,
-        default=d.paste,
-        help="frames input: paste 0..N objects of the training frames into each",
-    )
-    p.add_argument(
-        "--paste-turn", action="store_true", help="also turn pasted objects by multiples of 90 degrees"
-    )
-    p.add_argument(
-        "--paste-shadow", action="store_true", help="pasted objects cast their measured acoustic shadow"
-    )
-    p.add_argument(
-        "--paste-synthetic",
-        type=float,
-        default=d.paste_synthetic,
-        help="share (0-1) of pasted objects made as generic shapes with a shadow instead of cut out",
-    )
-    p.add_argument(
-        "--paste-shapes",
-        type=shapes_arg,
-        default=d.paste_shapes,
-        metavar="LIST",
-        help=f"shapes made, comma-separated, of {','.join(SHAPES)} (default {','.join(BASIC_SHAPES)})",
-    )
-    p.add_argument("--max-frames", type=int, default=d.max_frames)
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--threads", type=int, default=d.threads)
-    p.add_argument("--out", default=d.out, help="output folder (best.pt, last.pt, history.csv)")
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--model-id", default=d.model_id)
-    a = vars(p.parse_args(argv))
-    a.pop("no_box_deltas")
-    if (a["head"] == "separable") != (a["rank"] is not None):
-        p.error("--rank goes with --head separable, and --head separable needs --rank")
-    a["rank"] = a["rank"] or 0
-    return TrainConfig(**a)
+__all__ = ["TrainConfig", "main", "parse_args", "train"]
 
 
 def train(cfg: TrainConfig) -> dict:
