@@ -21,7 +21,8 @@ darkens the band above each pasted object's columns by that factor before the ob
 are made, not cut): a speckled ellipse or bar of random size, aspect and angle (the returns of
 runtime/synth.py's objects, turned), 1.5-3.5 times as bright as the background it lands on, with a
 shadow 0.5-2 times its height, darkened to 0.3-0.7 - shapes and sizes no class need have, with the
-physics every object shares. Made objects in both stages are what lifted the classes never seen
+physics every object shares. ``--paste-shapes`` adds rings, beads and upright objects (whose box takes
+in their shadow); they did not lift the withheld classes beyond the ellipses and bars (section 10b). Made objects in both stages are what lifted the classes never seen
 (docs/RESULTS.md, section 10b); cut-out ones, turned or not, did not (section 10a).
 """
 

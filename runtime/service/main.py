@@ -134,7 +134,7 @@ def run(svc: Service) -> int:
         status_loop(svc, session, statuses)
         return shutdown(svc, session, subs + share, workers, statuses, proposals, demo, ros)
     finally:
-        svc.stop.set()  # however run ends, the worker and demo threads stop
+        svc.stop.set()  # however run ends, the demo thread stops (the workers are daemon threads)
         # Served: from here the process only exits. Python's finalization (with Zenoh's threads, 0.1 s and
         # more) resets a Python-level handler to the default, so a late SIGINT would end it with 130;
         # an ignored signal is left ignored.
