@@ -12,7 +12,11 @@ from ..runtime.argtypes import non_negative_int, positive_int, top_k, unit_float
 from ..runtime.errors import SonarRuntimeError
 from .errors import CheckpointError, ExportError
 
-TOLERANCE = 1e-5
+# Largest |difference| the exactness checks accept. float32 sums of 24 x 24 x C products come out a few
+# 1e-6 apart in another order, and torch's thread count changes the order: with one torch thread the
+# tiny model's onnxruntime-vs-torch check gave 1.007e-5 (1e-5 failed it); a wrong rewrite (padding, a
+# transposed kernel) differs by 1e-2 and more.
+TOLERANCE = 5e-5
 
 
 @dataclass(frozen=True)

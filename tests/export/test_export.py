@@ -7,7 +7,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("onnx")
 
 from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
-from sonar_proposals.export.cli import main  # noqa: E402
+from sonar_proposals.export.cli import TOLERANCE, main  # noqa: E402
 from sonar_proposals.export.model import ModelConfig, build_model  # noqa: E402
 from sonar_proposals.export.onnx_export import build_net, check_export, export_onnx, metadata  # noqa: E402
 from sonar_proposals.runtime.contract import DEFAULT_MAX_SIDE  # noqa: E402
@@ -40,10 +40,27 @@ def test_rewrite_is_exact(tmp_path, arch):
     net = build_net(model, windows, blob["normalization"])
     onnx_path = export_onnx(net, windows, metadata(blob, windows), tmp_path / "m.onnx")
     checks = check_export(model, net, windows, blob["normalization"], onnx_path)
-    assert checks.head_vs_fc <= 1e-5
-    assert checks.ort_vs_torch <= 1e-5
+    assert checks.head_vs_fc <= TOLERANCE
+    assert checks.ort_vs_torch <= TOLERANCE  # with one torch thread too (test below)
     assert checks.cells_compared > 100 and 0 <= checks.cells_mean <= checks.cells_max < 1
     assert not list(tmp_path.glob("*.data"))  # self-contained
+
+
+def test_rewrite_is_exact_with_one_torch_thread(tmp_path):
+    """Another summation order (torch on one thread, as the trainers set it) stays within TOLERANCE:
+    1e-5 failed here (1.007e-5)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        model, _, windows, blob = load_checkpoint(_checkpoint(tmp_path, "tiny"))
+        net = build_net(model, windows, blob["normalization"])
+        onnx_path = export_onnx(net, windows, metadata(blob, windows), tmp_path / "m.onnx")
+        checks = check_export(model, net, windows, blob["normalization"], onnx_path)
+    finally:
+        torch.set_num_threads(threads)
+    assert checks.head_vs_fc <= TOLERANCE and checks.ort_vs_torch <= TOLERANCE
 
 
 def test_metadata_carries_what_the_runtime_needs(tmp_path):
