@@ -159,6 +159,24 @@ def shapes_arg(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(exc).removeprefix("--paste-shapes: ")) from None
 
 
+def add_made_arguments(p, synthetic: float, shapes: tuple[str, ...], where: str = "") -> None:
+    """``--paste-synthetic`` and ``--paste-shapes`` on parser ``p`` (defaults ``synthetic``, ``shapes``;
+    ``where``: e.g. "both stages: " before their help)."""
+    p.add_argument(
+        "--paste-synthetic",
+        type=float,
+        default=synthetic,
+        help=f"{where}share (0-1) of pasted objects made as generic shapes with a shadow, not cut out",
+    )
+    p.add_argument(
+        "--paste-shapes",
+        type=shapes_arg,
+        default=shapes,
+        metavar="LIST",
+        help=f"{where}shapes made, comma-separated, of {','.join(SHAPES)} (default {','.join(BASIC_SHAPES)})",
+    )
+
+
 def _turned_grid(a: float, b: float, t: float):
     """Pixel grid around a shape with half axes ``a``, ``b`` turned by ``t``: coordinates along them."""
     half = int(np.ceil(max(abs(a * np.cos(t)) + abs(b * np.sin(t)), abs(a * np.sin(t)) + abs(b * np.cos(t)))))

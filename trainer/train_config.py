@@ -7,7 +7,7 @@ import argparse
 from dataclasses import dataclass
 
 from ..runtime.argtypes import positive_int
-from .copypaste import BASIC_SHAPES, SHAPES, shapes_arg
+from .copypaste import BASIC_SHAPES, add_made_arguments
 
 
 @dataclass(frozen=True)
@@ -115,19 +115,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument(
         "--paste-shadow", action="store_true", help="pasted objects cast their measured acoustic shadow"
     )
-    p.add_argument(
-        "--paste-synthetic",
-        type=float,
-        default=d.paste_synthetic,
-        help="share (0-1) of pasted objects made as generic shapes with a shadow instead of cut out",
-    )
-    p.add_argument(
-        "--paste-shapes",
-        type=shapes_arg,
-        default=d.paste_shapes,
-        metavar="LIST",
-        help=f"shapes made, comma-separated, of {','.join(SHAPES)} (default {','.join(BASIC_SHAPES)})",
-    )
+    add_made_arguments(p, d.paste_synthetic, d.paste_shapes)
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)

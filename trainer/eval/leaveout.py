@@ -61,7 +61,7 @@ from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, SonarRuntimeError
 from .. import rescore as rescore_trainer
 from .. import train as first_trainer
-from ..copypaste import BASIC_SHAPES, SHAPES, check_paste, shapes_arg
+from ..copypaste import BASIC_SHAPES, add_made_arguments, check_paste
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from . import leaveout_report as report
@@ -132,19 +132,7 @@ def parse_args(argv=None) -> LeaveOutConfig:
     p.add_argument("--seed", type=int, default=d.seed, help="seed of the reference frames")
     p.add_argument("--threads", type=positive_int, default=d.threads)
     p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
-    p.add_argument(
-        "--paste-synthetic",
-        type=float,
-        default=d.paste_synthetic,
-        help="both stages: share of pasted objects made as generic shapes (--paste-synthetic P)",
-    )
-    p.add_argument(
-        "--paste-shapes",
-        type=shapes_arg,
-        default=d.paste_shapes,
-        metavar="LIST",
-        help=f"both stages: the shapes made, of {','.join(SHAPES)} (default {','.join(BASIC_SHAPES)})",
-    )
+    add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ")
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
     p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
     p.add_argument(

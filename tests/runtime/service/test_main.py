@@ -232,17 +232,23 @@ def test_router_restart_proposals_resume(stack):
     pub.undeclare()
 
 
+def _listening_daemon(spawn, flags: str, name: str):
+    """The daemon listening on a free port with ``flags``, once started, and a peer session to it."""
+    import zenoh
+
+    endpoint = f"tcp/127.0.0.1:{spawn.free_port()}"
+    daemon = spawn.python(DAEMON, "-l", endpoint, "--no-multicast-scouting", *flags.split(), name=name)
+    spawn.wait_for(lambda: "start" in daemon.err() or not daemon.alive(), 45, "the daemon to start")
+    return daemon, zenoh.open(zenoh_config(mode="peer", connect=[endpoint], no_multicast_scouting=True))
+
+
 @pytest.mark.zenoh
 @pytest.mark.timeout(60)
 def test_demo_then_sigterm_exits_0_with_a_final_status(svc_spawn):
-    import zenoh
     from sonar_proposals.protocol import ProposalSubscriber, StatusSubscriber
 
-    endpoint = f"tcp/127.0.0.1:{svc_spawn.free_port()}"
-    flags = f"-l {endpoint} --no-multicast-scouting --demo --demo-rate 10 --service-id svc-demo"
-    daemon = svc_spawn.python(DAEMON, *flags.split(), "--status-period", "30", name="demo-daemon")
-    svc_spawn.wait_for(lambda: "start" in daemon.err() or not daemon.alive(), 45, "the daemon to start")
-    session = zenoh.open(zenoh_config(mode="peer", connect=[endpoint], no_multicast_scouting=True))
+    flags = "--demo --demo-rate 10 --service-id svc-demo --status-period 30"
+    daemon, session = _listening_daemon(svc_spawn, flags, "demo-daemon")
     statuses: list[Status] = []
     psets: list[ProposalSet] = []
     subs = [
@@ -277,12 +283,9 @@ def test_two_workers_answer_a_sonar_in_order_and_account_for_every_frame(svc_spa
     import zenoh
     from sonar_proposals.protocol import ProposalSubscriber, StatusSubscriber
 
-    endpoint = f"tcp/127.0.0.1:{svc_spawn.free_port()}"
-    flags = f"-l {endpoint} --no-multicast-scouting --service-id svc-two --threads 2 --log-format json"
-    daemon = svc_spawn.python(DAEMON, *flags.split(), "--status-period", "0.2", name="two-workers")
-    svc_spawn.wait_for(lambda: '"start"' in daemon.err() or not daemon.alive(), 45, "the daemon to start")
+    flags = "--service-id svc-two --threads 2 --log-format json --status-period 0.2"
+    daemon, session = _listening_daemon(svc_spawn, flags, "two-workers")
     assert '"workers": 2' in daemon.err(), daemon.err()
-    session = zenoh.open(zenoh_config(mode="peer", connect=[endpoint], no_multicast_scouting=True))
     statuses: list[Status] = []
     seqs: list[int] = []
     subs = [
