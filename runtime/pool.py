@@ -3,9 +3,9 @@
 A single onnxruntime session gains almost nothing from a second intra-op thread on these narrow
 networks (8-16 channels per layer; benchmarks/speed.py measured 1.05x on two cores), and a third of a
 frame's time is numpy post-processing, which is one thread anyway. Two frames in flight, each on its
-own engine with one onnxruntime thread, use two cores (benchmarks/parallel_frames.py: 1.85x the frames
-per second of one engine in two threads of one process, which is what onnxruntime and numpy allow:
-both release the GIL in their kernels). So ``--threads N`` of ``sonar-detect`` and ``sonar-proposald``
+own engine with one onnxruntime thread, use two cores (benchmarks/parallel_frames.py: this pool with
+two workers gives 1.91x the frames per second of one engine, in one process: onnxruntime and numpy
+release the GIL in their kernels). So ``--threads N`` of ``sonar-detect`` and ``sonar-proposald``
 means N engines, N frames at once: the frames per second grow with N, the time of one frame does not.
 
 :class:`EnginePool` holds the engines. The first one is loaded as asked (its precision and layout
