@@ -163,11 +163,9 @@ class Service:
         """Take frames and answer them with ``engine`` (default: the first) until stopped or closed."""
         limit = self.cfg.max_frames
         while limit is None or self.stats.processed < limit:
-            item = self.slots.take()
+            item = self.slots.take(on_take=self._hold)  # held before shutdown can close the slots
             if item is None:
                 return
-            with self.publish_lock:
-                self.in_hand[id(item)] = item
             try:
                 self.process(item, publisher, engine)
             except Exception as exc:  # noqa: BLE001 - e.g. stdout closed under --demo; keep serving
@@ -175,6 +173,10 @@ class Service:
             finally:
                 with self.publish_lock:
                     self.in_hand.pop(id(item), None)
+
+    def _hold(self, item: PendingFrame) -> None:
+        with self.publish_lock:
+            self.in_hand[id(item)] = item
 
     def abandon(self) -> int:
         """Shutdown gives up on the frames in hand: none of them is published or counted from now on;

@@ -93,14 +93,20 @@ class LatestSlots:
             self._cond.notify()
             return "replaced" if replaced else None
 
-    def take(self, timeout: float | None = None) -> PendingFrame | None:
-        """The next pending frame, waiting up to ``timeout``; None on timeout or once closed."""
+    def take(
+        self, timeout: float | None = None, on_take: Callable[[PendingFrame], None] | None = None
+    ) -> PendingFrame | None:
+        """The next pending frame, waiting up to ``timeout``; None on timeout or once closed.
+        ``on_take(item)`` runs before the lock is released, so a frame taken is never between the
+        slot and its taker when :meth:`close` returns."""
         with self._cond:
             self._cond.wait_for(lambda: self._pending or self._closed, timeout)
             if self._closed or not self._pending:
                 return None
             item = self._pending.pop(next(iter(self._pending)))
             item.turn = self.turns.enter(item.frame.sonar_id)
+            if on_take is not None:
+                on_take(item)
             return item
 
     def close(self) -> int:

@@ -79,3 +79,11 @@ def test_a_waiting_turn_gives_up_when_woken_by_shutdown():
     slots.turns.leave("a", second.turn)
     slots.turns.leave("a", first.turn)
     assert slots.turns.in_hand() == 0
+
+
+def test_on_take_sees_the_item_before_take_returns_it():
+    slots, seen = LatestSlots(), []
+    slots.put("a", PendingFrame(Frame(1, 0, "a", np.zeros((2, 2), np.uint8)), "k", 0))
+    item = slots.take(0, on_take=lambda it: seen.append((it, slots._cond._is_owned())))
+    assert seen == [(item, True)]  # called with the slots' lock held
+    assert slots.take(0.01, on_take=seen.append) is None and len(seen) == 1
