@@ -13,7 +13,9 @@ both exported with the bundled defaults (``--default-rescore 100 --default-nms 0
 ``train_rescorer`` / ``run``); each fold's card lists them as command lines. ``--paste N
 --paste-synthetic P`` adds copy-paste augmentation to both stages (trainer/copypaste.py; issue 16:
 made generic objects, ``--paste 2 --paste-synthetic 1``, lift the withheld classes most), and is
-recorded in the fold's settings. The two models of a fold:
+recorded in the fold's settings; ``--train-seed N`` gives both stages' training ``--seed N`` (one fold's
+withheld recall @50 moved 7-8 points between two seeds: docs/RESULTS.md section 10b). The two models of
+a fold:
 
 - the fold's *model*: every frame of the training split that contains a withheld class is removed (the
   objects are not merely unlabelled: the model never sees them);
@@ -99,6 +101,7 @@ class LeaveOutConfig:
     paste: int = 0  # both stages: 0..N objects pasted into each training frame (trainer/copypaste.py)
     paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
     paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
+    train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
 
     def __post_init__(self):
         check_paste(self.paste, self.paste_synthetic, self.paste_shapes)
@@ -130,6 +133,12 @@ def parse_args(argv=None) -> LeaveOutConfig:
     p.add_argument("--rescore-epochs", type=positive_int, default=d.rescore_epochs, help="rescorer epochs")
     p.add_argument("--hold", type=positive_int, default=d.hold, help="held-out frames for model selection")
     p.add_argument("--seed", type=int, default=d.seed, help="seed of the reference frames")
+    p.add_argument(
+        "--train-seed",
+        type=int,
+        default=d.train_seed,
+        help="seed of both stages' training (sonar-train / sonar-train-rescore --seed; default 0)",
+    )
     p.add_argument("--threads", type=positive_int, default=d.threads)
     p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
     add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ")
@@ -168,12 +177,14 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     lists = ["--train-split", str(wd / "train.txt"), "--val-split", str(wd / "hold.txt")]
     common = [*(["--data", cfg.data] if cfg.data else []), *lists, "--threads", str(cfg.threads)]
     last, stage1, rs = str(wd / "stage1" / "last.pt"), str(wd / "stage1.onnx"), wd / "rescore"
-    paste = ["--paste", str(cfg.paste), "--paste-synthetic", str(cfg.paste_synthetic)] if cfg.paste else []
+    both = ["--paste", str(cfg.paste), "--paste-synthetic", str(cfg.paste_synthetic)] if cfg.paste else []
     if cfg.paste and cfg.paste_shapes != BASIC_SHAPES:
-        paste += ["--paste-shapes", ",".join(cfg.paste_shapes)]
+        both += ["--paste-shapes", ",".join(cfg.paste_shapes)]
+    if cfg.train_seed:  # flags of both stages
+        both += ["--seed", str(cfg.train_seed)]
     first = [
         *FIRST_STAGE,
-        *paste,
+        *both,
         *common,
         "--epochs",
         str(cfg.epochs),
@@ -184,7 +195,7 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     ]
     second = [
         *RESCORER,
-        *paste,
+        *both,
         "--epochs",
         str(cfg.rescore_epochs),
         "--out",
@@ -231,7 +242,18 @@ def train_model(fd: Path, kind: str, names: list[str], k: int, cfg: LeaveOutConf
 def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
     """The sonar-leave-out command line that trains fold ``k`` as ``cfg`` does."""
     d, argv = LeaveOutConfig(), ["--fold", str(k)]
-    names = ("data", "train_split", "out", "epochs", "rescore_epochs", "hold", "seed", "threads", "paste")
+    names = (
+        "data",
+        "train_split",
+        "out",
+        "epochs",
+        "rescore_epochs",
+        "hold",
+        "seed",
+        "train_seed",
+        "threads",
+        "paste",
+    )
     for name in (*names, "paste_synthetic"):
         if getattr(cfg, name) != getattr(d, name):
             argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
@@ -247,6 +269,8 @@ def _settings(k: int, cfg: LeaveOutConfig) -> dict:
         out.update(paste=cfg.paste, paste_synthetic=cfg.paste_synthetic)
         if cfg.paste_shapes != BASIC_SHAPES:  # absent for the shapes of section 10b, as before
             out.update(paste_shapes=list(cfg.paste_shapes))
+    if cfg.train_seed:  # absent for seed 0, so folds made before --train-seed keep their settings
+        out.update(train_seed=cfg.train_seed)
     return out
 
 

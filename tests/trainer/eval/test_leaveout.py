@@ -77,6 +77,24 @@ def test_paste_reaches_the_first_stage_and_the_settings(tmp_path):
     assert "--paste 2 --paste-synthetic 1.0" in leaveout_command(1, cfg)
 
 
+def test_shapes_and_train_seed_reach_both_stages_and_the_settings(tmp_path):
+    from sonar_proposals.trainer.eval.leaveout import _settings, leaveout_command
+
+    cfg = parse_args(
+        ["--paste", "2", "--paste-synthetic", "1", "--paste-shapes", "ring,beads", "--train-seed", "3"]
+    )
+    steps = model_steps(tmp_path / "fold-1", "model", 1, cfg)
+    first, second = train.parse_args(steps[0][1]), rescore.parse_args(steps[2][1])
+    assert (first.paste_shapes, first.seed) == (second.paste_shapes, second.seed) == (("ring", "beads"), 3)
+    assert _settings(1, cfg)["paste_shapes"] == ["ring", "beads"] and _settings(1, cfg)["train_seed"] == 3
+    assert "--train-seed 3 " in leaveout_command(1, cfg) and "--paste-shapes ring,beads" in leaveout_command(
+        1, cfg
+    )
+    plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
+    assert "train_seed" not in _settings(1, plain) and "paste_shapes" not in _settings(1, plain)
+    assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
+
+
 def test_errors_are_one_line_exit_2(tiny_data, tmp_path, capsys):
     assert main(["--fold", "4", "--data", str(tiny_data)]) == 2
     assert capsys.readouterr().err == "sonar-leave-out: error: --fold 4: folds are 1 to 3\n"
