@@ -10,9 +10,10 @@ right-most beam. The beam count follows from the ping mode; the frame count from
 
 Frames are read lazily, one at a time (memory bounded for multi-GB files). Every size is checked
 before anything is allocated. A truncated or corrupt frame raises :class:`SourceError` naming the
-file and the frame index, after every good frame before it was yielded. Only recordings whose
-samples are already reordered (``ReorderedSamples`` != 0, true of every file Sound Metrics' tools
-write) are accepted; raw sonar streams need the integration SDK's reordering and are refused.
+file and the frame index, after every good frame before it was yielded. Frames whose samples are
+not reordered (``ReorderedSamples`` = 0: as the sonar sends them; every file Sound Metrics' tools
+write is reordered) are reordered (aris_reorder.py) in the four ping modes the SDK defines, and
+refused in the others.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from .aris_headers import (
     ArisFileHeader,
     ArisFrameHeader,
 )
+from .aris_reorder import reorder
 from .fan import fan_map
 
 __all__ = [
@@ -156,8 +158,12 @@ class ArisFile:
             raise SourceError(f"{self.path}: frame {index}: read failed: {e.strerror}") from None
         if len(data) < n:
             raise SourceError(f"{self.path}: frame {index} is truncated: {len(data)} of {n} sample bytes")
-        raw = np.frombuffer(data, dtype=np.uint8).reshape(self.samples_per_beam, self.beams)
-        samples = np.ascontiguousarray(raw[:, ::-1])
+        raw = np.frombuffer(data, dtype=np.uint8)
+        if fh.reordered_samples == 0:  # as the sonar sent it (aris_reorder.py)
+            ordered = reorder(raw, fh.ping_mode, self.samples_per_beam)
+        else:
+            ordered = raw.reshape(self.samples_per_beam, self.beams)
+        samples = np.ascontiguousarray(ordered[:, ::-1])
         ranges = fh.range_start + np.arange(self.samples_per_beam, dtype=np.float64) * fh.sample_length
         return ArisFrame(index=index, header=fh, samples=samples, ranges=ranges)
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .aris_beams import beams_from_ping_mode, table_name
+from .aris_reorder import PINGS_PER_FRAME
 
 __all__ = [
     "SIGNATURE",
@@ -190,6 +191,9 @@ class ArisFrameHeader:
             return f"sound speed {self.sound_speed!r} m/s outside 1000..2000"
         if self.sample_period_us < 1:
             return f"sample period {self.sample_period_us} us must be >= 1"
-        if self.reordered_samples == 0:
-            return "samples are not reordered (ReorderedSamples = 0, a raw sonar stream): not supported"
+        if self.reordered_samples == 0 and self.ping_mode not in PINGS_PER_FRAME:
+            return (
+                f"samples are not reordered (ReorderedSamples = 0) and ping mode {self.ping_mode} has no "
+                "known reordering (modes 1, 3, 6, 9 have)"
+            )
         return None

@@ -142,13 +142,45 @@ def test_corrupt_frame_header_after_good_frames(aris_sample, tmp_path):
         (468, "I", 0, "samples per beam 0 outside"),
         (436, "I", 99, "unknown ping mode 99"),
         (464, "f", float("nan"), "sound speed"),
-        (516, "I", 0, "samples are not reordered"),
     ],
 )
 def test_absurd_first_frame_header_raises_at_open(aris_sample, tmp_path, offset, fmt, value, text):
     bad = _copy(aris_sample, tmp_path / "bad.aris", patches=((1024 + offset, fmt, value),))
     with pytest.raises(SourceError, match=rf"bad\.aris: frame 0: {text}"):
         open_aris(bad)
+
+
+def test_raw_frames_are_reordered_as_the_sdk_does(aris_sample, tmp_path):
+    """The sample's frames turned back into the order the sonar sends (ping mode 1: 3 pings of 16
+    channels; aris_reorder.py) with ReorderedSamples = 0 read as the original; in ping mode 2 they are
+    refused."""
+    from sonar_proposals.runtime.sources.aris_reorder import CHANNEL_GROUP
+
+    data = bytearray(aris_sample.read_bytes())
+    with open_aris(aris_sample) as f:
+        want = [fr.samples for fr in f]
+        s, b = f.samples_per_beam, f.beams
+    pings = b // 16
+    for i in range(len(want)):
+        head = 1024 + i * FRAME_BYTES
+        ordered = np.frombuffer(bytes(data[head + 1024 : head + FRAME_BYTES]), np.uint8).reshape(s, b)
+        raw = ordered.reshape(s, 16, pings)[:, list(CHANNEL_GROUP), :].transpose(
+            2, 0, 1
+        )  # [ping, sample, channel]
+        data[head + 1024 : head + FRAME_BYTES] = np.ascontiguousarray(raw).tobytes()
+        struct.pack_into("<I", data, head + 516, 0)
+    raw_file = tmp_path / "raw.aris"
+    raw_file.write_bytes(bytes(data))
+    with open_aris(raw_file) as f:
+        got = [fr.samples for fr in f]
+    assert len(got) == len(want) and all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
+    assert not np.array_equal(
+        np.frombuffer(bytes(data[2048 : 2048 + s * b]), np.uint8), want[0][:, ::-1].ravel()
+    )
+    struct.pack_into("<I", data, 1024 + 436, 2)  # ping mode 2 (48 beams too): no known reordering
+    raw_file.write_bytes(bytes(data))
+    with pytest.raises(SourceError, match="raw.aris: frame 0: samples are not reordered .* ping mode 2"):
+        open_aris(raw_file)
 
 
 def test_not_an_aris_file(tmp_path):

@@ -45,11 +45,18 @@ def test_frame_header_fields_and_ranges():
         ((468, "I"), 16385, "samples per beam 16385 outside 1..16384"),
         ((464, "f"), 340.0, "sound speed 340.0 m/s"),
         ((452, "I"), 0, "sample period 0 us"),
-        ((516, "I"), 0, "not reordered"),
     ],
 )
 def test_frame_header_problems(field, value, text):
     assert text in ArisFrameHeader.parse(_patched(field, value)).problem()
+
+
+def test_samples_not_reordered_are_a_problem_only_where_no_reordering_is_known():
+    raw = bytearray(_patched((516, "I"), 0))  # ping mode 3: the SDK reorders it
+    assert ArisFrameHeader.parse(bytes(raw)).problem() is None
+    struct.pack_into("<I", raw, 436, 2)  # ping mode 2: 48 beams, no reordering in the SDK
+    problem = ArisFrameHeader.parse(bytes(raw)).problem()
+    assert "not reordered (ReorderedSamples = 0) and ping mode 2 has no known reordering" in problem
 
 
 def _patched(field, value) -> bytes:
