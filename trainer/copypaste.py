@@ -21,9 +21,10 @@ darkens the band above each pasted object's columns by that factor before the ob
 are made, not cut): a speckled ellipse or bar of random size, aspect and angle (the returns of
 runtime/synth.py's objects, turned), 1.5-3.5 times as bright as the background it lands on, with a
 shadow 0.5-2 times its height, darkened to 0.3-0.7 - shapes and sizes no class need have, with the
-physics every object shares. ``--paste-shapes`` adds rings, beads and upright objects (whose box takes
-in their shadow); they did not lift the withheld classes beyond the ellipses and bars (section 10b). Made objects in both stages are what lifted the classes never seen
-(docs/RESULTS.md, section 10b); cut-out ones, turned or not, did not (section 10a).
+physics every object shares. Made objects in both stages are what lifted the classes never seen
+(docs/RESULTS.md, section 10b); cut-out ones, turned or not, did not (section 10a). ``--paste-shapes``
+adds rings, beads and upright objects (whose box takes in their shadow); they did not lift the
+withheld classes beyond the ellipses and bars (section 10b).
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from .data import CLASSES, read_boxes, read_split, resolve_root
 MIN_SIDE = 6  # pasted objects smaller than this (pixels, either side) are skipped
 MAX_TRIES = 20  # placements tried per object before it is skipped
 LOG_SCALE = 0.4
+SHAPES = ("ellipse", "bar", "ring", "beads", "upright")  # what synthetic_cutout can make
+BASIC_SHAPES = ("ellipse", "bar")  # the shapes of section 10b (the default)
 
 
 @dataclass(frozen=True)
@@ -105,9 +108,7 @@ def object_bank(
     return bank
 
 
-def check_paste(
-    count: int, synthetic: float, shapes: tuple[str, ...] = ("ellipse", "bar")
-) -> None:  # BASIC_SHAPES
+def check_paste(count: int, synthetic: float, shapes: tuple[str, ...] = BASIC_SHAPES) -> None:
     """ConfigError unless ``count`` (objects pasted per frame) >= 0, ``synthetic`` (the share made) is
     0..1 and ``shapes`` names made shapes (:func:`check_shapes`)."""
     if count < 0 or not 0.0 <= synthetic <= 1.0:
@@ -122,11 +123,12 @@ def paste_bank(
     synthetic: float,
     exclude_classes: tuple[str, ...] = (),
     shadow: bool = False,
+    shapes: tuple[str, ...] = BASIC_SHAPES,
 ) -> list[Cutout]:
     """The cut-out objects :func:`paste` draws from for ``count`` objects a frame, ``synthetic`` of them
-    made: empty when nothing is pasted or every object is made (no frame is read then); the settings
-    checked by :func:`check_paste`."""
-    check_paste(count, synthetic)
+    made (of ``shapes``): empty when nothing is pasted or every object is made (no frame is read then);
+    the settings checked by :func:`check_paste`."""
+    check_paste(count, synthetic, shapes)
     if count == 0 or synthetic >= 1.0:
         return []
     return object_bank(data, split, exclude_classes, shadow)
@@ -135,8 +137,6 @@ def paste_bank(
 SYNTH_SIDE = (10.0, 120.0)  # a made object's longer side, pixels (log-uniform)
 SYNTH_GAIN = (1.5, 3.5)  # a made object's mean return over the local background's median
 SYNTH_SHADOW = (0.3, 0.7)  # its shadow's darkening
-SHAPES = ("ellipse", "bar", "ring", "beads", "upright")  # what synthetic_cutout can make
-BASIC_SHAPES = ("ellipse", "bar")  # the shapes of section 10b (the default)
 
 
 def check_shapes(shapes: tuple[str, ...]) -> tuple[str, ...]:
@@ -304,7 +304,7 @@ def paste(
                 _cast_shadow(img, m, y, x, cut.shadow, cut.shadow_len)
                 region[m] = np.maximum(region[m], pix[m])
                 ys, xs = np.nonzero(m)
-                top = y + ys.min() - up if up else y + ys.min()
+                top = y + ys.min() - up  # an upright object's box takes in its shadow
                 out.append(np.array([[x + xs.min(), top, x + xs.max() + 1, y + ys.max() + 1]], np.float32))
                 break
     return img, np.concatenate(out).astype(np.float32)

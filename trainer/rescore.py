@@ -205,8 +205,11 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     train_frames, val_frames, desc = training_frames(
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
-    check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes)
-    bank = [] if cfg.synthetic else paste_bank(cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic)
+    if cfg.synthetic:  # synthetic frames: no cut-outs to bank, only the settings to check
+        check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes)
+        bank: list = []
+    else:
+        bank = paste_bank(cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic, shapes=cfg.paste_shapes)
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
         tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank)
         vc, ve, vy, _, vi, vp, vg = proposal_crops(engine, val_frames, cfg, False, bar)

@@ -28,7 +28,7 @@ from ..export.model import (
 )
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
-from .copypaste import check_paste, paste, paste_bank
+from .copypaste import paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
@@ -66,9 +66,14 @@ def train(cfg: TrainConfig) -> dict:
     )
     if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
         raise ConfigError("--paste goes with --input frames on the watertank data")
-    check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes)
     bank = paste_bank(
-        cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic, cfg.exclude_classes, cfg.paste_shadow
+        cfg.data,
+        cfg.train_split,
+        cfg.paste,
+        cfg.paste_synthetic,
+        cfg.exclude_classes,
+        cfg.paste_shadow,
+        cfg.paste_shapes,
     )
     if cfg.paste:
         print(

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..copypaste import BASIC_SHAPES
 from ..errors import DataError
 from .metrics import NEVER, first_hit, recall_at_k
 
@@ -213,8 +214,8 @@ def _paste_words(settings: dict) -> str:
     if not n:
         return ""
     made = settings.get("paste_synthetic", 0.0)
-    shapes = settings.get("paste_shapes", ["ellipse", "bar"])
-    what = "ellipses and bars" if shapes == ["ellipse", "bar"] else ", ".join(shapes)
+    shapes = settings.get("paste_shapes", list(BASIC_SHAPES))
+    what = "ellipses and bars" if shapes == list(BASIC_SHAPES) else ", ".join(shapes)
     return (
         f" with 0-{n} objects pasted into every training frame of both stages, {made:.0%} of them made "
         f"(generic {what} with a shadow, trainer/copypaste.py)"
