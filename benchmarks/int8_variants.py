@@ -29,6 +29,7 @@ quant_pre_process(src, pre, skip_symbolic_shape=True)
 names = [n.name for n in onnx.load(pre).graph.node if n.op_type == "Conv"]
 first = [n for n in names if "features.0" in n]
 head = [n for n in names if "head.0" in n]
+wide = [n for n in names if "features.5" in n or "head.1" in n]  # bundled fast's 8 -> 16 layers
 V = {
     "qdq_pc": dict(quant_format=QuantFormat.QDQ, per_channel=True),
     "qop_pc": dict(quant_format=QuantFormat.QOperator, per_channel=True),
@@ -36,6 +37,8 @@ V = {
     "qdq_no_first": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_exclude=first),
     "qdq_no_first_head": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_exclude=first + head),
     "qdq_head_only": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_quantize=head),
+    # only the layers where int8 kernels gain (benchmarks/int8_width.py): 8 input, 16 output channels
+    "qdq_8to16_only": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_quantize=wide),
 }
 
 

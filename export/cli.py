@@ -1,4 +1,8 @@
-"""``export-onnx model.pt [-o model.onnx] [--int8]``: the checkpoint as a runnable ONNX model, checked."""
+"""``export-onnx model.pt [-o model.onnx] [--int8]``: the checkpoint as a runnable ONNX model, checked.
+
+``export-onnx model.onnx --int8``: an exported proposal model's int8 variant only, ``model.int8.onnx``
+beside it (the name the engine looks for, runtime/model.py).
+"""
 
 from __future__ import annotations
 
@@ -38,7 +42,10 @@ class ExportConfig:
 
 def parse_args(argv=None) -> ExportConfig:
     p = argparse.ArgumentParser(prog="export-onnx", description=__doc__.splitlines()[0])
-    p.add_argument("checkpoint", help="checkpoint written by sonar-train (.pt)")
+    p.add_argument(
+        "checkpoint",
+        help="checkpoint written by sonar-train (.pt), or an exported model (.onnx, with --int8)",
+    )
     p.add_argument("-o", "--output", help="ONNX file (default: the checkpoint's name with .onnx)")
     p.add_argument("--int8", action="store_true", help="also write a static int8 (QDQ) model, NAME.int8.onnx")
     p.add_argument("--calibration", help="folder of PNG frames for int8 calibration (default: synthetic)")
@@ -72,6 +79,8 @@ def run(cfg: ExportConfig) -> int:
     from .checkpoint import load_checkpoint
     from .onnx_export import build_net, check_export, export_onnx, metadata
 
+    if Path(cfg.checkpoint).suffix == ".onnx":
+        return int8_only(cfg)
     if cfg.default_rescore is not None and cfg.default_rescore < 0:
         raise ExportError(f"--default-rescore must be >= 0, got {cfg.default_rescore}")
     model, _mcfg, windows, blob = load_checkpoint(cfg.checkpoint)
@@ -110,18 +119,54 @@ def run(cfg: ExportConfig) -> int:
         if checks.head_vs_fc > TOLERANCE or checks.ort_vs_torch > TOLERANCE:
             raise ExportError(f"exactness check failed (tolerance {TOLERANCE})")
     if cfg.int8:
-        from .quantize import calibration_frames, compare, quantize
-
-        frames = calibration_frames(cfg.calibration, cfg.calibration_frames, cfg.calibration_list)
-        q = quantize(out, out.with_name(out.stem + ".int8.onnx"), frames)
-        r = compare(out, q, frames)
-        print(f"wrote {q} ({q.stat().st_size / 1024:.1f} KiB)")
-        print(
-            f"int8 vs fp32 on {r['frames']} calibration frames: objectness mean abs err {r['mean_abs_err']:.4f}, "
-            f"max {r['max_abs_err']:.4f}; one thread: fp32 {r['fp32_ms']:.1f} ms, int8 {r['int8_ms']:.1f} ms "
-            f"per {frames[0].shape[1]}x{frames[0].shape[0]} frame"
-        )
+        write_int8(cfg, out)
     return 0
+
+
+def int8_only(cfg: ExportConfig) -> int:
+    """An exported model given: its int8 variant only (the export settings do not apply)."""
+    from ..runtime.model import int8_variant, load_model
+
+    given = [
+        flag
+        for flag, v in (
+            ("-o", cfg.output),
+            ("--rescorer", cfg.rescorer),
+            ("--default-top-k", cfg.default_top_k),
+            ("--default-nms", cfg.default_nms),
+            ("--default-pre-nms", cfg.default_pre_nms),
+            ("--default-rescore", cfg.default_rescore),
+            ("--default-max-side", cfg.default_max_side),
+        )
+        if v is not None
+    ]
+    if given:
+        raise ExportError(
+            f"{cfg.checkpoint}: {', '.join(given)} apply to checkpoints, not to an exported model"
+        )
+    if not cfg.int8:
+        raise ExportError(f"{cfg.checkpoint}: an exported model gets only its int8 variant: give --int8")
+    src = Path(cfg.checkpoint)
+    load_model(src, precision="fp32")  # a proposal model of this project, or a one-line error
+    if int8_variant(src) == src or src.stem.endswith(".int8"):
+        raise ExportError(f"{src}: already an int8 variant")
+    write_int8(cfg, src)
+    return 0
+
+
+def write_int8(cfg: ExportConfig, out: Path) -> None:
+    from ..runtime.model import int8_variant
+    from .quantize import calibration_frames, compare, quantize
+
+    frames = calibration_frames(cfg.calibration, cfg.calibration_frames, cfg.calibration_list)
+    q = quantize(out, int8_variant(out), frames)
+    r = compare(out, q, frames)
+    print(f"wrote {q} ({q.stat().st_size / 1024:.1f} KiB)")
+    print(
+        f"int8 vs fp32 on {r['frames']} calibration frames: objectness mean abs err {r['mean_abs_err']:.4f}, "
+        f"max {r['max_abs_err']:.4f}; one thread: fp32 {r['fp32_ms']:.1f} ms, int8 {r['int8_ms']:.1f} ms "
+        f"per {frames[0].shape[1]}x{frames[0].shape[0]} frame"
+    )
 
 
 def main(argv=None) -> int:

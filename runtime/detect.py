@@ -30,6 +30,7 @@ from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .engine import Engine, ProposalConfig
 from .errors import ImageError, SonarRuntimeError, SourceError
 from .listfile import read_stems
+from .model import PRECISIONS
 from .pool import EnginePool
 from .sources.frames import ArisFrames, BagFrames, FrameSource, PngFrames, SourceFrame
 
@@ -49,6 +50,7 @@ class DetectConfig:
     aris: str | None = None
     bag: str | None = None
     topic: str | None = None
+    precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/model.py)
 
 
 def parse_args(argv=None) -> DetectConfig:
@@ -88,6 +90,12 @@ def parse_args(argv=None) -> DetectConfig:
         metavar="PX",
         help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
     )
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="the model's int8 or fp32 file (default auto: int8 where it exists and a trial finds it faster)",
+    )
     a = p.parse_args(argv)
     if a.list is not None and a.images is None:
         p.error("--list needs --images")
@@ -107,6 +115,7 @@ def parse_args(argv=None) -> DetectConfig:
         a.aris,
         a.bag,
         a.topic,
+        a.precision,
     )
 
 
@@ -164,7 +173,7 @@ def detect_line(engine: Engine, frame: SourceFrame, pcfg: ProposalConfig) -> tup
 def run(cfg: DetectConfig) -> int:
     try:
         source = open_source(cfg)
-        pool = EnginePool(cfg.model, workers=cfg.threads)
+        pool = EnginePool(cfg.model, workers=cfg.threads, precision=cfg.precision)
         engine = pool.engine
         pcfg = engine.default_config(
             top_k=cfg.top_k,

@@ -3,7 +3,10 @@
 Precision (``load_model(..., precision=)``, ``Engine(..., precision=)``): ``fp32`` loads the file as
 given; ``int8`` its variant ``NAME.int8.onnx`` beside it (export-onnx --int8), ModelError if there is
 none; ``auto`` (the default) also considers the int8 variant where it exists and the CPU has integer
-dot-product instructions (runtime/cpu.py: avx512_vnni, avx_vnni, asimddp).
+dot-product instructions (runtime/cpu.py: avx512_vnni, avx_vnni, asimddp); a variant that onnxruntime
+cannot load is then passed over (the log line says why), not fatal. The bundled ``tiny`` has an int8
+variant (faster on such CPUs); ``fast`` has none (its 1-16-channel layers run slower in int8,
+benchmarks/int8_width.py).
 
 Layout (``layout=``): ``blocked`` lets onnxruntime rewrite convolutions into its channel-blocked NCHWc
 kernels (graph optimisation level "all"), ``plain`` keeps NCHW (level "extended"). Blocked kernels pad
@@ -219,10 +222,19 @@ def choose_precision(p: Path, threads: int, precision: str, layout: str = "auto"
             files.append((q, "int8"))
             why = "CPU with integer dot products"
     layouts = ["blocked", "plain"] if layout == "auto" else [layout]
-    pairs = [(f, prec, lay) for f, prec in files for lay in layouts]
-    sessions = [
-        new_session(f, threads, "int8 model" if prec == "int8" else "model", lay) for f, prec, lay in pairs
-    ]
+    pairs, sessions = [], []
+    for f, prec in files:
+        try:
+            made = [
+                new_session(f, threads, "int8 model" if prec == "int8" else "model", lay) for lay in layouts
+            ]
+        except ModelError as exc:
+            if precision != "auto" or prec == "fp32":
+                raise
+            why = f"{q.name} does not load: {exc}"  # a broken variant is passed over, not fatal
+            continue
+        pairs += [(f, prec, lay) for lay in layouts]
+        sessions += made
     if len(pairs) == 1:
         (f, prec, lay), s = pairs[0], sessions[0]
         return f, s, prec, lay, f"{prec} {why}, {lay} asked for"

@@ -91,6 +91,32 @@ def test_int8_variant(tmp_path, capsys):
     assert read_metadata(tmp_path / "q.int8.onnx").model_id == "test-tiny-int8"
 
 
+def test_int8_variant_of_an_exported_model(tmp_path, capsys):
+    ckpt = _checkpoint(tmp_path, "tiny")
+    assert main([str(ckpt), "-o", str(tmp_path / "e.onnx"), "--no-check"]) == 0
+    before = (tmp_path / "e.onnx").read_bytes()
+    assert main([str(tmp_path / "e.onnx"), "--int8", "--calibration-frames", "2"]) == 0
+    assert "wrote " + str(tmp_path / "e.int8.onnx") in capsys.readouterr().out
+    assert (tmp_path / "e.onnx").read_bytes() == before  # the model itself is left as it was
+    assert read_metadata(tmp_path / "e.int8.onnx").model_id == "test-tiny-int8"
+    for args, match in [
+        ([], "e.onnx: an exported model gets only its int8 variant: give --int8"),
+        (
+            ["--int8", "-o", str(tmp_path / "x.onnx")],
+            "e.onnx: -o apply to checkpoints, not to an exported model",
+        ),
+        (["--int8", "--default-top-k", "5"], "e.onnx: --default-top-k apply to checkpoints"),
+    ]:
+        assert main([str(tmp_path / "e.onnx"), *args]) == 1
+        err = capsys.readouterr().err
+        assert match in err and err.count("\n") == 1
+    assert main([str(tmp_path / "e.int8.onnx"), "--int8"]) == 1
+    assert "e.int8.onnx: already an int8 variant" in capsys.readouterr().err
+    (tmp_path / "n.onnx").write_bytes(b"not onnx")
+    assert main([str(tmp_path / "n.onnx"), "--int8"]) == 1
+    assert "n.onnx" in capsys.readouterr().err and not (tmp_path / "n.int8.onnx").exists()
+
+
 @pytest.mark.parametrize(
     "content, match",
     [
@@ -130,7 +156,8 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
     if "rescorer" in read_metadata(bundled).metadata:
         flags.append(f"--rescorer={files('sonar_proposals.trainer') / 'models' / f'{name}.rescore.pt'}")
     assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check", *flags]) == 0
-    a, b = Engine(bundled, layout="blocked"), Engine(tmp_path / "re.onnx", layout="blocked")  # same kernels
+    a = Engine(bundled, precision="fp32", layout="blocked")  # the file itself (tiny has an int8 variant)
+    b = Engine(tmp_path / "re.onnx", layout="blocked")  # same kernels
     ma, mb = dict(a.model.metadata), dict(b.model.metadata)
     if "rescorer" in ma:  # the file name differs (re.rescore.onnx); the rescorer itself must not
         assert json.loads(ma.pop("rescorer"))["model_id"] == json.loads(mb.pop("rescorer"))["model_id"]

@@ -53,7 +53,7 @@ def card_recall() -> dict[str, tuple[float, ...]]:
 @pytest.mark.parametrize("name", sorted(PINNED))
 def test_bundled_model_fingerprint(val, name):
     frames, _ = val
-    engine = Engine(name, layout="blocked")  # the kernels the pins were made with (auto picks by trial)
+    engine = Engine(name, precision="fp32", layout="blocked")  # the file and kernels the pins were made with
     cfg = engine.default_config()
     digest = hashlib.sha256()
     for frame in frames:
@@ -67,9 +67,23 @@ def test_bundled_model_fingerprint(val, name):
 
 @pytest.mark.parametrize("name", sorted(PINNED))
 def test_bundled_model_recall_matches_card(val, name):
+    assert val_recall(val, Engine(name, precision="fp32")) == card_recall()[name]
+
+
+def val_recall(val, engine: Engine) -> tuple[float, ...]:
     frames, gts = val
-    engine = Engine(name)
     cfg = engine.default_config(top_k=max(KS))
     ranks = np.concatenate([first_hit(g, engine.propose(f, cfg).boxes, 0.5) for f, g in zip(frames, gts)])
-    got = tuple(round(float(r), 3) for r in recall_at_k(ranks, KS))
-    assert got == card_recall()[name]
+    return tuple(round(float(r), 3) for r in recall_at_k(ranks, KS))
+
+
+def test_tiny_int8_variant_recall_matches_card(val):
+    """The int8 variant's row of the card; its integer kernels differ between CPUs (VNNI, AVX2) in how
+    they round back to float, so within 0.005 of the card, and never 0.01 below the fp32 file."""
+    row = next(
+        ln for ln in CARD.read_text().splitlines() if ln.startswith("| val recall of the int8 variant")
+    )
+    card = tuple(float(x) for x in re.findall(r"\d\.\d{3}", row.split("|")[3]))
+    got = val_recall(val, Engine("tiny", precision="int8"))
+    assert len(card) == 4 and max(abs(a - b) for a, b in zip(got, card)) <= 0.005, (got, card)
+    assert all(a >= b - 0.01 for a, b in zip(got, card_recall()["tiny"]))

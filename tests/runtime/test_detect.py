@@ -209,3 +209,16 @@ def test_max_side_flag_reaches_the_engine(tmp_path):
     for flags, want in (([], base.max_side), (["--max-side", "0"], None), (["--max-side", "300"], 300)):
         cfg = parse_args(["--images", str(tmp_path), *flags])
         assert engine.default_config(max_side=cfg.max_side).max_side == want
+
+
+def test_precision_picks_the_file_and_the_summary_names_it(tmp_path, capsys):
+    d = _folder(tmp_path, n=1)
+    lines = {}
+    for precision in ("fp32", "int8"):
+        assert main(["--images", str(d), "--model", "tiny", "--top-k", "5", "--precision", precision]) == 0
+        out, err = capsys.readouterr()
+        assert ("tiny-grid21-v1-int8+" in err) == (precision == "int8"), err
+        lines[precision] = json.loads(out)["proposals"]
+    assert lines["fp32"] != lines["int8"]  # two different computations ran
+    assert main(["--images", str(d), "--precision", "int8"]) == 2  # fast has no int8 variant
+    assert "fast.int8.onnx: int8 variant not found" in capsys.readouterr().err

@@ -85,6 +85,52 @@ def test_precision_int8_variant_beside_the_model(tmp_path, caplog):
     assert Engine(path, precision="fp32").info.precision == "fp32"
 
 
+def test_broken_int8_variant_is_passed_over_by_auto_only(tmp_path, caplog):
+    import logging
+
+    from sonar_proposals.runtime.cpu import has_int8_dot
+    from sonar_proposals.runtime.model import load_model
+
+    path = rewrite(tmp_path)
+    (tmp_path / "m.int8.onnx").write_bytes(b"half a file")  # an interrupted copy
+    with pytest.raises(ModelError, match=r"m\.int8\.onnx: cannot load int8 model"):
+        load_model(path, precision="int8")
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+        info = load_model(path)[1]
+    assert (info.precision, info.path) == ("fp32", path)
+    if has_int8_dot():
+        assert "m.int8.onnx does not load" in caplog.text
+    assert load_model(path, precision="fp32")[1].precision == "fp32"
+
+
+def test_bundled_tiny_has_an_int8_variant_that_agrees_with_fp32():
+    import numpy as np
+    from sonar_proposals.runtime.boxes import box_iou
+    from sonar_proposals.runtime.model import bundled_models, int8_variant, load_model
+    from sonar_proposals.runtime.synth import synth_frame
+
+    tiny = bundled_models()["tiny"]
+    assert int8_variant(tiny).is_file() and "tiny.int8" not in bundled_models()
+    s8, i8 = load_model(tiny, precision="int8")
+    s32, i32 = load_model(tiny, precision="fp32")
+    assert i8.model_id == i32.model_id + "-int8" and i8.rescorer == i32.rescorer
+    x = synth_frame(5).image.astype(np.float32)[None, None]
+    a, b = s32.run(None, {"frame": x}), s8.run(None, {"frame": x})
+    err = max(float(np.abs(u - v).max()) for u, v in zip(a, b))
+    assert 0 < err < 0.1  # a different computation, close to the fp32 one
+    # the proposals: every synthetic object the fp32 file finds in its best 10, the int8 one finds in its
+    # best 20 (the order of near-equal scores may change)
+    e32, e8 = Engine(tiny, precision="fp32"), Engine(tiny, precision="int8")
+    found = 0
+    for seed in range(6):
+        img = synth_frame(seed)
+        hit32 = box_iou(img.boxes, e32.propose(img.image).boxes[:10]).max(1) >= 0.5
+        hit8 = box_iou(img.boxes, e8.propose(img.image).boxes[:20]).max(1) >= 0.5
+        assert (hit8 | ~hit32).all(), seed
+        found += int(hit32.sum())
+    assert found >= 4
+
+
 def test_layout_asked_for_or_chosen_by_trial(tmp_path, caplog):
     import logging
 

@@ -15,13 +15,13 @@ from sonar_proposals.runtime.synth import synth_frame
 
 def test_two_engines_give_the_one_engines_proposals_in_order():
     frames = [synth_frame(s).image for s in range(6)]
-    one = Engine("tiny")
-    cfg = one.default_config()
-    want = [one.propose(f, cfg) for f in frames]
     pool = EnginePool("tiny", workers=2)
     assert pool.workers == 2 and pool.engines[0] is not pool.engines[1]
     a, b = (e.info for e in pool.engines)
     assert (a.precision, a.layout) == (b.precision, b.layout)  # the second takes the first's kernels
+    one = Engine("tiny", precision=a.precision, layout=a.layout)  # the same kernels, not a new trial
+    cfg = one.default_config()
+    want = [one.propose(f, cfg) for f in frames]
     with pool:
         got = list(pool.map(lambda e, f: e.propose(f, cfg), frames))
     again = list(pool.map(lambda e, f: e.propose(f, cfg), frames[:2]))  # threads start again after close

@@ -21,6 +21,7 @@ from ...runtime.argtypes import non_negative_int, positive_int, unit_float
 from ...runtime.boxes import nms, xywh_to_xyxy
 from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, ImageError, ModelError
+from ...runtime.model import PRECISIONS
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from .baselines import make_baseline
@@ -45,6 +46,7 @@ class EvalConfig:
     max_side: int | None = None  # working size (None: the model's default; 0: never resample)
     max_frames: int = 0
     threads: int = 1
+    precision: str = "auto"  # each model's kernels: auto (a trial at load), fp32 or int8 (runtime/model.py)
     out: str = "eval"
     classes: tuple[str, ...] = ()  # restrict ground truth to these classes (e.g. held-out ones)
 
@@ -74,7 +76,7 @@ def model_config(engine: Engine, cfg: EvalConfig):
 
 class _ModelMethod:
     def __init__(self, path: str | None, cfg: EvalConfig):
-        self.engine = Engine(path or None, threads=cfg.threads)
+        self.engine = Engine(path or None, threads=cfg.threads, precision=cfg.precision)
         # The engine's own ranking path: the best pre_nms windows, NMS, the first kmax kept.
         self.proposal = model_config(self.engine, cfg)
         p = self.proposal
@@ -198,6 +200,12 @@ def parse_args(argv=None) -> EvalConfig:
     )
     p.add_argument("--max-frames", type=non_negative_int, default=0, help="first N frames only (0: all)")
     p.add_argument("--threads", type=positive_int, default=1)
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default=d.precision,
+        help="models' int8 or fp32 file (default auto: int8 where it exists and a trial finds it faster)",
+    )
     p.add_argument("--classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
     p.add_argument("--out", default=d.out, help="output folder for CSV, PNG and table1.md")
     a = vars(p.parse_args(argv))

@@ -100,3 +100,15 @@ def test_table_names_the_settings_and_errors_are_one_line(synth_data, tmp_path, 
     bad.write_text('{"proposals": []}\n')
     assert main(["--data", str(synth_data), "--detections", f"X={bad}", "--out", str(out)]) == 2
     assert "bad.jsonl:1: not a sonar-detect line" in capsys.readouterr().err
+
+
+def test_precision_flag_reaches_each_models_engine(capsys):
+    from sonar_proposals.trainer.eval.evaluate import _ModelMethod
+
+    assert parse_args([]).precision == "auto"
+    for precision in ("fp32", "int8"):
+        m = _ModelMethod("tiny", parse_args(["--model", "tiny", "--precision", precision]))
+        assert m.engine.info.precision == precision
+    with pytest.raises(SystemExit):
+        parse_args(["--precision", "int4"])
+    assert "invalid choice: 'int4'" in capsys.readouterr().err

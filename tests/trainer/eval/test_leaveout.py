@@ -134,7 +134,7 @@ def test_scoring_a_bundled_model_matches_the_metrics(tiny_data, tmp_path):
         ("tiny", "reference seen", False),
         ("fast", "seen", False),
     ):
-        engine = Engine(BUNDLED / f"{label}.onnx")
+        engine = Engine(BUNDLED / f"{label}.onnx", precision="fp32")  # the copies have no int8 variant
         for iou in (0.5, 0.7):
             ranks = []
             for s in samples:
