@@ -1,0 +1,105 @@
+"""Where a leave-classes-out fold model loses its withheld classes' val boxes, and what several
+rescorers together do (issue 16; a diagnostic on val, not a choice).
+
+    python benchmarks/leaveout_losses.py --fold 3 [--model models/leave-out/fold-3/model.onnx]
+        [--rescorer A.rescore.onnx --rescorer B.rescore.onnx ...]
+
+For every withheld box (models/leave-out/fold-N/fold.json) missed in the best 50 (IoU 0.5), the stage
+that lost it: the first stage's best 100 had no box at IoU >= 0.3 with it; or the final best 100 have
+one at 0.3-0.5 only (a loose box the rescorer did not make tight); or a hit ranked 50-99 (scoring).
+Per class: recall @50 and the first stage's best-100 recall at IoU 0.5 and 0.3. With ``--rescorer``
+(two or more rescorer files trained on the same first stage): recall @10 / @50 / @100 / @300 of each
+alone and of their mean (scores and refined boxes averaged, then the engine's re-ranking).
+"""
+
+import argparse
+import json
+from collections import Counter, defaultdict
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from sonar_proposals.runtime.boxes import box_iou
+from sonar_proposals.runtime.engine import Engine, _suppress, _widen, candidates, check_image
+from sonar_proposals.runtime.png import read_png
+from sonar_proposals.runtime.rescore import Rescorer, rerank
+from sonar_proposals.trainer.data import read_boxes, read_split, resolve_root
+from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k
+
+KS = (10, 50, 100, 300)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--fold", type=int, required=True)
+    ap.add_argument("--model", help="default: models/leave-out/fold-N/model.onnx")
+    ap.add_argument("--rescorer", action="append", default=[], help="rescorer ONNX file (repeatable)")
+    ap.add_argument("--data", default=None, help="watertank folder (default: $SONAR_DATA or ../shared/data)")
+    a = ap.parse_args()
+    folder = Path(f"models/leave-out/fold-{a.fold}")
+    withheld = set(json.loads((folder / "fold.json").read_text())["withheld"])
+    engine = Engine(a.model or folder / "model.onnx", precision="fp32")
+    cfg = engine.default_config(top_k=max(KS))
+    members = [Rescorer(Path(p)) for p in a.rescorer]
+    root = resolve_root(a.data)
+    lost, per_class = Counter(), defaultdict(list)
+    heads, gts = [], []  # per frame: (first-stage proposals, [(scores, refined boxes)] per rescorer), boxes
+    for name in read_split(root, "val"):
+        boxes, labels = read_boxes(root / "boxes" / f"{name}.xml")
+        keep = [i for i, lab in enumerate(labels) if lab in withheld]
+        g = np.asarray([boxes[i] for i in keep], np.float32).reshape(-1, 4)
+        if not keep:
+            continue
+        image = read_png(root / "images" / f"{name}.png")
+        x, f = engine.working(check_image(image), cfg)
+        assert f == 1, "val frames are not downscaled"
+        b, s = engine.first.scored_windows(x)
+        idx = candidates(s, cfg)
+        kept = _suppress(b[idx], s[idx], replace(cfg, top_k=_widen(cfg.top_k, cfg.rescore)), engine.suppress)
+        final = engine.second.rescore(x, kept, cfg).boxes
+        first = box_iou(g, kept.boxes[:100]).max(1)
+        iou = box_iou(g, final)
+        for j, i in enumerate(keep):
+            hit = np.nonzero(iou[j] >= 0.5)[0]
+            rank = int(hit[0]) if len(hit) else 10**6
+            per_class[labels[i]].append((rank < 50, first[j] >= 0.5, first[j] >= 0.3))
+            if rank < 50:
+                continue
+            if first[j] < 0.3:
+                lost["first stage: no box at IoU >= 0.3 in its best 100"] += 1
+            elif rank < 100:
+                lost["scoring: found at rank 50-99"] += 1
+            elif iou[j][:100].max() >= 0.3:
+                lost["box: the best 100 hold it at IoU 0.3-0.5 only"] += 1
+            else:
+                lost["rescorer: moved or ranked its boxes out of the best 100"] += 1
+        if members:
+            r = min(cfg.rescore, len(kept))
+            heads.append((kept, [m.score(x, kept.boxes[:r], kept.scores[:r]) for m in members]))
+            gts.append(g)
+    n = sum(len(v) for v in per_class.values())
+    print(f"fold {a.fold}: {n} withheld val boxes, {sum(lost.values())} missed @50")
+    for why, k in lost.most_common():
+        print(f"  {k:3d}  {why}")
+    for cls, v in sorted(per_class.items()):
+        r50, s5, s3 = (float(np.mean([t[i] for t in v])) for i in range(3))
+        print(
+            f"  {cls:16s} {len(v):3d} boxes: @50 {r50:.3f}; first stage best 100 at IoU 0.5 {s5:.3f}, 0.3 {s3:.3f}"
+        )
+
+    def recall(which: list[int]) -> str:
+        ranks = []
+        for (kept, outs), g in zip(heads, gts):
+            new = np.mean([outs[m][0] for m in which], 0).astype(np.float32)
+            moved = np.mean([outs[m][1] for m in which], 0).astype(np.float32)
+            ranks.append(first_hit(g, rerank(kept.boxes, kept.scores, new, max(KS), moved, cfg.nms_iou)[0]))
+        return " / ".join(f"{v:.3f}" for v in recall_at_k(np.concatenate(ranks), KS))
+
+    for i, p in enumerate(a.rescorer):
+        print(f"  rescorer {p}: withheld @10/@50/@100/@300 {recall([i])}")
+    if len(members) > 1:
+        print(f"  mean of all {len(members)}: withheld @10/@50/@100/@300 {recall(list(range(len(members))))}")
+
+
+if __name__ == "__main__":
+    main()
