@@ -18,6 +18,7 @@ from ...protocol.session import add_zenoh_arguments
 from .. import argtypes
 from ..argtypes import non_negative_int, positive_int
 from ..errors import ConfigError
+from ..model import PRECISIONS
 from ..pool import MAX_WORKERS
 from ..ros2.names import validate_domain, validate_namespace, validate_node_name, validate_topic
 
@@ -53,6 +54,7 @@ class ServiceConfig:
     rescore: int | None = None  # None: the model's recommended number of re-ranked proposals
     max_side: int | None = None  # None: the model's working size; 0: never downscale
     threads: int = 1
+    precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/model.py)
     # keys
     prefix: str = keys.DEFAULT_PREFIX
     sonar: tuple[str, ...] = ()
@@ -80,6 +82,8 @@ class ServiceConfig:
         """Check what the command line checks, for configs built in code (ConfigError naming the field)."""
         if not 1 <= self.threads <= MAX_WORKERS:
             raise ConfigError(f"ServiceConfig.threads must be 1..{MAX_WORKERS}, got {self.threads!r}")
+        if self.precision not in PRECISIONS:
+            raise ConfigError(f"ServiceConfig.precision must be one of {PRECISIONS}, got {self.precision!r}")
         for name in ("status_period", "demo_rate"):
             value = getattr(self, name)
             if not value > 0:
@@ -190,6 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         metavar="N",
         help="cores to use: N workers, each its own engine, N frames at once (runtime/pool.py; default 1)",
+    )
+    e.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="the model's int8 or fp32 file (default auto: int8 where it exists and a trial finds it faster)",
     )
     k = p.add_argument_group("keys")
     k.add_argument(

@@ -129,6 +129,7 @@ def run(svc: Service) -> int:
             service=svc.service_id,
             model=svc.model_id,
             workers=len(svc.engines),
+            precision=svc.engines[0].info.precision,
             zid=str(session.zid()),
         )
         status_loop(svc, session, statuses)
@@ -260,7 +261,7 @@ def start_ros(svc: Service, session: Any) -> RosBridge | None:
 def load_engines(cfg: ServiceConfig) -> list[Engine]:
     """One engine per worker (``--threads``, runtime/pool.py), the first tried by one test inference;
     ModelError (one line) if the model is unusable."""
-    engines = EnginePool(cfg.model, workers=cfg.threads).engines
+    engines = EnginePool(cfg.model, workers=cfg.threads, precision=cfg.precision).engines
     engine = engines[0]
     try:
         h, w = engine.min_size()
