@@ -125,7 +125,7 @@ def run(cfg: ExportConfig) -> int:
 
 def int8_only(cfg: ExportConfig) -> int:
     """An exported model given: its int8 variant only (the export settings do not apply)."""
-    from ..runtime.model import int8_variant, load_model
+    from ..runtime.model import load_model
 
     given = [
         flag
@@ -148,7 +148,7 @@ def int8_only(cfg: ExportConfig) -> int:
         raise ExportError(f"{cfg.checkpoint}: an exported model gets only its int8 variant: give --int8")
     src = Path(cfg.checkpoint)
     load_model(src, precision="fp32")  # a proposal model of this project, or a one-line error
-    if int8_variant(src) == src or src.stem.endswith(".int8"):
+    if src.stem.endswith(".int8"):
         raise ExportError(f"{src}: already an int8 variant")
     write_int8(cfg, src)
     return 0

@@ -50,20 +50,23 @@ def quantize_feeds(fp32_path: Path, int8_path: Path, feeds: list[dict[str, np.nd
             return next(self.it, None)
 
     pre = int8_path.with_name(int8_path.stem + ".pre.onnx")
+    tmp = int8_path.with_name(int8_path.stem + ".tmp.onnx")  # renamed when complete: never half a file
     try:
         quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
         quantize_static(
             str(pre),
-            str(int8_path),
+            str(tmp),
             Reader(),
             quant_format=QuantFormat.QDQ,
             per_channel=True,
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,
         )
+        _copy_metadata(fp32_path, tmp)
+        tmp.replace(int8_path)
     finally:
         pre.unlink(missing_ok=True)
-    _copy_metadata(fp32_path, int8_path)
+        tmp.unlink(missing_ok=True)
     return int8_path
 
 

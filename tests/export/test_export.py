@@ -117,6 +117,21 @@ def test_int8_variant_of_an_exported_model(tmp_path, capsys):
     assert "n.onnx" in capsys.readouterr().err and not (tmp_path / "n.int8.onnx").exists()
 
 
+def test_a_quantisation_that_fails_half_way_leaves_no_file(tmp_path, monkeypatch):
+    from sonar_proposals.export import quantize as q
+
+    ckpt = _checkpoint(tmp_path, "tiny")
+    assert main([str(ckpt), "-o", str(tmp_path / "m.onnx"), "--no-check"]) == 0
+
+    def crash(src, dst):  # the quantised graph is written; the process dies before its metadata
+        raise OSError("disk full")
+
+    monkeypatch.setattr(q, "_copy_metadata", crash)
+    with pytest.raises(OSError, match="disk full"):
+        q.quantize(tmp_path / "m.onnx", tmp_path / "m.int8.onnx", [np.zeros((240, 200), np.float32)])
+    assert sorted(p.name for p in tmp_path.iterdir() if "int8" in p.name) == []  # nothing for auto to find
+
+
 @pytest.mark.parametrize(
     "content, match",
     [
