@@ -9,7 +9,10 @@ every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0
 deltas only: the proposals alone give few examples close to the object, which is where the last few
 pixels of a tight box are learnt. ``paste`` puts 0..N objects into every training frame first
 (trainer/copypaste.py: cut from the training frames' masks, or made with probability
-``paste_synthetic``), as ``sonar-train --paste`` does for the first stage. Validation: the same on ``val_split`` frames (no mirror), loss and
+``paste_synthetic``), as ``sonar-train --paste`` does for the first stage. ``size_cue`` False
+(``--no-size-cue``): the box's log width and height (runtime/contract.py ``rescore_extras``) are not
+used, their weights held at 0 so the exported rescorer ignores them; it judges a proposal by its crop
+and first-stage score alone, not by the sizes the seen classes have (docs/RESULTS.md, 10b). Validation: the same on ``val_split`` frames (no mirror), loss and
 recall at 10 / 50 when the best ``rerank`` proposals are re-ranked.
 """
 
@@ -60,6 +63,7 @@ class RescoreTrainConfig:
     channels: tuple[int, ...] = (8, 16, 16)
     hidden: int = 16
     box_deltas: bool = True  # also learn to refine each proposal (4 deltas, smooth L1)
+    size_cue: bool = True  # False: the box's log width and height (extras 0, 1) are not used
     reg_iou: float = 0.3  # proposals with at least this IoU learn deltas towards their box
     reg_weight: float = 1.0
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
@@ -81,6 +85,8 @@ def parse_args(argv=None) -> RescoreTrainConfig:
             p.add_argument("--no-flip", dest="flip", action="store_false")
         elif name == "box_deltas":
             p.add_argument("--no-box-deltas", dest="box_deltas", action="store_false")
+        elif name == "size_cue":
+            p.add_argument("--no-size-cue", dest="size_cue", action="store_false")
         elif name == "channels":
             p.add_argument(flag, type=lambda s: tuple(int(x) for x in s.split(",")), default=v)
         elif name == "paste_shapes":
@@ -218,6 +224,11 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     sample = tc[:: max(1, len(tc) // 2000)].astype(np.float32)
     norm = {"mean": float(sample.mean()), "std": float(sample.std() + 1e-6)}
     net = RescoreNet(RescoreConfig(cfg.size, cfg.context, tuple(cfg.channels), cfg.hidden, cfg.box_deltas))
+    if not cfg.size_cue:  # their weights stay 0: the exported net ignores the runtime's values
+        n_feat = net.fc.in_features - NUM_EXTRAS
+        with torch.no_grad():
+            net.fc.weight[:, n_feat : n_feat + 2] = 0
+        net.fc.weight.register_hook(lambda g: g.index_fill(1, torch.tensor([n_feat, n_feat + 1]), 0.0))
     tmask = (ty >= cfg.reg_iou) | (ty < 0)  # proposals near a box, and the jittered boxes
     smask = ty >= 0  # the score is learnt on proposals only
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)

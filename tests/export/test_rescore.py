@@ -150,7 +150,7 @@ def test_bundled_fast_model_and_rescorer_fit_200_kb():
     fast = Engine(models["fast"])
     assert fast.second is not None
     assert models["fast"].stat().st_size + fast.model.rescorer.stat().st_size <= 200_000
-    assert fast.model_id == "fast-s8p-v1+fast-rescore-s8pj8"
+    assert fast.model_id == "fast-s8p-v1+fast-rescore-s8pj8n"
 
 
 @pytest.mark.parametrize(

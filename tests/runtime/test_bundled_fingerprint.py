@@ -4,7 +4,7 @@ The fingerprint of a model is the SHA-256 over, frame by frame in split order, t
 boxes (N, 4) and then of its scores (N,), at the model's default settings (``Engine.default_config()``).
 The pinned values were computed with onnxruntime's blocked kernels (``layout="blocked"``; ``auto``
 picks by a timed trial, and the plain kernels round differently in the last bit): ``tiny``'s before
-the issue-11 refactor of the stages, ``fast``'s when ``fast-s8p-v1`` became the default (issue 16); a
+the issue-11 refactor of the stages, ``fast``'s when its rescorer became ``fast-rescore-s8pj8n`` (issue 16, no size cue); a
 change of any bit of any proposal changes them. The recall test checks the figures of runtime/models/MODEL_CARD.md with the
 project's own metric code (trainer/metrics.py).
 """
@@ -26,7 +26,7 @@ from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k
 pytestmark = pytest.mark.data
 
 PINNED = {
-    "fast": "280444ea71a5ef7fd08f39ac1a0c21ae659bbecba69d034f66944ec2f3eca9f4",
+    "fast": "cabead61ed41ea72cd4bcc2d4d62fda3fe80a1c560e674aebeeb9c27ddda2c48",
     "tiny": "9da342369026753991d30036e9b0aa40ad7ddb390a4dfa2bfa4fbbc82013fa66",
 }
 CARD = Path(bundled_models()["fast"]).with_name("MODEL_CARD.md")

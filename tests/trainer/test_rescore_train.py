@@ -83,3 +83,24 @@ def test_paste_adds_objects_to_the_training_frames_only():
     assert all(len(g) >= len(b) for g, (_, b) in zip(gts, frames))
     *_, plain = proposal_crops(engine, frames, cfg, False)  # no rng (validation): nothing pasted
     assert [len(g) for g in plain] == [len(b) for _, b in frames]
+
+
+def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
+    from sonar_proposals.export.rescore import RescoreGraph
+
+    for flags, blind in (([], False), (["--no-size-cue"], True)):
+        out = tmp_path / f"rs{blind}"
+        args = ["--synthetic", "8", "--epochs", "2", "--per-frame", "20", "--size", "8", "--channels", "4,4",
+                "--hidden", "4", "--out", str(out), *flags]  # fmt: skip
+        assert main(args) == 0
+        net, blob = load_rescorer(out / "last.pt")
+        assert blob["training"]["config"]["size_cue"] is not blind
+        w = net.fc.weight.detach()[:, -3:]  # the extras: log w, log h, first-stage logit
+        assert bool((w[:, :2] == 0).all()) is blind and bool((w[:, 2] != 0).any())
+        graph = RescoreGraph(net, blob["normalization"]["mean"], blob["normalization"]["std"]).eval()
+        crops = torch.rand(5, 1, 8, 8) * 255
+        small, large = torch.zeros(5, 3), torch.zeros(5, 3)
+        large[:, :2] = 2.0  # the same crops as boxes e^2 times wider and taller
+        with torch.no_grad():
+            same = torch.equal(graph(crops, small)[0], graph(crops, large)[0])
+        assert same is blind
