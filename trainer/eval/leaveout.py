@@ -102,6 +102,7 @@ class LeaveOutConfig:
     paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
     paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
+    size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
 
     def __post_init__(self):
         check_paste(self.paste, self.paste_synthetic, self.paste_shapes)
@@ -140,6 +141,12 @@ def parse_args(argv=None) -> LeaveOutConfig:
         help="seed of both stages' training (sonar-train / sonar-train-rescore --seed; default 0)",
     )
     p.add_argument("--threads", type=positive_int, default=d.threads)
+    p.add_argument(
+        "--no-size-cue",
+        dest="size_cue",
+        action="store_false",
+        help="the rescorer without the box's log width and height (sonar-train-rescore --no-size-cue)",
+    )
     p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
     add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ")
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
@@ -196,6 +203,7 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     second = [
         *RESCORER,
         *both,
+        *([] if cfg.size_cue else ["--no-size-cue"]),
         "--epochs",
         str(cfg.rescore_epochs),
         "--out",
@@ -259,6 +267,8 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
             argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
     if cfg.paste_shapes != d.paste_shapes:
         argv += ["--paste-shapes", ",".join(cfg.paste_shapes)]
+    if not cfg.size_cue:
+        argv += ["--no-size-cue"]
     return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
 
 
@@ -271,6 +281,8 @@ def _settings(k: int, cfg: LeaveOutConfig) -> dict:
             out.update(paste_shapes=list(cfg.paste_shapes))
     if cfg.train_seed:  # absent for seed 0, so folds made before --train-seed keep their settings
         out.update(train_seed=cfg.train_seed)
+    if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue
+        out.update(size_cue=False)
     return out
 
 

@@ -231,6 +231,7 @@ def card(fold: dict, info: dict, commands: list[str]) -> str:
         f"- `{info['model']}` (model id `{info['model_id']}`): the from-scratch recipe of `fast-hard-v2`, "
         "both stages (step 1 of the bundled `fast`'s recipe, runtime/models/MODEL_CARD.md)"
         + _paste_words(info.get("settings", {}))
+        + ("" if info.get("settings", {}).get("size_cue", True) else ", its rescorer without the size cue")
         + ", on the "
         f"{fold['frames']} frames of `splits/train.txt` that contain "
         f"none of {held} ({info['removed']} frames removed; the last {info['hold']} held out for "

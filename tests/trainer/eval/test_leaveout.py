@@ -93,6 +93,21 @@ def test_shapes_and_train_seed_reach_both_stages_and_the_settings(tmp_path):
     plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
     assert "train_seed" not in _settings(1, plain) and "paste_shapes" not in _settings(1, plain)
     assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
+    assert rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1]).size_cue
+    assert "size_cue" not in _settings(1, plain) and "--no-size-cue" not in leaveout_command(1, plain)
+
+
+def test_no_size_cue_reaches_the_rescorer_only(tmp_path):
+    from sonar_proposals.trainer.eval.leaveout import _settings, leaveout_command
+
+    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--no-size-cue"])
+    for kind in ("model", "reference"):
+        steps = model_steps(tmp_path / "fold-3", kind, 3, cfg)
+        assert "--no-size-cue" not in steps[0][1] and not rescore.parse_args(steps[2][1]).size_cue
+    assert _settings(3, cfg)["size_cue"] is False
+    assert leaveout_command(3, cfg).startswith(
+        "sonar-leave-out --fold 3 "
+    ) and "--no-size-cue" in leaveout_command(3, cfg)
 
 
 def test_errors_are_one_line_exit_2(tiny_data, tmp_path, capsys):
