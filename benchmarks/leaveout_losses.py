@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 from sonar_proposals.runtime.boxes import box_iou
-from sonar_proposals.runtime.engine import Engine, _suppress, _widen, candidates, check_image
+from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.png import read_png
 from sonar_proposals.runtime.rescore import Rescorer, rerank
 from sonar_proposals.trainer.data import read_boxes, read_split, resolve_root
@@ -51,12 +51,12 @@ def main() -> None:
         if not keep:
             continue
         image = read_png(root / "images" / f"{name}.png")
-        x, f = engine.working(check_image(image), cfg)
+        x, f = engine.working(image, cfg)
         assert f == 1, "val frames are not downscaled"
-        b, s = engine.first.scored_windows(x)
-        idx = candidates(s, cfg)
-        kept = _suppress(b[idx], s[idx], replace(cfg, top_k=_widen(cfg.top_k, cfg.rescore)), engine.suppress)
-        final = engine.second.rescore(x, kept, cfg).boxes
+        kept = engine.propose(
+            image, replace(cfg, rescore=0)
+        )  # the first stage's list, as the rescorer gets it
+        final = engine.propose(image, cfg).boxes
         first = box_iou(g, kept.boxes[:100]).max(1)
         iou = box_iou(g, final)
         for j, i in enumerate(keep):

@@ -11,6 +11,7 @@ import math
 
 from ..protocol import MAX_HEIGHT, MAX_PROPOSALS, MAX_WIDTH, FanGeometry, keys
 from .errors import ConfigError
+from .model import PRECISIONS
 from .ros2 import names as ros_names
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
@@ -169,6 +170,16 @@ def ros_topic(text: str) -> str:
 def ros_node_name(text: str) -> str:
     """A ROS node name (letters, digits, ``_``; not starting with a digit)."""
     return _ros(ros_names.validate_node_name, text)
+
+
+def add_precision_argument(p) -> None:
+    """``--precision auto|fp32|int8`` on parser ``p``: which of a model's files runs (runtime/model.py)."""
+    p.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="the model's int8 or fp32 file (default auto: int8 where it exists and a trial finds it faster)",
+    )
 
 
 def ros_namespace(text: str) -> str:

@@ -25,12 +25,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .argtypes import non_negative_int, positive_int, top_k, unit_float
+from .argtypes import add_precision_argument, non_negative_int, positive_int, top_k, unit_float
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .engine import Engine, ProposalConfig
 from .errors import ImageError, SonarRuntimeError, SourceError
 from .listfile import read_stems
-from .model import PRECISIONS
 from .pool import EnginePool
 from .sources.frames import ArisFrames, BagFrames, FrameSource, PngFrames, SourceFrame
 
@@ -90,12 +89,7 @@ def parse_args(argv=None) -> DetectConfig:
         metavar="PX",
         help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
     )
-    p.add_argument(
-        "--precision",
-        choices=PRECISIONS,
-        default="auto",
-        help="the model's int8 or fp32 file (default auto: int8 where it exists and a trial finds it faster)",
-    )
+    add_precision_argument(p)
     a = p.parse_args(argv)
     if a.list is not None and a.images is None:
         p.error("--list needs --images")

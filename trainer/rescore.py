@@ -228,7 +228,8 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         n_feat = net.fc.in_features - NUM_EXTRAS
         with torch.no_grad():
             net.fc.weight[:, n_feat : n_feat + 2] = 0
-        net.fc.weight.register_hook(lambda g: g.index_fill(1, torch.tensor([n_feat, n_feat + 1]), 0.0))
+        size_columns = torch.tensor([n_feat, n_feat + 1])
+        net.fc.weight.register_hook(lambda g: g.index_fill(1, size_columns, 0.0))
     tmask = (ty >= cfg.reg_iou) | (ty < 0)  # proposals near a box, and the jittered boxes
     smask = ty >= 0  # the score is learnt on proposals only
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)

@@ -195,12 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="cores to use: N workers, each its own engine, N frames at once (runtime/pool.py; default 1)",
     )
-    e.add_argument(
-        "--precision",
-        choices=PRECISIONS,
-        default="auto",
-        help="the model's int8 or fp32 file (default auto: int8 where it exists and a trial finds it faster)",
-    )
+    argtypes.add_precision_argument(e)
     k = p.add_argument_group("keys")
     k.add_argument(
         "--prefix", type=argtypes.prefix, default=keys.DEFAULT_PREFIX, help="key prefix (default: sonar)"

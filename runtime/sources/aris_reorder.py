@@ -18,6 +18,7 @@ __all__ = ["CHANNEL_GROUP", "PINGS_PER_FRAME", "reorder"]
 CHANNELS = 16  # receiver channels per ping
 CHANNEL_GROUP = (10, 2, 14, 6, 8, 0, 12, 4, 11, 3, 15, 7, 9, 1, 13, 5)  # channel -> group of `pings` beams
 PINGS_PER_FRAME = {1: 3, 3: 6, 6: 4, 9: 8}  # ping mode -> pings (beams = 16 x pings)
+_GROUP = np.array(CHANNEL_GROUP)  # the index, made once
 
 
 def reorder(raw: np.ndarray, ping_mode: int, samples_per_beam: int) -> np.ndarray:
@@ -31,5 +32,5 @@ def reorder(raw: np.ndarray, ping_mode: int, samples_per_beam: int) -> np.ndarra
         raise ValueError(f"{raw.size} samples, ping mode {ping_mode} x {samples_per_beam} needs {n}")
     by_ping = raw.reshape(pings, samples_per_beam, CHANNELS)  # [ping, sample, channel]
     out = np.empty((samples_per_beam, CHANNELS, pings), np.uint8)  # [sample, group, ping]
-    out[:, list(CHANNEL_GROUP), :] = by_ping.transpose(1, 2, 0)
+    out[:, _GROUP, :] = by_ping.transpose(1, 2, 0)
     return out.reshape(samples_per_beam, CHANNELS * pings)

@@ -17,11 +17,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ...runtime.argtypes import non_negative_int, positive_int, unit_float
+from ...runtime.argtypes import add_precision_argument, non_negative_int, positive_int, unit_float
 from ...runtime.boxes import nms, xywh_to_xyxy
 from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, ImageError, ModelError
-from ...runtime.model import PRECISIONS
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from .baselines import make_baseline
@@ -200,12 +199,7 @@ def parse_args(argv=None) -> EvalConfig:
     )
     p.add_argument("--max-frames", type=non_negative_int, default=0, help="first N frames only (0: all)")
     p.add_argument("--threads", type=positive_int, default=1)
-    p.add_argument(
-        "--precision",
-        choices=PRECISIONS,
-        default=d.precision,
-        help="models' int8 or fp32 file (default auto: int8 where it exists and a trial finds it faster)",
-    )
+    add_precision_argument(p)
     p.add_argument("--classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
     p.add_argument("--out", default=d.out, help="output folder for CSV, PNG and table1.md")
     a = vars(p.parse_args(argv))
