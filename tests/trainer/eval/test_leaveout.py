@@ -17,7 +17,8 @@ from sonar_proposals.runtime.engine import Engine  # noqa: E402
 from sonar_proposals.trainer import rescore, train  # noqa: E402
 from sonar_proposals.trainer.data import load_split  # noqa: E402
 from sonar_proposals.trainer.eval.folds import reference_names  # noqa: E402
-from sonar_proposals.trainer.eval.leaveout import main, model_steps, parse_args  # noqa: E402
+from sonar_proposals.trainer.eval.leaveout import main, model_steps  # noqa: E402
+from sonar_proposals.trainer.eval.leaveout_config import parse_args  # noqa: E402
 from sonar_proposals.trainer.eval.leaveout_report import KS, rank_boxes, read_ranks  # noqa: E402
 from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k  # noqa: E402
 
@@ -65,20 +66,20 @@ def test_steps_are_the_bundled_recipe(tmp_path):
 
 
 def test_paste_reaches_the_first_stage_and_the_settings(tmp_path):
-    from sonar_proposals.trainer.eval.leaveout import _settings, leaveout_command
+    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
 
     cfg = parse_args(["--paste", "2", "--paste-synthetic", "1"])
     first = train.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[0][1])
     assert (first.paste, first.paste_synthetic) == (2, 1.0)
     second = rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[2][1])
     assert (second.paste, second.paste_synthetic) == (2, 1.0)
-    assert _settings(1, cfg)["paste"] == 2 and _settings(1, cfg)["paste_synthetic"] == 1.0
-    assert "paste" not in _settings(1, parse_args([]))  # folds made before --paste keep their settings
+    assert fold_settings(1, cfg)["paste"] == 2 and fold_settings(1, cfg)["paste_synthetic"] == 1.0
+    assert "paste" not in fold_settings(1, parse_args([]))  # folds made before --paste keep their settings
     assert "--paste 2 --paste-synthetic 1.0" in leaveout_command(1, cfg)
 
 
 def test_shapes_and_train_seed_reach_both_stages_and_the_settings(tmp_path):
-    from sonar_proposals.trainer.eval.leaveout import _settings, leaveout_command
+    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
 
     cfg = parse_args(
         ["--paste", "2", "--paste-synthetic", "1", "--paste-shapes", "ring,beads", "--train-seed", "3"]
@@ -86,25 +87,28 @@ def test_shapes_and_train_seed_reach_both_stages_and_the_settings(tmp_path):
     steps = model_steps(tmp_path / "fold-1", "model", 1, cfg)
     first, second = train.parse_args(steps[0][1]), rescore.parse_args(steps[2][1])
     assert (first.paste_shapes, first.seed) == (second.paste_shapes, second.seed) == (("ring", "beads"), 3)
-    assert _settings(1, cfg)["paste_shapes"] == ["ring", "beads"] and _settings(1, cfg)["train_seed"] == 3
+    assert (
+        fold_settings(1, cfg)["paste_shapes"] == ["ring", "beads"]
+        and fold_settings(1, cfg)["train_seed"] == 3
+    )
     assert "--train-seed 3 " in leaveout_command(1, cfg) and "--paste-shapes ring,beads" in leaveout_command(
         1, cfg
     )
     plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
-    assert "train_seed" not in _settings(1, plain) and "paste_shapes" not in _settings(1, plain)
+    assert "train_seed" not in fold_settings(1, plain) and "paste_shapes" not in fold_settings(1, plain)
     assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
     assert rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1]).size_cue
-    assert "size_cue" not in _settings(1, plain) and "--no-size-cue" not in leaveout_command(1, plain)
+    assert "size_cue" not in fold_settings(1, plain) and "--no-size-cue" not in leaveout_command(1, plain)
 
 
 def test_no_size_cue_reaches_the_rescorer_only(tmp_path):
-    from sonar_proposals.trainer.eval.leaveout import _settings, leaveout_command
+    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
 
     cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--no-size-cue"])
     for kind in ("model", "reference"):
         steps = model_steps(tmp_path / "fold-3", kind, 3, cfg)
         assert "--no-size-cue" not in steps[0][1] and not rescore.parse_args(steps[2][1]).size_cue
-    assert _settings(3, cfg)["size_cue"] is False
+    assert fold_settings(3, cfg)["size_cue"] is False
     assert leaveout_command(3, cfg).startswith(
         "sonar-leave-out --fold 3 "
     ) and "--no-size-cue" in leaveout_command(3, cfg)

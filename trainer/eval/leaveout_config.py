@@ -1,0 +1,150 @@
+"""``sonar-leave-out``'s configuration: the recipe it trains (the flags of each step),
+:class:`LeaveOutConfig` (frozen, its fields exactly the command line's destinations), :func:`parse_args`
+(the command line, 1:1), and the two ways a configuration is written down again: the command line that
+makes a fold (:func:`leaveout_command`, on each fold's card) and the settings a fold's ``run.json``
+records (:func:`fold_settings`, checked before a fold is reused). The protocol is trainer/eval/leaveout.py."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+from dataclasses import asdict, dataclass
+
+from ...runtime.argtypes import int_at_least, positive_int
+from ...runtime.errors import ConfigError
+from ..copypaste import BASIC_SHAPES, add_made_arguments, check_paste
+from .folds import FOLDS
+
+DESCRIPTION = (
+    "sonar-leave-out: the leave-classes-out protocol (how well the product finds classes it never saw)"
+)
+FIRST_STAGE = ("--arch", "fast", "--channels", "12,12,24,4", "--hidden", "16", "--input", "frames")
+FIRST_STAGE += ("--patience", "6", "--hard-cells", "64")
+STAGE1_EXPORT = ("--default-pre-nms", "20000", "--no-check")  # the same weights are checked at the end
+RESCORER = ("--channels", "8,12,12", "--rerank", "100", "--pre-nms", "20000")
+FINAL_EXPORT = ("--default-rescore", "100", "--default-nms", "0.5", "--default-top-k", "100")
+FINAL_EXPORT += ("--default-pre-nms", "20000")
+EPOCHS, RESCORE_EPOCHS, HOLD = 16, 8, 100
+KINDS = ("model", "reference")
+PUBLISHED = ("model.onnx", "model.rescore.onnx", "reference.onnx", "reference.rescore.onnx", "fold.json")
+PUBLISH_DIR = "models/leave-out"
+
+
+@dataclass(frozen=True)
+class LeaveOutConfig:
+    data: str | None = None  # watertank folder (default: $SONAR_DATA or ../shared/data/watertank)
+    train_split: str = "train"
+    val_split: str = "val"
+    plan: bool = False  # print the folds and their frame counts, rerun the search, and stop
+    folds: tuple[int, ...] = ()  # 1-based; empty: every fold
+    out: str = "runs/leaveout"
+    epochs: int = EPOCHS
+    rescore_epochs: int = RESCORE_EPOCHS
+    hold: int = HOLD  # last N frames of each model's training frames: its validation split
+    seed: int = 0  # draws the reference frames (with the fold number)
+    threads: int = 1
+    score_only: bool = False
+    force: bool = False
+    publish: str | None = None
+    paste: int = 0  # both stages: 0..N objects pasted into each training frame (trainer/copypaste.py)
+    paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
+    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
+    train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
+    size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
+
+    def __post_init__(self):
+        check_paste(self.paste, self.paste_synthetic, self.paste_shapes)
+        if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
+            raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
+        bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
+        if bad:
+            raise ConfigError(f"--fold {bad[0]}: folds are 1 to {len(FOLDS)}")
+
+
+def parse_args(argv=None) -> LeaveOutConfig:
+    p = argparse.ArgumentParser(prog="sonar-leave-out", description=DESCRIPTION)
+    d = LeaveOutConfig()
+    p.add_argument("--data", help="watertank data folder (default: $SONAR_DATA or ../shared/data/watertank)")
+    p.add_argument("--train-split", default=d.train_split, help="split (or list file) the folds reduce")
+    p.add_argument("--val-split", default=d.val_split, help="split (or list file) scored")
+    p.add_argument("--plan", action="store_true", help="print the folds and their frame counts, then stop")
+    p.add_argument(
+        "--fold",
+        dest="folds",
+        metavar="N",
+        type=int_at_least(1),
+        action="append",
+        default=[],
+        help=f"run this fold (1-{len(FOLDS)}, repeatable; default: all)",
+    )
+    p.add_argument("--out", default=d.out, help="work and result folder")
+    p.add_argument("--epochs", type=positive_int, default=d.epochs, help="first-stage epochs")
+    p.add_argument("--rescore-epochs", type=positive_int, default=d.rescore_epochs, help="rescorer epochs")
+    p.add_argument("--hold", type=positive_int, default=d.hold, help="held-out frames for model selection")
+    p.add_argument("--seed", type=int, default=d.seed, help="seed of the reference frames")
+    p.add_argument(
+        "--train-seed",
+        type=int,
+        default=d.train_seed,
+        help="seed of both stages' training (sonar-train / sonar-train-rescore --seed; default 0)",
+    )
+    p.add_argument("--threads", type=positive_int, default=d.threads)
+    p.add_argument(
+        "--no-size-cue",
+        dest="size_cue",
+        action="store_false",
+        help="the rescorer without the box's log width and height (sonar-train-rescore --no-size-cue)",
+    )
+    p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
+    add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ")
+    p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
+    p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
+    p.add_argument(
+        "--publish",
+        nargs="?",
+        const=PUBLISH_DIR,
+        metavar="DIR",
+        help=f"copy fold models to DIR/fold-N/ (default {PUBLISH_DIR})",
+    )
+    a = vars(p.parse_args(argv))
+    a["folds"] = tuple(sorted(set(a["folds"])))
+    return LeaveOutConfig(**a)
+
+
+def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
+    """The sonar-leave-out command line that trains fold ``k`` as ``cfg`` does."""
+    d, argv = LeaveOutConfig(), ["--fold", str(k)]
+    names = (
+        "data",
+        "train_split",
+        "out",
+        "epochs",
+        "rescore_epochs",
+        "hold",
+        "seed",
+        "train_seed",
+        "threads",
+        "paste",
+    )
+    for name in (*names, "paste_synthetic"):
+        if getattr(cfg, name) != getattr(d, name):
+            argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
+    if cfg.paste_shapes != d.paste_shapes:
+        argv += ["--paste-shapes", ",".join(cfg.paste_shapes)]
+    if not cfg.size_cue:
+        argv += ["--no-size-cue"]
+    return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
+
+
+def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
+    keep = ("train_split", "epochs", "rescore_epochs", "hold", "seed")
+    out = {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
+    if cfg.paste:  # absent otherwise, so folds made before --paste existed keep their settings
+        out.update(paste=cfg.paste, paste_synthetic=cfg.paste_synthetic)
+        if cfg.paste_shapes != BASIC_SHAPES:  # absent for the shapes of section 10b, as before
+            out.update(paste_shapes=list(cfg.paste_shapes))
+    if cfg.train_seed:  # absent for seed 0, so folds made before --train-seed keep their settings
+        out.update(train_seed=cfg.train_seed)
+    if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue
+        out.update(size_cue=False)
+    return out
