@@ -11,7 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from sonar_proposals.runtime.engine import Engine, _suppress, _widen, candidates, check_image
+from sonar_proposals.runtime.engine import Engine, check_image
 from sonar_proposals.runtime.rescore import rerank
 from sonar_proposals.trainer.data import load_sample, read_split
 from sonar_proposals.trainer.eval.metrics import AR_IOUS, average_recall, first_hits, recall_at_k
@@ -34,9 +34,7 @@ for n in names:
         cfg = e.default_config(top_k=300, rescore=R)
         x, f = e.working(check_image(s.image), cfg)
         assert f == 1
-        b, sc = e.first.scored_windows(x)
-        idx = candidates(sc, cfg)
-        kept = _suppress(b[idx], sc[idx], replace(cfg, top_k=_widen(cfg.top_k, R)), e.suppress)
+        kept = e.propose(s.image, replace(cfg, rescore=0))  # the first stage's list, the second's input
         hb, hs = kept.boxes[:R], kept.scores[:R]
         new1, b1 = sec.score(x, hb, hs)
         bb, _ = rerank(kept.boxes, kept.scores, new1, 300, b1, cfg.nms_iou)

@@ -14,8 +14,10 @@ both exported with the bundled defaults (``--default-rescore 100 --default-nms 0
 --paste-synthetic P`` adds copy-paste augmentation to both stages (trainer/copypaste.py; issue 16:
 made generic objects, ``--paste 2 --paste-synthetic 1``, lift the withheld classes most), and is
 recorded in the fold's settings; ``--train-seed N`` gives both stages' training ``--seed N`` (one fold's
-withheld recall @50 moved 7-8 points between two seeds: docs/RESULTS.md section 10b). The two models of
-a fold:
+withheld recall @50 moved 7-8 points between two seeds: docs/RESULTS.md section 10b);
+``--no-size-cue`` and ``--rescorer-recipe fast`` (the bundled ``fast``'s rescorer: ``--channels 8,16,16
+--hidden 64 --jitter 8``) change the rescorer of both models (the published folds use both). The two
+models of a fold:
 
 - the fold's *model*: every frame of the training split that contains a withheld class is removed (the
   objects are not merely unlabelled: the model never sees them);
@@ -73,6 +75,7 @@ from .leaveout_config import (
     KINDS,
     PUBLISHED,
     RESCORER,
+    RESCORER_RECIPES,
     STAGE1_EXPORT,
     LeaveOutConfig,
     fold_settings,
@@ -119,6 +122,7 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
         mid,
     ]
     second = [
+        *RESCORER_RECIPES[cfg.rescorer_recipe],
         *RESCORER,
         *both,
         *([] if cfg.size_cue else ["--no-size-cue"]),

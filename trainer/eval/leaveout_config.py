@@ -21,7 +21,13 @@ DESCRIPTION = (
 FIRST_STAGE = ("--arch", "fast", "--channels", "12,12,24,4", "--hidden", "16", "--input", "frames")
 FIRST_STAGE += ("--patience", "6", "--hard-cells", "64")
 STAGE1_EXPORT = ("--default-pre-nms", "20000", "--no-check")  # the same weights are checked at the end
-RESCORER = ("--channels", "8,12,12", "--rerank", "100", "--pre-nms", "20000")
+RESCORER = ("--rerank", "100", "--pre-nms", "20000")
+# The rescorer's size (and jittered boxes) by recipe: fast-hard-v2's, or the bundled fast's
+# (runtime/models/MODEL_CARD.md, fast-rescore-s8pj8n).
+RESCORER_RECIPES = {
+    "fast-hard-v2": ("--channels", "8,12,12"),
+    "fast": ("--channels", "8,16,16", "--hidden", "64", "--jitter", "8"),
+}
 FINAL_EXPORT = ("--default-rescore", "100", "--default-nms", "0.5", "--default-top-k", "100")
 FINAL_EXPORT += ("--default-pre-nms", "20000")
 EPOCHS, RESCORE_EPOCHS, HOLD = 16, 8, 100
@@ -51,6 +57,7 @@ class LeaveOutConfig:
     paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
+    rescorer_recipe: str = "fast-hard-v2"  # the rescorer's size: a key of RESCORER_RECIPES
 
     def __post_init__(self):
         check_paste(self.paste, self.paste_synthetic, self.paste_shapes)
@@ -59,6 +66,10 @@ class LeaveOutConfig:
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
         if bad:
             raise ConfigError(f"--fold {bad[0]}: folds are 1 to {len(FOLDS)}")
+        if self.rescorer_recipe not in RESCORER_RECIPES:
+            raise ConfigError(
+                f"--rescorer-recipe {self.rescorer_recipe!r}: one of {', '.join(RESCORER_RECIPES)}"
+            )
 
 
 def parse_args(argv=None) -> LeaveOutConfig:
@@ -94,6 +105,13 @@ def parse_args(argv=None) -> LeaveOutConfig:
         dest="size_cue",
         action="store_false",
         help="the rescorer without the box's log width and height (sonar-train-rescore --no-size-cue)",
+    )
+    p.add_argument(
+        "--rescorer-recipe",
+        choices=sorted(RESCORER_RECIPES),
+        default=d.rescorer_recipe,
+        help="the rescorer's size: fast-hard-v2's (8,12,12) or the bundled fast's (8,16,16, hidden 64, "
+        "8 jittered boxes)",
     )
     p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
     add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ")
@@ -133,6 +151,8 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
         argv += ["--paste-shapes", ",".join(cfg.paste_shapes)]
     if not cfg.size_cue:
         argv += ["--no-size-cue"]
+    if cfg.rescorer_recipe != d.rescorer_recipe:
+        argv += ["--rescorer-recipe", cfg.rescorer_recipe]
     return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
 
 
@@ -147,4 +167,6 @@ def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
         out.update(train_seed=cfg.train_seed)
     if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue
         out.update(size_cue=False)
+    if cfg.rescorer_recipe != "fast-hard-v2":  # absent for the recipe of every fold made before it
+        out.update(rescorer_recipe=cfg.rescorer_recipe)
     return out

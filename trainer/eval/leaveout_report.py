@@ -222,6 +222,16 @@ def _paste_words(settings: dict) -> str:
     )
 
 
+def _rescorer_words(settings: dict) -> str:
+    """How the fold's rescorer differs from fast-hard-v2's (nothing when it does not)."""
+    words = []
+    if settings.get("rescorer_recipe", "fast-hard-v2") == "fast":
+        words.append("of the bundled `fast`'s size (8,16,16 channels, hidden 64, 8 jittered boxes)")
+    if not settings.get("size_cue", True):
+        words.append("without the size cue")
+    return (", its rescorer " + " and ".join(words)) if words else ""
+
+
 def card(fold: dict, info: dict, commands: list[str]) -> str:
     """A fold folder's README.md: what was withheld, what each model saw, how it was made and scored."""
     held = ", ".join(fold["withheld"])
@@ -231,7 +241,7 @@ def card(fold: dict, info: dict, commands: list[str]) -> str:
         f"- `{info['model']}` (model id `{info['model_id']}`): the from-scratch recipe of `fast-hard-v2`, "
         "both stages (step 1 of the bundled `fast`'s recipe, runtime/models/MODEL_CARD.md)"
         + _paste_words(info.get("settings", {}))
-        + ("" if info.get("settings", {}).get("size_cue", True) else ", its rescorer without the size cue")
+        + _rescorer_words(info.get("settings", {}))
         + ", on the "
         f"{fold['frames']} frames of `splits/train.txt` that contain "
         f"none of {held} ({info['removed']} frames removed; the last {info['hold']} held out for "

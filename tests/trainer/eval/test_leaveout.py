@@ -245,3 +245,28 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
     assert "fold-1/run.json: made with other settings" in capsys.readouterr().err
     assert main(args[:-4]) == 2  # without the pasting
     assert "fold-1/run.json: made with other settings" in capsys.readouterr().err
+
+
+def test_rescorer_recipe_fast_is_the_bundled_rescorers_size(tmp_path):
+    """--rescorer-recipe fast: the bundled fast's rescorer (runtime/models/MODEL_CARD.md, fast-rescore-s8pj8n:
+    --channels 8,16,16 --hidden 64 --jitter 8) for both models; recorded in the settings and the command."""
+    from sonar_proposals.runtime.errors import ConfigError
+    from sonar_proposals.trainer.eval.leaveout_config import LeaveOutConfig, fold_settings, leaveout_command
+
+    plain = parse_args([])
+    default = rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1])
+    cfg = parse_args(["--rescorer-recipe", "fast", "--no-size-cue"])
+    for kind in ("model", "reference"):
+        steps = model_steps(tmp_path / "fold-1", kind, 1, cfg)
+        r = rescore.parse_args(steps[2][1])
+        assert (r.channels, r.hidden, r.jitter, r.rerank, r.pre_nms) == ((8, 16, 16), 64, 8, 100, 20000)
+        assert not r.size_cue and train.parse_args(steps[0][1]) == train.parse_args(
+            model_steps(tmp_path / "fold-1", kind, 1, plain)[0][1]
+        )  # the first stage is unchanged
+    assert (default.hidden, default.jitter) != (64, 8)
+    assert fold_settings(1, cfg)["rescorer_recipe"] == "fast" and "rescorer_recipe" not in fold_settings(
+        1, plain
+    )
+    assert leaveout_command(1, cfg).endswith("--no-size-cue --rescorer-recipe fast  # runs these:")
+    with pytest.raises(ConfigError, match="--rescorer-recipe 'big': one of fast-hard-v2, fast"):
+        LeaveOutConfig(rescorer_recipe="big")

@@ -90,3 +90,9 @@ def test_card_says_when_the_rescorer_had_no_size_cue():
         fold, {**info, "settings": {"paste": 2, "paste_synthetic": 1.0, "size_cue": False}}, ["cmd"]
     )
     assert "without the size cue" not in with_cue and "its rescorer without the size cue" in without
+    fast = card(fold, {**info, "settings": {"size_cue": False, "rescorer_recipe": "fast"}}, ["cmd"])
+    assert (
+        "its rescorer of the bundled `fast`'s size (8,16,16 channels, hidden 64, 8 jittered boxes) and without the size cue"
+        in fast
+    )
+    assert "8,16,16 channels" not in without
