@@ -28,6 +28,7 @@ RESCORER_RECIPES = {
     "fast-hard-v2": ("--channels", "8,12,12"),
     "fast": ("--channels", "8,16,16", "--hidden", "64", "--jitter", "8"),
 }
+DEFAULT_RESCORER_RECIPE = "fast-hard-v2"  # every fold made before --rescorer-recipe had it
 FINAL_EXPORT = ("--default-rescore", "100", "--default-nms", "0.5", "--default-top-k", "100")
 FINAL_EXPORT += ("--default-pre-nms", "20000")
 EPOCHS, RESCORE_EPOCHS, HOLD = 16, 8, 100
@@ -57,7 +58,7 @@ class LeaveOutConfig:
     paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
-    rescorer_recipe: str = "fast-hard-v2"  # the rescorer's size: a key of RESCORER_RECIPES
+    rescorer_recipe: str = DEFAULT_RESCORER_RECIPE  # the rescorer's size: a key of RESCORER_RECIPES
 
     def __post_init__(self):
         check_paste(self.paste, self.paste_synthetic, self.paste_shapes)
@@ -143,8 +144,9 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
         "train_seed",
         "threads",
         "paste",
+        "paste_synthetic",
     )
-    for name in (*names, "paste_synthetic"):
+    for name in names:
         if getattr(cfg, name) != getattr(d, name):
             argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
     if cfg.paste_shapes != d.paste_shapes:
@@ -167,6 +169,6 @@ def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
         out.update(train_seed=cfg.train_seed)
     if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue
         out.update(size_cue=False)
-    if cfg.rescorer_recipe != "fast-hard-v2":  # absent for the recipe of every fold made before it
+    if cfg.rescorer_recipe != DEFAULT_RESCORER_RECIPE:  # absent for every fold made before it
         out.update(rescorer_recipe=cfg.rescorer_recipe)
     return out

@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 
 from ..copypaste import BASIC_SHAPES
 from ..errors import DataError
+from .leaveout_config import DEFAULT_RESCORER_RECIPE
 from .metrics import NEVER, first_hit, recall_at_k
 
 IOUS = (0.5, 0.7)
@@ -225,7 +226,7 @@ def _paste_words(settings: dict) -> str:
 def _rescorer_words(settings: dict) -> str:
     """How the fold's rescorer differs from fast-hard-v2's (nothing when it does not)."""
     words = []
-    if settings.get("rescorer_recipe", "fast-hard-v2") == "fast":
+    if settings.get("rescorer_recipe", DEFAULT_RESCORER_RECIPE) == "fast":
         words.append("of the bundled `fast`'s size (8,16,16 channels, hidden 64, 8 jittered boxes)")
     if not settings.get("size_cue", True):
         words.append("without the size cue")
