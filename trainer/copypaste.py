@@ -23,8 +23,9 @@ runtime/synth.py's objects, turned), 1.5-3.5 times as bright as the background i
 shadow 0.5-2 times its height, darkened to 0.3-0.7 - shapes and sizes no class need have, with the
 physics every object shares. Made objects in both stages are what lifted the classes never seen
 (docs/RESULTS.md, section 10b); cut-out ones, turned or not, did not (section 10a). ``--paste-shapes``
-adds rings, beads and upright objects (whose box takes in their shadow); they did not lift the
-withheld classes beyond the ellipses and bars (section 10b).
+adds rings, beads and upright objects (whose box takes in their shadow), made after seeing which
+withheld classes failed, and blobs: no shape in particular (a random outline, uneven returns, gaps),
+what any object may look like (section 10b).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from .data import CLASSES, read_boxes, read_split, resolve_root
 MIN_SIDE = 6  # pasted objects smaller than this (pixels, either side) are skipped
 MAX_TRIES = 20  # placements tried per object before it is skipped
 LOG_SCALE = 0.4
-SHAPES = ("ellipse", "bar", "ring", "beads", "upright")  # what synthetic_cutout can make
+SHAPES = ("ellipse", "bar", "ring", "beads", "upright", "blob")  # what synthetic_cutout can make
 BASIC_SHAPES = ("ellipse", "bar")  # the shapes of section 10b (the default)
 
 
@@ -200,16 +201,44 @@ def _beads(rng, long: float) -> np.ndarray:
     return mask
 
 
+def _smooth_field(rng, shape: tuple[int, int], cells: int) -> np.ndarray:
+    """Uniform noise on a ``cells`` x ``cells`` grid, bilinearly spread over ``shape``: values in 0..1
+    that vary over a few cells of the shape, not from pixel to pixel."""
+    grid = rng.random((cells, cells))
+    ys, xs = np.linspace(0, cells - 1, shape[0]), np.linspace(0, cells - 1, shape[1])
+    rows = np.stack([np.interp(xs, np.arange(cells), g) for g in grid])  # (cells, W)
+    return np.stack([np.interp(ys, np.arange(cells), c) for c in rows.T], axis=1).astype(np.float32)
+
+
+def _blob(rng, a: float, b: float, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """An irregular object in an ellipse's place (half axes ``a``, ``b``, turned by ``t``): its outline the
+    ellipse's times 1 + random harmonics 2-5 (amplitude up to 0.25 / (k / 2) each), its returns uneven
+    (a smooth field over 3-6 cells, 0.4-1), and its weakest 0-35 % of pixels missing (holes, gaps, parts).
+    Returns (mask, return factor) on one grid."""
+    ur, vr = _turned_grid(1.7 * a, 1.7 * b, t)
+    ur, vr = ur / 1.7, vr / 1.7  # the grid 1.7 times the ellipse: room for the outline's bumps
+    rho, theta = np.hypot(ur / a, vr / b), np.arctan2(vr / b, ur / a)
+    k = np.arange(2, 6)
+    amp, phase = rng.uniform(0, 0.25, 4) / (k / 2), rng.uniform(0, 2 * np.pi, 4)
+    edge = 1 + (amp[:, None, None] * np.cos(k[:, None, None] * theta + phase[:, None, None])).sum(0)
+    mask = rho <= edge
+    field = _smooth_field(rng, mask.shape, int(rng.integers(3, 7)))
+    mask &= field >= np.quantile(field[mask], rng.uniform(0.0, 0.35))
+    return mask, 0.4 + 0.6 * field
+
+
 def synthetic_cutout(rng, shapes: tuple[str, ...] = BASIC_SHAPES) -> Cutout:
     """A generic object (module docstring), one of ``shapes`` drawn alike: an ``ellipse`` or a ``bar``,
     longer side log-uniform in SYNTH_SIDE, aspect 1-4, turned by any angle; a ``ring`` (such an ellipse
     with a hole of 0.4-0.75 of it); ``beads`` (small discs along a bent line that long); an ``upright``
     object (a narrow return along the range axis, 8-40 px, whose shadow, 1-4 times as long and darkened
-    to 0.15-0.5, is part of its box, as boxes are drawn round standing objects). Rayleigh speckle whose
+    to 0.15-0.5, is part of its box, as boxes are drawn round standing objects); a ``blob`` (:func:`_blob`:
+    an ellipse's place with a random outline, uneven returns and gaps: no shape in particular). Rayleigh speckle whose
     mean is SYNTH_GAIN times the background it lands on (``relative``), falling to 0.6 of that away
     from the sonar (up), as runtime/synth.py's bars; a shadow 0.5-2 heights long, darkened to
     SYNTH_SHADOW (an upright object's: above)."""
     kind = shapes[int(rng.integers(len(shapes)))]
+    uneven = None
     long = float(np.exp(rng.uniform(np.log(SYNTH_SIDE[0]), np.log(SYNTH_SIDE[1]))))
     shadow, shadow_len = float(rng.uniform(*SYNTH_SHADOW)), float(rng.uniform(0.5, 2.0))
     if kind == "upright":
@@ -222,9 +251,12 @@ def synthetic_cutout(rng, shapes: tuple[str, ...] = BASIC_SHAPES) -> Cutout:
         mask = _beads(rng, long)
     else:
         a, b = long / 2, long / 2 / float(np.exp(rng.uniform(0.0, np.log(4.0))))  # half axes
-        ur, vr = _turned_grid(a, b, rng.uniform(0, np.pi))
+        t = rng.uniform(0, np.pi)
+        ur, vr = _turned_grid(a, b, t)
         inside = (ur / a) ** 2 + (vr / b) ** 2
-        if kind == "ellipse":
+        if kind == "blob":
+            mask, uneven = _blob(rng, a, b, t)
+        elif kind == "ellipse":
             mask = inside <= 1.0
         elif kind == "ring":
             mask = (inside <= 1.0) & (inside >= rng.uniform(0.4, 0.75) ** 2) if b >= 3 else inside <= 1.0
@@ -232,9 +264,13 @@ def synthetic_cutout(rng, shapes: tuple[str, ...] = BASIC_SHAPES) -> Cutout:
             mask = (np.abs(ur) <= a) & (np.abs(vr) <= max(b, 1.0))
     ys, xs = np.nonzero(mask)
     mask = mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+    if uneven is not None:
+        uneven = uneven[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
     ramp = np.linspace(0.6, 1.0, mask.shape[0], dtype=np.float32)[:, None]  # brightest facing the sonar
     gain = rng.uniform(*SYNTH_GAIN) / np.sqrt(np.pi / 2)  # Rayleigh scale for that mean
     pixels = (rng.rayleigh(gain, mask.shape) * ramp).astype(np.float32)
+    if uneven is not None:
+        pixels *= uneven
     return Cutout(pixels, mask, shadow, shadow_len, True, kind == "upright")
 
 

@@ -149,6 +149,33 @@ def test_each_made_shape_has_its_look():
     assert all(8 - 1 <= c.mask.shape[0] <= 40 + 1 for c in ups)
 
 
+def _rows_in_pieces(mask: np.ndarray) -> int:
+    """How many rows of ``mask`` hold more than one run of pixels (a convex shape has none)."""
+    starts = np.diff(np.pad(mask.astype(np.int8), ((0, 0), (1, 0))), axis=1) == 1
+    return int((starts.sum(axis=1) > 1).sum())
+
+
+def test_a_blob_is_irregular_and_uneven_where_an_ellipse_is_not():
+    rng = np.random.default_rng(6)
+    ellipses = [synthetic_cutout(rng, ("ellipse",)) for _ in range(60)]
+    blobs = [synthetic_cutout(rng, ("blob",)) for _ in range(60)]
+    assert all(_rows_in_pieces(c.mask) == 0 for c in ellipses)
+    assert sum(_rows_in_pieces(c.mask) > 0 for c in blobs) > 30  # gaps, holes or parts
+    # the outline's bumps stay within 1.64 of the ellipse's (longer side <= 120 px): a 1.7 x grid holds them
+    assert all(max(c.mask.shape) <= 1.7 * 120 + 2 for c in blobs)
+
+
+def test_the_smooth_field_varies_over_cells_not_pixels():
+    from sonar_proposals.trainer.copypaste import _smooth_field
+
+    f = _smooth_field(np.random.default_rng(7), (50, 81), 3)  # 3 x 3 cells: corners at (0|49, 0|40|80)
+    assert f.shape == (50, 81) and f.min() >= 0 and f.max() <= 1
+    # bilinear between grid values: a step of one pixel moves it at most 1 / (pixels per cell)
+    assert np.abs(np.diff(f, axis=0)).max() <= 1 / 24.5 + 1e-6
+    assert np.abs(np.diff(f, axis=1)).max() <= 1 / 40 + 1e-6
+    assert f.max() - f.min() > 0.2  # ... yet it does vary across the shape
+
+
 def test_an_upright_objects_box_takes_in_its_shadow():
     image = np.zeros((200, 120), np.float32)
     image[5:195, 5:115] = 50.0
