@@ -252,25 +252,25 @@ def synthetic_cutout(rng, shapes: tuple[str, ...] = BASIC_SHAPES) -> Cutout:
     else:
         a, b = long / 2, long / 2 / float(np.exp(rng.uniform(0.0, np.log(4.0))))  # half axes
         t = rng.uniform(0, np.pi)
-        ur, vr = _turned_grid(a, b, t)
-        inside = (ur / a) ** 2 + (vr / b) ** 2
         if kind == "blob":
-            mask, uneven = _blob(rng, a, b, t)
-        elif kind == "ellipse":
-            mask = inside <= 1.0
-        elif kind == "ring":
-            mask = (inside <= 1.0) & (inside >= rng.uniform(0.4, 0.75) ** 2) if b >= 3 else inside <= 1.0
+            mask, uneven = _blob(rng, a, b, t)  # on its own, wider grid
         else:
-            mask = (np.abs(ur) <= a) & (np.abs(vr) <= max(b, 1.0))
+            ur, vr = _turned_grid(a, b, t)
+            inside = (ur / a) ** 2 + (vr / b) ** 2
+            if kind == "ellipse":
+                mask = inside <= 1.0
+            elif kind == "ring":
+                mask = (inside <= 1.0) & (inside >= rng.uniform(0.4, 0.75) ** 2) if b >= 3 else inside <= 1.0
+            else:
+                mask = (np.abs(ur) <= a) & (np.abs(vr) <= max(b, 1.0))
     ys, xs = np.nonzero(mask)
-    mask = mask[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
-    if uneven is not None:
-        uneven = uneven[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+    box = np.s_[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1]
+    mask = mask[box]
     ramp = np.linspace(0.6, 1.0, mask.shape[0], dtype=np.float32)[:, None]  # brightest facing the sonar
     gain = rng.uniform(*SYNTH_GAIN) / np.sqrt(np.pi / 2)  # Rayleigh scale for that mean
     pixels = (rng.rayleigh(gain, mask.shape) * ramp).astype(np.float32)
     if uneven is not None:
-        pixels *= uneven
+        pixels *= uneven[box]
     return Cutout(pixels, mask, shadow, shadow_len, True, kind == "upright")
 
 
