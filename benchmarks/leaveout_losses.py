@@ -7,7 +7,9 @@ rescorers together do (issue 16; a diagnostic on val, not a choice).
 For every withheld box (models/leave-out/fold-N/fold.json) missed in the best 50 (IoU 0.5), the stage
 that lost it: the first stage's best 100 had no box at IoU >= 0.3 with it; or the final best 100 have
 one at 0.3-0.5 only (a loose box the rescorer did not make tight); or a hit ranked 50-99 (scoring).
-Per class: recall @50 and the first stage's best-100 recall at IoU 0.5 and 0.3. With ``--rescorer``
+Per class: recall @50 and the first stage's best-100 recall at IoU 0.5 and 0.3; the same for the boxes
+across the fan's edge (more than 5 % of their pixels outside the fan, where the frame is 0: an object
+the edge cuts, boxed whole) and the boxes inside it. With ``--rescorer``
 (two or more rescorer files trained on the same first stage): recall @10 / @50 / @100 / @300 of each
 alone and of their mean (scores and refined boxes averaged, then the engine's re-ranking).
 """
@@ -27,6 +29,14 @@ from sonar_proposals.trainer.data import read_boxes, read_split, resolve_root
 from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k
 
 KS = (10, 50, 100, 300)
+ACROSS = 0.05  # a box with more of its pixels outside the fan than this lies across the fan's edge
+
+
+def outside(image: np.ndarray, box) -> float:
+    """The share of ``box``'s pixels (xyxy, rounded) outside the sonar fan (pixels equal to 0)."""
+    x0, y0, x1, y1 = (int(round(float(v))) for v in box)
+    region = image[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)]
+    return float((region == 0).mean()) if region.size else 0.0
 
 
 def main() -> None:
@@ -42,7 +52,7 @@ def main() -> None:
     cfg = engine.default_config(top_k=max(KS))
     members = [Rescorer(Path(p)) for p in a.rescorer]
     root = resolve_root(a.data)
-    lost, per_class = Counter(), defaultdict(list)
+    lost, per_class, per_place = Counter(), defaultdict(list), defaultdict(list)
     heads, gts = [], []  # per frame: (first-stage proposals, [(scores, refined boxes)] per rescorer), boxes
     for name in read_split(root, "val"):
         boxes, labels = read_boxes(root / "boxes" / f"{name}.xml")
@@ -62,7 +72,11 @@ def main() -> None:
         for j, i in enumerate(keep):
             hit = np.nonzero(iou[j] >= 0.5)[0]
             rank = int(hit[0]) if len(hit) else 10**6
-            per_class[labels[i]].append((rank < 50, first[j] >= 0.5, first[j] >= 0.3))
+            found = (rank < 50, first[j] >= 0.5, first[j] >= 0.3)
+            per_class[labels[i]].append(found)
+            per_place[
+                "across the fan's edge" if outside(image, boxes[i]) > ACROSS else "inside the fan"
+            ].append(found)
             if rank < 50:
                 continue
             if first[j] < 0.3:
@@ -81,7 +95,7 @@ def main() -> None:
     print(f"fold {a.fold}: {n} withheld val boxes, {sum(lost.values())} missed @50")
     for why, k in lost.most_common():
         print(f"  {k:3d}  {why}")
-    for cls, v in sorted(per_class.items()):
+    for cls, v in [*sorted(per_class.items()), *sorted(per_place.items())]:
         r50, s5, s3 = (float(np.mean([t[i] for t in v])) for i in range(3))
         print(
             f"  {cls:16s} {len(v):3d} boxes: @50 {r50:.3f}; first stage best 100 at IoU 0.5 {s5:.3f}, 0.3 {s3:.3f}"

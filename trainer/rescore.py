@@ -12,8 +12,12 @@ pixels of a tight box are learnt. ``paste`` puts 0..N objects into every trainin
 ``paste_synthetic``), as ``sonar-train --paste`` does for the first stage. ``size_cue`` False
 (``--no-size-cue``): the box's log width and height (runtime/contract.py ``rescore_extras``) are not
 used, their weights held at 0 so the exported rescorer ignores them; it judges a proposal by its crop
-and first-stage score alone, not by the sizes the seen classes have (docs/RESULTS.md, 10b). Validation: the same on ``val_split`` frames (no mirror), loss and
-recall at 10 / 50 when the best ``rerank`` proposals are re-ranked.
+and first-stage score alone, not by the sizes the seen classes have (docs/RESULTS.md, 10b).
+``paste_edge``: the share of pasted objects placed across the fan's edge (trainer/copypaste.py).
+``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of the frame's own objects
+(with any overlap) less than those of pasted objects and of background (section 10b: 0.3 did not
+help). Validation: the same on ``val_split`` frames (no mirror), loss and recall at 10 / 50 when the
+best ``rerank`` proposals are re-ranked.
 """
 
 from __future__ import annotations
@@ -35,10 +39,11 @@ from ..runtime.engine import Engine, ProposalConfig
 from ..runtime.errors import SonarRuntimeError
 from ..runtime.rescore import refine_boxes
 from ..runtime.rescore import rerank as rerank_head
-from .copypaste import BASIC_SHAPES, SHAPES, check_paste, paste, paste_bank, shapes_arg
+from .copypaste import check_paste, paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
+from .made import BASIC_SHAPES, SHAPES, shapes_arg
 from .patches import flip_lr
 
 
@@ -69,7 +74,9 @@ class RescoreTrainConfig:
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
     paste: int = 0  # training frames: paste 0..N objects into each first (trainer/copypaste.py)
     paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut from masks
-    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/copypaste.py SHAPES)
+    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/made.py SHAPES)
+    paste_edge: float = 0.0  # share of pasted objects placed across the fan's edge (trainer/copypaste.py)
+    real_weight: float = 1.0  # loss weight of crops whose best box is a frame's own object, not a pasted one
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
@@ -125,8 +132,9 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
     only; their extras take the score of the proposal that overlaps them most). With ``rng`` and
     ``cfg.paste``, objects (of ``bank``, or made) are pasted into each frame before its mirror is made."""
     pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
-    crops, extras, ious, deltas, index, props, gts = [], [], [], [], [], [], []
+    crops, extras, ious, deltas, index, props, gts, weights = [], [], [], [], [], [], [], []
     for image, boxes in frames:
+        real = boxes.shape[0]  # the frame's own boxes come first, pasted ones after them
         if rng is not None and cfg.paste > 0:
             img, boxes = paste(
                 image.astype(np.float32),
@@ -137,6 +145,7 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
                 False,
                 cfg.paste_synthetic,
                 cfg.paste_shapes,
+                cfg.paste_edge,
             )
             image = np.clip(np.rint(img), 0, 255).astype(np.uint8)  # the engine reads float32 as 0..1
         for im, gt in [(image, boxes)] + ([flip_lr(image, boxes)] if flip else []):
@@ -149,9 +158,11 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
                 ious.append(iou.max(1))
                 d = encode_deltas(box_anchors(p.boxes), gt[iou.argmax(1)], DELTA_SCALE)  # (4, P)
                 deltas.append(d.T)
+                weights.append(_weights(iou, real, cfg.real_weight))
             else:
                 ious.append(np.zeros(len(p), np.float32))
                 deltas.append(np.zeros((len(p), 4), np.float32))
+                weights.append(np.ones(len(p), np.float32))
             index.append(np.full(len(p), len(props)))
             props.append(p.boxes)
             gts.append(gt)
@@ -162,6 +173,7 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
                 iou = box_iou(j, gt)
                 ious.append(np.full(len(j), -1.0, np.float32))
                 deltas.append(encode_deltas(box_anchors(j), gt[iou.argmax(1)], DELTA_SCALE).T)
+                weights.append(_weights(iou, real, cfg.real_weight))
                 index.append(np.full(len(j), -1))
         if progress is not None:
             progress.update(1)
@@ -175,7 +187,15 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
         cat(index, (0,)).astype(np.int64),
         props,
         gts,
+        cat(weights, (0,)).astype(np.float32),
     )
+
+
+def _weights(iou: np.ndarray, real: int, real_weight: float) -> np.ndarray:
+    """Per crop (rows of ``iou``, (M, G)): ``real_weight`` where its best box is one of the frame's own
+    first ``real`` boxes and overlaps it at all, else 1 (pasted objects and background)."""
+    own = (iou.argmax(1) < real) & (iou.max(1) > 0)
+    return np.where(own, np.float32(real_weight), np.float32(1.0)).astype(np.float32)
 
 
 def rerank_recall(
@@ -212,13 +232,20 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
     if cfg.synthetic:  # synthetic frames: no cut-outs to bank, only the settings to check
-        check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes)
+        check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes, cfg.paste_edge)
         bank: list = []
     else:
-        bank = paste_bank(cfg.data, cfg.train_split, cfg.paste, cfg.paste_synthetic, shapes=cfg.paste_shapes)
+        bank = paste_bank(
+            cfg.data,
+            cfg.train_split,
+            cfg.paste,
+            cfg.paste_synthetic,
+            shapes=cfg.paste_shapes,
+            edge=cfg.paste_edge,
+        )
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
-        tc, te, ty, td, _, _, _ = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank)
-        vc, ve, vy, _, vi, vp, vg = proposal_crops(engine, val_frames, cfg, False, bar)
+        tc, te, ty, td, _, _, _, tw = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank)
+        vc, ve, vy, _, vi, vp, vg, _ = proposal_crops(engine, val_frames, cfg, False, bar)
     if len(ty) == 0:
         raise DataError("the proposal model gave no proposals on the training frames")
     sample = tc[:: max(1, len(tc) // 2000)].astype(np.float32)
@@ -272,16 +299,20 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         ):
             j = np.sort(perm[i : i + cfg.batch_size])
             logit, d = net(*tensors(tc, te, j))
-            sm = torch.from_numpy(smask[j])
+            sm, w = torch.from_numpy(smask[j]), torch.from_numpy(tw[j])
             loss = (
-                torch.nn.functional.binary_cross_entropy_with_logits(logit[sm], torch.from_numpy(ty[j])[sm])
+                torch.nn.functional.binary_cross_entropy_with_logits(
+                    logit[sm], torch.from_numpy(ty[j])[sm], weight=w[sm]
+                )
                 if bool(sm.any())
                 else logit.sum() * 0.0
             )
             m = torch.from_numpy(tmask[j])
             if d is not None and bool(m.any()):
-                reg = torch.nn.functional.smooth_l1_loss(d[m], torch.from_numpy(td[j])[m], beta=1 / 9)
-                loss = loss + cfg.reg_weight * reg
+                reg = torch.nn.functional.smooth_l1_loss(
+                    d[m], torch.from_numpy(td[j])[m], beta=1 / 9, reduction="none"
+                )
+                loss = loss + cfg.reg_weight * (reg.mean(1) * w[m]).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

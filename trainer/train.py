@@ -74,6 +74,7 @@ def train(cfg: TrainConfig) -> dict:
         cfg.exclude_classes,
         cfg.paste_shadow,
         cfg.paste_shapes,
+        cfg.paste_edge,
     )
     if cfg.paste:
         print(
@@ -175,7 +176,15 @@ def train(cfg: TrainConfig) -> dict:
             img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
             if cfg.paste:
                 img, boxes = paste(
-                    img, boxes, bank, cfg.paste, rng, cfg.paste_turn, cfg.paste_synthetic, cfg.paste_shapes
+                    img,
+                    boxes,
+                    bank,
+                    cfg.paste,
+                    rng,
+                    cfg.paste_turn,
+                    cfg.paste_synthetic,
+                    cfg.paste_shapes,
+                    cfg.paste_edge,
                 )
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
             cells = sample_cells(

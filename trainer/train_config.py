@@ -7,7 +7,8 @@ import argparse
 from dataclasses import dataclass
 
 from ..runtime.argtypes import positive_int
-from .copypaste import BASIC_SHAPES, add_made_arguments
+from .copypaste import add_made_arguments
+from .made import BASIC_SHAPES
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,8 @@ class TrainConfig:
     paste_turn: bool = False  # pasted objects also turned by multiples of 90 degrees
     paste_shadow: bool = False  # pasted objects cast their measured shadow (the band above them)
     paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut
-    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/copypaste.py SHAPES)
+    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/made.py SHAPES)
+    paste_edge: float = 0.0  # share of pasted objects placed across the fan's edge (trainer/copypaste.py)
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -115,7 +117,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument(
         "--paste-shadow", action="store_true", help="pasted objects cast their measured acoustic shadow"
     )
-    add_made_arguments(p, d.paste_synthetic, d.paste_shapes)
+    add_made_arguments(p, d.paste_synthetic, d.paste_shapes, edge=d.paste_edge)
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)

@@ -3,16 +3,8 @@
 import numpy as np
 import pytest
 from sonar_proposals.runtime.boxes import box_iou
-from sonar_proposals.trainer.copypaste import (
-    SYNTH_GAIN,
-    SYNTH_SHADOW,
-    SYNTH_SIDE,
-    Cutout,
-    measured_shadow,
-    object_bank,
-    paste,
-    synthetic_cutout,
-)
+from sonar_proposals.trainer.copypaste import measured_shadow, object_bank, paste
+from sonar_proposals.trainer.made import Cutout
 
 
 def _bank():
@@ -47,6 +39,39 @@ def test_paste_puts_the_object_and_its_tight_box_inside_the_fan():
             outside[y1 - 1 : y2 + 1, x1 - 1 : x2 + 1] = False  # the dilated rim may spill one pixel
         assert np.array_equal(img[outside], image[outside])
     assert pasted > 10
+
+
+def test_across_the_edge_an_object_is_seen_inside_the_fan_only_and_boxed_whole():
+    image = np.zeros((120, 100), np.float32)
+    image[20:100, 10:90] = 50.0  # the "fan"
+    boxes = np.zeros((0, 4), np.float32)
+    rng = np.random.default_rng(1)
+    pasted = 0
+    for _ in range(40):
+        img, out = paste(image, boxes, _bank(), 2, rng, edge=1.0)
+        assert (img[image == 0] == 0).all()  # nothing is seen outside the fan
+        for b in out:
+            pasted += 1
+            x1, y1, x2, y2 = b.astype(int)
+            inside = (max(x1, 10), max(y1, 20), min(x2, 90), min(y2, 100))
+            assert (x1, y1, x2, y2) != inside  # the box crosses the fan's edge
+            seen = (img[y1:y2, x1:x2] == 200).sum()  # the object's pixels that show
+            assert 0.3 * 48 * 0.4 <= seen < (x2 - x1) * (y2 - y1)  # 30-90 % of an 8 x 6 mask, scaled
+    assert pasted > 10
+
+
+def test_across_the_edge_takes_30_to_90_percent_inside():
+    from sonar_proposals.trainer.copypaste import _across
+
+    fan = np.zeros((4, 10), bool)
+    fan[:, :5] = True
+    whole = np.ones((4, 10), bool)
+    assert _across(fan, whole).tolist() == fan.tolist()  # half inside: its left half is seen
+    assert _across(np.ones((4, 10), bool), whole) is None  # wholly inside: not across
+    fan[:, 2:] = False
+    assert _across(fan, whole) is None  # 20 % inside: too little to see
+    fan[:, :9] = True
+    assert _across(fan, whole) is not None  # 90 %
 
 
 def test_nothing_pasted_without_a_bank_or_count_or_room():
@@ -85,21 +110,6 @@ def test_measured_shadow_is_the_band_above_over_the_strips_beside_it():
     assert measured_shadow(image, box) == 1.0
 
 
-def test_synthetic_cutouts_are_generic_shapes_with_a_shadow():
-    rng = np.random.default_rng(2)
-    cuts = [synthetic_cutout(rng) for _ in range(200)]
-    sides = np.array([max(c.mask.shape) for c in cuts])  # turned: 1/sqrt(2) to sqrt(2) of the longer side
-    assert sides.min() >= SYNTH_SIDE[0] / np.sqrt(2) - 1 and sides.max() <= SYNTH_SIDE[1] * np.sqrt(2) + 3
-    assert np.median(sides) > 2 * SYNTH_SIDE[0]  # log-uniform: not all small
-    assert all(c.relative and c.pixels.shape == c.mask.shape and c.mask.any() for c in cuts)
-    assert all(SYNTH_SHADOW[0] <= c.shadow <= SYNTH_SHADOW[1] and 0.5 <= c.shadow_len <= 2.0 for c in cuts)
-    assert all(
-        c.mask[0].any() and c.mask[-1].any() and c.mask[:, 0].any() and c.mask[:, -1].any() for c in cuts
-    )
-    gains = np.array([c.pixels[c.mask].mean() for c in cuts if c.mask.sum() > 200])
-    assert SYNTH_GAIN[0] * 0.6 < gains.min() and gains.max() < SYNTH_GAIN[1] * 1.1  # ramp 0.6-1.0
-
-
 def test_pasted_shadow_darkens_the_band_above_and_relative_pixels_follow_the_background():
     image = np.zeros((100, 60), np.float32)
     image[5:95, 5:55] = 50.0
@@ -129,53 +139,6 @@ def test_paste_makes_objects_without_a_bank():
     assert paste(image, boxes, [], 3, rng, synthetic=0.0)[0] is image
 
 
-def test_each_made_shape_has_its_look():
-    from sonar_proposals.trainer.copypaste import SHAPES
-
-    rng = np.random.default_rng(5)
-    for kind in SHAPES:
-        cuts = [synthetic_cutout(rng, (kind,)) for _ in range(60)]
-        assert all(c.relative and c.pixels.shape == c.mask.shape and c.mask.any() for c in cuts), kind
-        assert all(c.boxed_shadow == (kind == "upright") for c in cuts), kind
-    rings = [synthetic_cutout(rng, ("ring",)) for _ in range(60)]
-    # a ring with half axes >= 3 px has a hole: its centre pixel is not part of it
-    holed = [c for c in rings if min(c.mask.shape) >= 12]
-    assert holed and all(not c.mask[c.mask.shape[0] // 2, c.mask.shape[1] // 2] for c in holed)
-    beads = [synthetic_cutout(rng, ("beads",)) for _ in range(60)]
-    assert np.median([c.mask.mean() for c in beads]) < 0.5  # discs along a line: mostly empty box
-    ups = [synthetic_cutout(rng, ("upright",)) for _ in range(200)]
-    assert all(c.mask.shape[0] > c.mask.shape[1] for c in ups)  # long along the range axis
-    assert all(0.15 <= c.shadow <= 0.5 and 1.0 <= c.shadow_len <= 4.0 for c in ups)
-    assert all(8 - 1 <= c.mask.shape[0] <= 40 + 1 for c in ups)
-
-
-def _rows_in_pieces(mask: np.ndarray) -> int:
-    """How many rows of ``mask`` hold more than one run of pixels (a convex shape has none)."""
-    starts = np.diff(np.pad(mask.astype(np.int8), ((0, 0), (1, 0))), axis=1) == 1
-    return int((starts.sum(axis=1) > 1).sum())
-
-
-def test_a_blob_is_irregular_and_uneven_where_an_ellipse_is_not():
-    rng = np.random.default_rng(6)
-    ellipses = [synthetic_cutout(rng, ("ellipse",)) for _ in range(60)]
-    blobs = [synthetic_cutout(rng, ("blob",)) for _ in range(60)]
-    assert all(_rows_in_pieces(c.mask) == 0 for c in ellipses)
-    assert sum(_rows_in_pieces(c.mask) > 0 for c in blobs) > 30  # gaps, holes or parts
-    # the outline's bumps stay within 1.64 of the ellipse's (longer side <= 120 px): a 1.7 x grid holds them
-    assert all(max(c.mask.shape) <= 1.7 * 120 + 2 for c in blobs)
-
-
-def test_the_smooth_field_varies_over_cells_not_pixels():
-    from sonar_proposals.trainer.copypaste import _smooth_field
-
-    f = _smooth_field(np.random.default_rng(7), (50, 81), 3)  # 3 x 3 cells: corners at (0|49, 0|40|80)
-    assert f.shape == (50, 81) and f.min() >= 0 and f.max() <= 1
-    # bilinear between grid values: a step of one pixel moves it at most 1 / (pixels per cell)
-    assert np.abs(np.diff(f, axis=0)).max() <= 1 / 24.5 + 1e-6
-    assert np.abs(np.diff(f, axis=1)).max() <= 1 / 40 + 1e-6
-    assert f.max() - f.min() > 0.2  # ... yet it does vary across the shape
-
-
 def test_an_upright_objects_box_takes_in_its_shadow():
     image = np.zeros((200, 120), np.float32)
     image[5:195, 5:115] = 50.0
@@ -199,7 +162,8 @@ def test_an_upright_objects_box_takes_in_its_shadow():
 
 def test_shapes_are_checked():
     from sonar_proposals.runtime.errors import ConfigError
-    from sonar_proposals.trainer.copypaste import check_paste, shapes_arg
+    from sonar_proposals.trainer.copypaste import check_paste
+    from sonar_proposals.trainer.made import shapes_arg
 
     assert shapes_arg("ring, beads,ring") == ("ring", "beads")
     with pytest.raises(Exception, match="unknown shape 'cube'"):

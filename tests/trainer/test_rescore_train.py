@@ -78,11 +78,27 @@ def test_paste_adds_objects_to_the_training_frames_only():
     engine = Engine("fast")
     cfg = RescoreTrainConfig(per_frame=20, paste=3, paste_synthetic=1.0)
     rng = np.random.default_rng(0)
-    *_, gts = proposal_crops(engine, frames, cfg, False, rng=rng)
+    *_, gts, _ = proposal_crops(engine, frames, cfg, False, rng=rng)
     assert sum(len(g) for g in gts) > own  # 0-3 made objects per frame
     assert all(len(g) >= len(b) for g, (_, b) in zip(gts, frames))
-    *_, plain = proposal_crops(engine, frames, cfg, False)  # no rng (validation): nothing pasted
+    *_, plain, _ = proposal_crops(engine, frames, cfg, False)  # no rng (validation): nothing pasted
     assert [len(g) for g in plain] == [len(b) for _, b in frames]
+
+
+def test_real_weight_falls_on_crops_of_the_frames_own_objects_only():
+    from sonar_proposals.runtime.engine import Engine
+    from sonar_proposals.runtime.synth import synth_frame
+    from sonar_proposals.trainer.rescore import RescoreTrainConfig, _weights, proposal_crops
+
+    # boxes 0, 1 are the frame's own, box 2 pasted; rows are crops
+    iou = np.array([[0.6, 0.1, 0.0], [0.0, 0.2, 0.7], [0.0, 0.0, 0.0], [0.1, 0.3, 0.0]], np.float32)
+    assert _weights(iou, 2, 0.25).tolist() == [0.25, 1.0, 1.0, 0.25]
+    assert _weights(iou, 3, 0.5).tolist() == [0.5, 0.5, 1.0, 0.5]  # nothing pasted
+    assert _weights(iou, 0, 0.5).tolist() == [1.0, 1.0, 1.0, 1.0]  # every box pasted
+    paste = RescoreTrainConfig(per_frame=20, paste=3, paste_synthetic=1.0, real_weight=0.25)
+    frames = [(f.image, f.boxes) for f in (synth_frame(s) for s in range(3))]
+    crops, *_, gts, w = proposal_crops(Engine("fast"), frames, paste, False, rng=np.random.default_rng(0))
+    assert len(w) == len(crops) and set(np.unique(w).tolist()) == {0.25, 1.0}
 
 
 def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):

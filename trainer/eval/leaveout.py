@@ -63,9 +63,9 @@ from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, SonarRuntimeError
 from .. import rescore as rescore_trainer
 from .. import train as first_trainer
-from ..copypaste import BASIC_SHAPES
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
+from ..made import BASIC_SHAPES
 from . import leaveout_report as report
 from .folds import FOLDS, check_folds, frame_classes, plan_report, reference_names
 from .folds import remaining as remaining_frames
@@ -108,6 +108,8 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     both = ["--paste", str(cfg.paste), "--paste-synthetic", str(cfg.paste_synthetic)] if cfg.paste else []
     if cfg.paste and cfg.paste_shapes != BASIC_SHAPES:
         both += ["--paste-shapes", ",".join(cfg.paste_shapes)]
+    if cfg.paste and cfg.paste_edge:
+        both += ["--paste-edge", str(cfg.paste_edge)]
     if cfg.train_seed:  # flags of both stages
         both += ["--seed", str(cfg.train_seed)]
     first = [

@@ -12,7 +12,8 @@ from dataclasses import asdict, dataclass
 
 from ...runtime.argtypes import int_at_least, positive_int
 from ...runtime.errors import ConfigError
-from ..copypaste import BASIC_SHAPES, add_made_arguments, check_paste
+from ..copypaste import add_made_arguments, check_paste
+from ..made import BASIC_SHAPES
 from .folds import FOLDS
 
 DESCRIPTION = (
@@ -56,12 +57,13 @@ class LeaveOutConfig:
     paste: int = 0  # both stages: 0..N objects pasted into each training frame (trainer/copypaste.py)
     paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
     paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
+    paste_edge: float = 0.0  # share of them placed across the fan's edge (--paste-edge)
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
     rescorer_recipe: str = DEFAULT_RESCORER_RECIPE  # the rescorer's size: a key of RESCORER_RECIPES
 
     def __post_init__(self):
-        check_paste(self.paste, self.paste_synthetic, self.paste_shapes)
+        check_paste(self.paste, self.paste_synthetic, self.paste_shapes, self.paste_edge)
         if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
             raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
@@ -115,7 +117,7 @@ def parse_args(argv=None) -> LeaveOutConfig:
         "8 jittered boxes)",
     )
     p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
-    add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ")
+    add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ", d.paste_edge)
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
     p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
     p.add_argument(
@@ -145,6 +147,7 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
         "threads",
         "paste",
         "paste_synthetic",
+        "paste_edge",
     )
     for name in names:
         if getattr(cfg, name) != getattr(d, name):
@@ -165,6 +168,8 @@ def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
         out.update(paste=cfg.paste, paste_synthetic=cfg.paste_synthetic)
         if cfg.paste_shapes != BASIC_SHAPES:  # absent for the shapes of section 10b, as before
             out.update(paste_shapes=list(cfg.paste_shapes))
+        if cfg.paste_edge:  # absent when none is placed across the edge, as before
+            out.update(paste_edge=cfg.paste_edge)
     if cfg.train_seed:  # absent for seed 0, so folds made before --train-seed keep their settings
         out.update(train_seed=cfg.train_seed)
     if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue

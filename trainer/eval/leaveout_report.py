@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..copypaste import BASIC_SHAPES
 from ..errors import DataError
+from ..made import BASIC_SHAPES
 from .leaveout_config import DEFAULT_RESCORER_RECIPE
 from .metrics import NEVER, first_hit, recall_at_k
 

@@ -98,6 +98,21 @@ def test_shapes_and_train_seed_reach_both_stages_and_the_settings(tmp_path):
     assert "train_seed" not in fold_settings(1, plain) and "paste_shapes" not in fold_settings(1, plain)
     assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
     assert rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1]).size_cue
+
+
+def test_paste_edge_reaches_both_stages_and_the_settings(tmp_path):
+    from sonar_proposals.runtime.errors import ConfigError
+    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
+
+    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--paste-edge", "0.5"])
+    steps = model_steps(tmp_path / "fold-1", "model", 1, cfg)
+    assert train.parse_args(steps[0][1]).paste_edge == rescore.parse_args(steps[2][1]).paste_edge == 0.5
+    assert fold_settings(1, cfg)["paste_edge"] == 0.5 and "--paste-edge 0.5" in leaveout_command(1, cfg)
+    plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
+    assert "paste_edge" not in fold_settings(1, plain) and "--paste-edge" not in leaveout_command(1, plain)
+    assert "--paste-edge" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
+    with pytest.raises(ConfigError, match="--paste-edge 1.5"):
+        parse_args(["--paste", "2", "--paste-synthetic", "1", "--paste-edge", "1.5"])
     assert "size_cue" not in fold_settings(1, plain) and "--no-size-cue" not in leaveout_command(1, plain)
 
 
