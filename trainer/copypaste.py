@@ -225,7 +225,10 @@ def paste(
             y, x = int(rng.integers(up, hh - h + 1)), int(rng.integers(0, ww - w + 1))
             t = y - up
             corners = fan[t, x] and fan[t, x + w - 1] and fan[y + h - 1, x] and fan[y + h - 1, x + w - 1]
-            seen = _across(fan[y : y + h, x : x + w], m) if across else m if corners else None
+            if across:  # the part of it inside the fan, or None
+                seen = _across(fan[y : y + h, x : x + w], m)
+            else:
+                seen = m if corners else None
             box = np.array([[x, t, x + w, y + h]], np.float32)
             if seen is not None and (len(have) == 0 or box_iou(box, have).max() <= 0.1):
                 region = img[y : y + h, x : x + w]

@@ -24,6 +24,8 @@ BASIC_SHAPES = ("ellipse", "bar")  # the shapes of section 10b (the default)
 
 @dataclass(frozen=True)
 class Cutout:
+    """An object to paste (trainer/copypaste.py): cut from a frame (``object_bank``) or made here."""
+
     pixels: np.ndarray  # (h, w) uint8, the object's box
     mask: np.ndarray  # (h, w) bool, the object's pixels
     shadow: float = 1.0  # factor on the band above the pasted object (its acoustic shadow); 1: none

@@ -55,8 +55,8 @@ def test_across_the_edge_an_object_is_seen_inside_the_fan_only_and_boxed_whole()
             x1, y1, x2, y2 = b.astype(int)
             inside = (max(x1, 10), max(y1, 20), min(x2, 90), min(y2, 100))
             assert (x1, y1, x2, y2) != inside  # the box crosses the fan's edge
-            seen = (img[y1:y2, x1:x2] == 200).sum()  # the object's pixels that show
-            assert 0.3 * 48 * 0.4 <= seen < (x2 - x1) * (y2 - y1)  # 30-90 % of an 8 x 6 mask, scaled
+            seen = (img[y1:y2, x1:x2] == 200).sum()  # the object's pixels that show (background 50)
+            assert 0.3 <= seen / ((x2 - x1) * (y2 - y1)) <= 0.9  # a rectangle fills its box: 30-90 % shows
     assert pasted > 10
 
 
