@@ -118,8 +118,8 @@ def paste_bank(
     edge: float = 0.0,
 ) -> list[Cutout]:
     """The cut-out objects :func:`paste` draws from for ``count`` objects a frame, ``synthetic`` of them
-    made (of ``shapes``), ``edge`` of them across the fan's edge: empty when nothing is pasted or every object is made (no frame is read then);
-    the settings checked by :func:`check_paste`."""
+    made (of ``shapes``), ``edge`` of them across the fan's edge: empty when nothing is pasted or every
+    object is made (no frame is read then); the settings checked by :func:`check_paste`."""
     check_paste(count, synthetic, shapes, edge)
     if count == 0 or synthetic >= 1.0:
         return []
@@ -224,10 +224,10 @@ def paste(
         for _ in range(MAX_TRIES):
             y, x = int(rng.integers(up, hh - h + 1)), int(rng.integers(0, ww - w + 1))
             t = y - up
-            corners = fan[t, x] and fan[t, x + w - 1] and fan[y + h - 1, x] and fan[y + h - 1, x + w - 1]
             if across:  # the part of it inside the fan, or None
                 seen = _across(fan[y : y + h, x : x + w], m)
-            else:
+            else:  # wholly inside: the box's four corners in the fan
+                corners = fan[t, x] and fan[t, x + w - 1] and fan[y + h - 1, x] and fan[y + h - 1, x + w - 1]
                 seen = m if corners else None
             box = np.array([[x, t, x + w, y + h]], np.float32)
             if seen is not None and (len(have) == 0 or box_iou(box, have).max() <= 0.1):

@@ -97,7 +97,7 @@ def test_real_weight_falls_on_crops_of_the_frames_own_objects_only():
     assert _weights(iou, 0, 0.5).tolist() == [1.0, 1.0, 1.0, 1.0]  # every box pasted
     paste = RescoreTrainConfig(per_frame=20, paste=3, paste_synthetic=1.0, real_weight=0.25)
     frames = [(f.image, f.boxes) for f in (synth_frame(s) for s in range(3))]
-    crops, *_, gts, w = proposal_crops(Engine("fast"), frames, paste, False, rng=np.random.default_rng(0))
+    crops, *_, w = proposal_crops(Engine("fast"), frames, paste, False, rng=np.random.default_rng(0))
     assert len(w) == len(crops) and set(np.unique(w).tolist()) == {0.25, 1.0}
 
 
