@@ -191,11 +191,13 @@ def paste(
     synthetic: float = 0.0,
     shapes: tuple[str, ...] = BASIC_SHAPES,
     edge: float = 0.0,
+    fg: np.ndarray | None = None,
 ):
     """``image`` (H, W) float32 and ``boxes`` (N, 4) with 0..``count`` objects pasted (module docstring),
     each made by :func:`synthetic_cutout` (of ``shapes``) with probability ``synthetic``, else one of
     ``bank``; with probability ``edge`` an object is placed across the fan's edge (:func:`_across`);
-    returns new arrays, the inputs are not changed."""
+    returns new arrays, the inputs are not changed; ``fg`` (H, W) bool, where given, is set in place
+    where a pasted object is seen."""
     n = int(rng.integers(0, count + 1)) if (bank or synthetic > 0) and count > 0 else 0
     if n == 0:
         return image, boxes
@@ -236,6 +238,8 @@ def paste(
                     pix = np.clip(pix * np.float32(np.median(region[region > 0])), 0, 255)
                 _cast_shadow(img, m, y, x, cut.shadow, cut.shadow_len)  # outside the fan 0 stays 0
                 region[seen] = np.maximum(region[seen], pix[seen])
+                if fg is not None:
+                    fg[y : y + h, x : x + w] |= seen
                 ys, xs = np.nonzero(m)
                 top = y + ys.min() - up  # an upright object's box takes in its shadow
                 out.append(np.array([[x + xs.min(), top, x + xs.max() + 1, y + ys.max() + 1]], np.float32))

@@ -1,8 +1,8 @@
 """``sonar-train-rescore``: train the rescoring stage on a proposal model's own proposals.
 
 For every training frame (and its left-right mirror) the proposal model (an exported ONNX file) gives
-its best ``per_frame`` proposals after NMS; each is cropped (runtime/crops.py) and labelled with its
-best IoU against the frame's boxes. The rescorer (export/rescore.py) learns that IoU with binary
+its best ``per_frame`` proposals after NMS; each is cropped and labelled with its best IoU against the
+frame's boxes (trainer/rescore_crops.py). The rescorer (export/rescore.py) learns that IoU with binary
 cross-entropy on soft targets, and (``box_deltas``) the deltas towards that box for proposals with
 IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that many jittered copies of
 every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0.2))) that teach the
@@ -13,189 +13,47 @@ pixels of a tight box are learnt. ``paste`` puts 0..N objects into every trainin
 (``--no-size-cue``): the box's log width and height (runtime/contract.py ``rescore_extras``) are not
 used, their weights held at 0 so the exported rescorer ignores them; it judges a proposal by its crop
 and first-stage score alone, not by the sizes the seen classes have (docs/RESULTS.md, 10b).
-``paste_edge``: the share of pasted objects placed across the fan's edge (trainer/copypaste.py).
-``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of the frame's own objects
-(with any overlap) less than those of pasted objects and of background (section 10b: 0.3 did not
-help). Validation: the same on ``val_split`` frames (no mirror), loss and recall at 10 / 50 when the
-best ``rerank`` proposals are re-ranked.
+``mask_weight`` > 0 (``--mask-weight``): a third loss, binary cross-entropy of a 1x1 convolution on the
+second stage's features against the share of object pixels (the frames' masks, pasted objects
+included) in each cell of the crop: the object's extent, learnt for every crop, a target the same for
+every class. The convolution is not part of the exported rescorer (section 10b: it lifts the
+leave-classes-out folds' withheld classes and costs the bundled model its val figures, so it is no
+default). ``paste_edge``: the share of pasted
+objects placed across the fan's edge (trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses,
+the crops whose best box is one of the frame's own objects (with any overlap) less than those of pasted
+objects and of background; ``speckle`` lays multiplicative speckle over half the training crops
+(section 10b: neither helped). ``layout`` fixes the proposal model's kernels (runtime/model.py); with
+``auto`` a timed trial picks them, their proposals differ slightly, and the checkpoint records which ran. Validation: the same on ``val_split`` frames (no mirror), loss and
+recall at 10 / 50 when the best ``rerank`` proposals are re-ranked. The command line:
+trainer/rescore_config.py.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from ..export.rescore import RescoreConfig, RescoreNet, save_rescorer
-from ..runtime.boxes import box_anchors, box_iou, encode_deltas
-from ..runtime.contract import DELTA_SCALE, NUM_EXTRAS, rescore_extras
-from ..runtime.crops import crop_boxes
-from ..runtime.engine import Engine, ProposalConfig
+from ..runtime.contract import NUM_EXTRAS
+from ..runtime.engine import Engine
 from ..runtime.errors import SonarRuntimeError
 from ..runtime.rescore import refine_boxes
 from ..runtime.rescore import rerank as rerank_head
-from .copypaste import check_paste, paste, paste_bank
+from .copypaste import check_paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
-from .made import BASIC_SHAPES, SHAPES, shapes_arg
-from .patches import flip_lr
+from .rescore_config import RescoreTrainConfig, parse_args
+from .rescore_crops import object_masks, proposal_crops, speckled
 
+STAGE_LAYERS = 3  # export/rescore.py RescoreNet: Conv ReLU MaxPool per stage
 
-@dataclass(frozen=True)
-class RescoreTrainConfig:
-    model: str = "fast"  # the proposal model (ONNX path or bundled name) whose proposals are learned
-    data: str | None = None
-    train_split: str = "train"
-    val_split: str = "val"
-    synthetic: int = 0  # >0: this many synthetic frames instead (val: a quarter as many)
-    max_frames: int = 0
-    per_frame: int = 150  # proposals per frame to learn from
-    rerank: int = 50  # validation: proposals re-ranked when measuring recall
-    nms: float = 0.5
-    pre_nms: int = 6000
-    flip: bool = True
-    epochs: int = 6
-    lr: float = 0.003
-    batch_size: int = 256
-    size: int = 24
-    context: float = 1.5
-    channels: tuple[int, ...] = (8, 16, 16)
-    hidden: int = 16
-    box_deltas: bool = True  # also learn to refine each proposal (4 deltas, smooth L1)
-    size_cue: bool = True  # False: the box's log width and height (extras 0, 1) are not used
-    reg_iou: float = 0.3  # proposals with at least this IoU learn deltas towards their box
-    reg_weight: float = 1.0
-    jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
-    paste: int = 0  # training frames: paste 0..N objects into each first (trainer/copypaste.py)
-    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut from masks
-    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/made.py SHAPES)
-    paste_edge: float = 0.0  # share of pasted objects placed across the fan's edge (trainer/copypaste.py)
-    real_weight: float = 1.0  # loss weight of crops whose best box is a frame's own object, not a pasted one
-    seed: int = 0
-    threads: int = 1
-    out: str = "runs/rescore"
-    model_id: str = ""
-
-
-def parse_args(argv=None) -> RescoreTrainConfig:
-    d = RescoreTrainConfig()
-    p = argparse.ArgumentParser(prog="sonar-train-rescore", description=__doc__.splitlines()[0])
-    for name, v in asdict(d).items():
-        flag = "--" + name.replace("_", "-")
-        if name == "flip":
-            p.add_argument("--no-flip", dest="flip", action="store_false")
-        elif name == "box_deltas":
-            p.add_argument("--no-box-deltas", dest="box_deltas", action="store_false")
-        elif name == "size_cue":
-            p.add_argument("--no-size-cue", dest="size_cue", action="store_false")
-        elif name == "channels":
-            p.add_argument(flag, type=lambda s: tuple(int(x) for x in s.split(",")), default=v)
-        elif name == "paste_shapes":
-            p.add_argument(flag, type=shapes_arg, default=v, metavar="LIST", help=f"of {','.join(SHAPES)}")
-        else:
-            p.add_argument(flag, type=type(v) if v is not None else str, default=v)
-    return RescoreTrainConfig(**vars(p.parse_args(argv)))
-
-
-JITTER_CENTRE = 0.1  # sd of a jittered box's centre shift, as a fraction of its side
-JITTER_LOG_SIDE = 0.2  # sd of the log of a jittered box's side scale
-
-
-def jittered(gt: np.ndarray, copies: int, shape: tuple[int, ...], rng) -> np.ndarray:
-    """``copies`` jittered versions of every box of ``gt`` (G, 4) inside a frame of ``shape``:
-    (copies * G, 4) float32, at least 2 pixels a side."""
-    if copies < 1 or gt.shape[0] == 0:
-        return np.zeros((0, 4), np.float32)
-    g = np.repeat(gt.astype(np.float32), copies, axis=0)
-    w, h = g[:, 2] - g[:, 0], g[:, 3] - g[:, 1]
-    cx = (g[:, 0] + g[:, 2]) / 2 + rng.normal(0, JITTER_CENTRE, len(g)) * w
-    cy = (g[:, 1] + g[:, 3]) / 2 + rng.normal(0, JITTER_CENTRE, len(g)) * h
-    w = w * np.exp(rng.normal(0, JITTER_LOG_SIDE, len(g)))
-    h = h * np.exp(rng.normal(0, JITTER_LOG_SIDE, len(g)))
-    b = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], 1)
-    b[:, 0::2] = np.clip(b[:, 0::2], 0, shape[1])
-    b[:, 1::2] = np.clip(b[:, 1::2], 0, shape[0])
-    ok = (b[:, 2] - b[:, 0] >= 2) & (b[:, 3] - b[:, 1] >= 2)
-    return b[ok].astype(np.float32)
-
-
-def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None, rng=None, bank=None):
-    """Crops (M, S, S) float16, extras (M, 3), target IoU (M,), delta targets (M, 4) towards each
-    proposal's best box, frame index (M,), and per frame the proposals (P, 4) and boxes (G, 4); with
-    ``rng`` and ``cfg.jitter``, jittered boxes follow each frame's proposals (target IoU -1: deltas
-    only; their extras take the score of the proposal that overlaps them most). With ``rng`` and
-    ``cfg.paste``, objects (of ``bank``, or made) are pasted into each frame before its mirror is made."""
-    pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
-    crops, extras, ious, deltas, index, props, gts, weights = [], [], [], [], [], [], [], []
-    for image, boxes in frames:
-        real = boxes.shape[0]  # the frame's own boxes come first, pasted ones after them
-        if rng is not None and cfg.paste > 0:
-            img, boxes = paste(
-                image.astype(np.float32),
-                boxes,
-                bank or [],
-                cfg.paste,
-                rng,
-                False,
-                cfg.paste_synthetic,
-                cfg.paste_shapes,
-                cfg.paste_edge,
-            )
-            image = np.clip(np.rint(img), 0, 255).astype(np.uint8)  # the engine reads float32 as 0..1
-        for im, gt in [(image, boxes)] + ([flip_lr(image, boxes)] if flip else []):
-            im = np.ascontiguousarray(im)
-            p = engine.propose(im, pcfg)
-            crops.append(crop_boxes(im.astype(np.float32), p.boxes, cfg.size, cfg.context).astype(np.float16))
-            extras.append(rescore_extras(p.boxes, p.scores))
-            if gt.shape[0] and len(p):
-                iou = box_iou(p.boxes, gt)  # (P, G)
-                ious.append(iou.max(1))
-                d = encode_deltas(box_anchors(p.boxes), gt[iou.argmax(1)], DELTA_SCALE)  # (4, P)
-                deltas.append(d.T)
-                weights.append(_weights(iou, real, cfg.real_weight))
-            else:
-                ious.append(np.zeros(len(p), np.float32))
-                deltas.append(np.zeros((len(p), 4), np.float32))
-                weights.append(np.ones(len(p), np.float32))
-            index.append(np.full(len(p), len(props)))
-            props.append(p.boxes)
-            gts.append(gt)
-            if rng is not None and cfg.jitter > 0 and gt.shape[0] and len(p):
-                j = jittered(gt, cfg.jitter, im.shape, rng)
-                crops.append(crop_boxes(im.astype(np.float32), j, cfg.size, cfg.context).astype(np.float16))
-                extras.append(rescore_extras(j, p.scores[box_iou(j, p.boxes).argmax(1)]))
-                iou = box_iou(j, gt)
-                ious.append(np.full(len(j), -1.0, np.float32))
-                deltas.append(encode_deltas(box_anchors(j), gt[iou.argmax(1)], DELTA_SCALE).T)
-                weights.append(_weights(iou, real, cfg.real_weight))
-                index.append(np.full(len(j), -1))
-        if progress is not None:
-            progress.update(1)
-    k = cfg.size
-    cat = lambda xs, shape: np.concatenate(xs) if xs else np.zeros(shape, np.float32)  # noqa: E731
-    return (
-        cat(crops, (0, k, k)),
-        cat(extras, (0, NUM_EXTRAS)),
-        cat(ious, (0,)).astype(np.float32),
-        cat(deltas, (0, 4)).astype(np.float32),
-        cat(index, (0,)).astype(np.int64),
-        props,
-        gts,
-        cat(weights, (0,)).astype(np.float32),
-    )
-
-
-def _weights(iou: np.ndarray, real: int, real_weight: float) -> np.ndarray:
-    """Per crop (rows of ``iou``, (M, G)): ``real_weight`` where its best box is one of the frame's own
-    first ``real`` boxes and overlaps it at all, else 1 (pasted objects and background)."""
-    own = (iou.argmax(1) < real) & (iou.max(1) > 0)
-    return np.where(own, np.float32(real_weight), np.float32(1.0)).astype(np.float32)
+__all__ = ["RescoreTrainConfig", "main", "parse_args", "rerank_recall", "train_rescorer"]
 
 
 def rerank_recall(
@@ -227,7 +85,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     rng = np.random.default_rng(cfg.seed)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    engine = Engine(cfg.model, threads=cfg.threads)
+    engine = Engine(cfg.model, threads=cfg.threads, layout=cfg.layout)
     train_frames, val_frames, desc = training_frames(
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
@@ -244,8 +102,11 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             edge=cfg.paste_edge,
         )
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
-        tc, te, ty, td, _, _, _, tw = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank)
-        vc, ve, vy, _, vi, vp, vg, _ = proposal_crops(engine, val_frames, cfg, False, bar)
+        masks = object_masks(cfg) if cfg.mask_weight > 0 else None
+        t = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank, masks)
+        v = proposal_crops(engine, val_frames, cfg, False, bar)
+    tc, te, ty, td, tw, tm = t.crops, t.extras, t.iou, t.deltas, t.weights, t.objects
+    vc, ve, vy, vi, vp, vg = v.crops, v.extras, v.iou, v.index, v.proposals, v.boxes
     if len(ty) == 0:
         raise DataError("the proposal model gave no proposals on the training frames")
     sample = tc[:: max(1, len(tc) // 2000)].astype(np.float32)
@@ -259,13 +120,20 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         net.fc.weight.register_hook(lambda g: g.index_fill(1, size_columns, 0.0))
     tmask = (ty >= cfg.reg_iou) | (ty < 0)  # proposals near a box, and the jittered boxes
     smask = ty >= 0  # the score is learnt on proposals only
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    aux, seen = None, {}
+    if cfg.mask_weight > 0:  # object pixels from the second stage's features: trained, not exported
+        aux = torch.nn.Conv2d(cfg.channels[1], 1, 1)
+        second = net.features[2 * STAGE_LAYERS - 1]  # its pooling
+        second.register_forward_hook(lambda m, i, o: seen.__setitem__("f", o))
+    opt = torch.optim.Adam(list(net.parameters()) + (list(aux.parameters()) if aux else []), lr=cfg.lr)
     steps = cfg.epochs * max(1, -(-len(ty) // cfg.batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)
 
-    def tensors(c, e, j):
-        x = (torch.from_numpy(c[j].astype(np.float32))[:, None] - norm["mean"]) / norm["std"]  # (B, 1, S, S)
-        return x, torch.from_numpy(e[j])
+    def tensors(c, e, j, train=False):
+        x = torch.from_numpy(c[j].astype(np.float32))[:, None]  # (B, 1, S, S)
+        if train and cfg.speckle > 0:
+            x = speckled(x, cfg.speckle)
+        return (x - norm["mean"]) / norm["std"], torch.from_numpy(e[j])
 
     def predict(c, e) -> tuple[np.ndarray, np.ndarray | None]:
         net.eval()
@@ -286,7 +154,8 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     before = rerank_recall(ve[:, 2], vi, vp, vg, cfg.rerank)  # the first stage's own order
     print(
         f"rescorer: {sum(p.numel() for p in net.parameters())} parameters, {int(smask.sum())} train "
-        f"proposals + {int((~smask).sum())} jittered boxes / {len(vy)} val proposals; first stage val recall @10/@50 {before[0]:.3f}/{before[1]:.3f}",
+        f"proposals + {int((~smask).sum())} jittered boxes / {len(vy)} val proposals; first stage val "
+        f"recall @10/@50 {before[0]:.3f}/{before[1]:.3f} ({engine.info.layout} kernels)",
         file=sys.stderr,
     )
     history, best = [], float("inf")
@@ -298,7 +167,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             range(0, len(perm), cfg.batch_size), desc=f"epoch {epoch + 1}", leave=False, disable=None
         ):
             j = np.sort(perm[i : i + cfg.batch_size])
-            logit, d = net(*tensors(tc, te, j))
+            logit, d = net(*tensors(tc, te, j, train=True))
             sm, w = torch.from_numpy(smask[j]), torch.from_numpy(tw[j])
             loss = (
                 torch.nn.functional.binary_cross_entropy_with_logits(
@@ -313,6 +182,14 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
                     d[m], torch.from_numpy(td[j])[m], beta=1 / 9, reduction="none"
                 )
                 loss = loss + cfg.reg_weight * (reg.mean(1) * w[m]).mean()
+            if aux is not None:
+                f = seen["f"]
+                target = torch.nn.functional.adaptive_avg_pool2d(
+                    torch.from_numpy(tm[j].astype(np.float32) / 255)[:, None], f.shape[-2:]
+                )
+                loss = loss + cfg.mask_weight * torch.nn.functional.binary_cross_entropy_with_logits(
+                    aux(f), target
+                )
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -335,7 +212,8 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             file=sys.stderr,
         )
         metrics = {"val_loss": min(best, val), "history": history, "first_stage_recall": before}
-        training = {**desc, "proposal_model": engine.model_id, "config": asdict(cfg)}
+        training = {**desc, "proposal_model": engine.model_id, "proposal_layout": engine.info.layout}
+        training["config"] = asdict(cfg)
         if val < best:
             best = val
             save_rescorer(out / "best.pt", net, norm, training, metrics, model_id)

@@ -41,6 +41,25 @@ def test_paste_puts_the_object_and_its_tight_box_inside_the_fan():
     assert pasted > 10
 
 
+def test_paste_marks_where_each_pasted_object_is_seen():
+    image = np.zeros((120, 100), np.float32)
+    image[20:100, 10:90] = 50.0
+    boxes = np.array([[10, 20, 30, 40]], np.float32)
+    for seed in range(10):
+        rng, again = np.random.default_rng(seed), np.random.default_rng(seed)
+        fg = np.zeros(image.shape, bool)
+        img, out = paste(image, boxes, _bank(), 2, rng, fg=fg)
+        same_img, same_out = paste(image, boxes, _bank(), 2, again)  # fg draws nothing
+        assert np.array_equal(img, same_img) and np.array_equal(out, same_out)
+        inside = np.zeros(image.shape, bool)
+        for b in out[1:]:
+            x1, y1, x2, y2 = b.astype(int)
+            inside[y1:y2, x1:x2] = True
+            assert fg[y1:y2, x1:x2].any()
+        assert not fg[~inside].any()  # the frame's own box is not marked: its mask is the caller's
+        assert (img[fg] == 200).all()  # where marked, the object's pixels were blended in
+
+
 def test_across_the_edge_an_object_is_seen_inside_the_fan_only_and_boxed_whole():
     image = np.zeros((120, 100), np.float32)
     image[20:100, 10:90] = 50.0  # the "fan"

@@ -1,4 +1,5 @@
-"""sonar-train-rescore on synthetic frames (trainer/rescore.py)."""
+"""sonar-train-rescore (trainer/rescore.py, trainer/rescore_config.py) on synthetic frames and, for the
+masks, real ones."""
 
 import json
 
@@ -34,26 +35,28 @@ def test_training_on_synthetic_frames_writes_a_loadable_rescorer(tmp_path, capsy
     assert len(json.loads((out / "history.json").read_text())) == 2
 
 
+def test_the_proposal_models_kernels_are_named_and_recorded(tmp_path, capsys):
+    """A trial at load picks the kernels (runtime/model.py), and the two give slightly different
+    proposals: a run names the ones it used, and --layout fixes them."""
+    for layout in ("plain", "blocked"):
+        out = tmp_path / layout
+        args = ["--synthetic", "4", "--epochs", "1", "--per-frame", "10", "--size", "8", "--channels", "4",
+                "--hidden", "4", "--layout", layout, "--out", str(out)]  # fmt: skip
+        assert main(args) == 0
+        assert f"({layout} kernels)" in capsys.readouterr().err
+        _, blob = load_rescorer(out / "best.pt")
+        assert (
+            blob["training"]["proposal_layout"] == layout and blob["training"]["config"]["layout"] == layout
+        )
+    with pytest.raises(SystemExit):
+        main(["--layout", "nchwc"])
+
+
 def test_missing_model_is_one_line_exit_2(tmp_path, capsys):
     assert (
         main(["--synthetic", "4", "--model", str(tmp_path / "none.onnx"), "--out", str(tmp_path / "o")]) == 2
     )
     assert "model file not found" in capsys.readouterr().err
-
-
-def test_jittered_boxes_stay_near_their_box_and_inside_the_frame():
-    from sonar_proposals.runtime.boxes import box_iou
-    from sonar_proposals.trainer.rescore import jittered
-
-    gt = np.array([[10, 20, 50, 100], [0, 0, 30, 30]], np.float32)
-    rng = np.random.default_rng(0)
-    j = jittered(gt, 200, (120, 60), rng)
-    assert j.dtype == np.float32 and 380 <= len(j) <= 400  # 2 x 200, a few too thin dropped
-    assert j[:, 0].min() >= 0 and j[:, 1].min() >= 0 and j[:, 2].max() <= 60 and j[:, 3].max() <= 120
-    best = box_iou(j, gt).max(1)
-    assert np.median(best) > 0.6 and (best > 0.3).mean() > 0.95  # sd 0.1 of the side, 0.2 in log size
-    assert jittered(gt, 0, (120, 60), rng).shape == (0, 4)
-    assert jittered(np.zeros((0, 4), np.float32), 3, (120, 60), rng).shape == (0, 4)
 
 
 def test_jitter_adds_delta_only_samples(tmp_path, capsys):
@@ -66,39 +69,6 @@ def test_jitter_adds_delta_only_samples(tmp_path, capsys):
     assert m and int(m[0].split("+")[1].split()[0]) > 0  # "... N train proposals + M jittered boxes"
     _, blob = load_rescorer(out / "best.pt")
     assert blob["training"]["config"]["jitter"] == 3
-
-
-def test_paste_adds_objects_to_the_training_frames_only():
-    from sonar_proposals.runtime.engine import Engine
-    from sonar_proposals.runtime.synth import synth_frame
-    from sonar_proposals.trainer.rescore import RescoreTrainConfig, proposal_crops
-
-    frames = [(f.image, f.boxes) for f in (synth_frame(s) for s in range(4))]
-    own = sum(len(b) for _, b in frames)
-    engine = Engine("fast")
-    cfg = RescoreTrainConfig(per_frame=20, paste=3, paste_synthetic=1.0)
-    rng = np.random.default_rng(0)
-    *_, gts, _ = proposal_crops(engine, frames, cfg, False, rng=rng)
-    assert sum(len(g) for g in gts) > own  # 0-3 made objects per frame
-    assert all(len(g) >= len(b) for g, (_, b) in zip(gts, frames))
-    *_, plain, _ = proposal_crops(engine, frames, cfg, False)  # no rng (validation): nothing pasted
-    assert [len(g) for g in plain] == [len(b) for _, b in frames]
-
-
-def test_real_weight_falls_on_crops_of_the_frames_own_objects_only():
-    from sonar_proposals.runtime.engine import Engine
-    from sonar_proposals.runtime.synth import synth_frame
-    from sonar_proposals.trainer.rescore import RescoreTrainConfig, _weights, proposal_crops
-
-    # boxes 0, 1 are the frame's own, box 2 pasted; rows are crops
-    iou = np.array([[0.6, 0.1, 0.0], [0.0, 0.2, 0.7], [0.0, 0.0, 0.0], [0.1, 0.3, 0.0]], np.float32)
-    assert _weights(iou, 2, 0.25).tolist() == [0.25, 1.0, 1.0, 0.25]
-    assert _weights(iou, 3, 0.5).tolist() == [0.5, 0.5, 1.0, 0.5]  # nothing pasted
-    assert _weights(iou, 0, 0.5).tolist() == [1.0, 1.0, 1.0, 1.0]  # every box pasted
-    paste = RescoreTrainConfig(per_frame=20, paste=3, paste_synthetic=1.0, real_weight=0.25)
-    frames = [(f.image, f.boxes) for f in (synth_frame(s) for s in range(3))]
-    crops, *_, w = proposal_crops(Engine("fast"), frames, paste, False, rng=np.random.default_rng(0))
-    assert len(w) == len(crops) and set(np.unique(w).tolist()) == {0.25, 1.0}
 
 
 def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
@@ -120,3 +90,31 @@ def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
         with torch.no_grad():
             same = torch.equal(graph(crops, small)[0], graph(crops, large)[0])
         assert same is blind
+
+
+def test_mask_weight_is_checked_on_the_command_line(capsys):
+    for args in (["--mask-weight", "1", "--synthetic", "4"], ["--mask-weight", "1", "--channels", "8"],
+                 ["--mask-weight", "-1"]):  # fmt: skip
+        with pytest.raises(SystemExit) as e:
+            main(args)
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith("sonar-train-rescore: error: --mask-weight")
+
+
+def test_mask_weight_adds_a_loss_and_exports_the_same_rescorer(data_root, tmp_path):
+    val = tmp_path / "val.txt"
+    val.write_text("\n".join((data_root / "splits" / "val.txt").read_text().split()[:3]) + "\n")
+    common = ["--data", str(data_root), "--max-frames", "3", "--val-split", str(val), "--epochs", "1",
+              "--per-frame", "10", "--size", "8", "--channels", "4,4", "--hidden", "4", "--paste", "1",
+              "--paste-synthetic", "1"]  # fmt: skip
+    losses, keys = {}, {}
+    for w in ("0", "1"):
+        out = tmp_path / f"rs{w}"
+        assert main([*common, "--mask-weight", w, "--out", str(out)]) == 0
+        net, blob = load_rescorer(out / "best.pt")
+        assert blob["training"]["config"]["mask_weight"] == float(w)
+        losses[w] = json.loads((out / "history.json").read_text())[0]["train_loss"]
+        keys[w] = sorted(net.state_dict())
+    assert keys["0"] == keys["1"]  # the object-pixel head is not part of the rescorer
+    assert losses["1"] > losses["0"] + 0.1  # the extent's cross-entropy (about 0.3-0.7 at the start)

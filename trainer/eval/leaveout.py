@@ -15,8 +15,9 @@ both exported with the bundled defaults (``--default-rescore 100 --default-nms 0
 made generic objects, ``--paste 2 --paste-synthetic 1``, lift the withheld classes most), and is
 recorded in the fold's settings; ``--train-seed N`` gives both stages' training ``--seed N`` (one fold's
 withheld recall @50 moved 7-8 points between two seeds: docs/RESULTS.md section 10b);
-``--no-size-cue`` and ``--rescorer-recipe fast`` (the bundled ``fast``'s rescorer: ``--channels 8,16,16
---hidden 64 --jitter 8``) change the rescorer of both models (the published folds use both). The two
+``--no-size-cue``, ``--rescorer-recipe fast`` (the bundled ``fast``'s rescorer: ``--channels 8,16,16
+--hidden 64 --jitter 8``) and ``--mask-weight W`` (the rescorer also learns its crops' object pixels
+from the masks) change the rescorer of both models. The two
 models of a fold:
 
 - the fold's *model*: every frame of the training split that contains a withheld class is removed (the
@@ -128,6 +129,7 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
         *RESCORER,
         *both,
         *([] if cfg.size_cue else ["--no-size-cue"]),
+        *(["--mask-weight", str(cfg.mask_weight)] if cfg.mask_weight else []),
         "--epochs",
         str(cfg.rescore_epochs),
         "--out",

@@ -61,6 +61,9 @@ class LeaveOutConfig:
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
     rescorer_recipe: str = DEFAULT_RESCORER_RECIPE  # the rescorer's size: a key of RESCORER_RECIPES
+    mask_weight: float = (
+        0.0  # the rescorer also learns the crops' object pixels (sonar-train-rescore --mask-weight)
+    )
 
     def __post_init__(self):
         check_paste(self.paste, self.paste_synthetic, self.paste_shapes, self.paste_edge)
@@ -69,6 +72,8 @@ class LeaveOutConfig:
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
         if bad:
             raise ConfigError(f"--fold {bad[0]}: folds are 1 to {len(FOLDS)}")
+        if self.mask_weight < 0:
+            raise ConfigError(f"--mask-weight {self.mask_weight}: must be >= 0")
         if self.rescorer_recipe not in RESCORER_RECIPES:
             raise ConfigError(
                 f"--rescorer-recipe {self.rescorer_recipe!r}: one of {', '.join(RESCORER_RECIPES)}"
@@ -116,6 +121,13 @@ def parse_args(argv=None) -> LeaveOutConfig:
         help="the rescorer's size: fast-hard-v2's (8,12,12) or the bundled fast's (8,16,16, hidden 64, "
         "8 jittered boxes)",
     )
+    p.add_argument(
+        "--mask-weight",
+        type=float,
+        default=d.mask_weight,
+        help="the rescorer also learns which pixels of each crop are object, this loss weight "
+        "(sonar-train-rescore --mask-weight; default 0: not)",
+    )
     p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
     add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ", d.paste_edge)
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
@@ -148,6 +160,7 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
         "paste",
         "paste_synthetic",
         "paste_edge",
+        "mask_weight",
     )
     for name in names:
         if getattr(cfg, name) != getattr(d, name):
@@ -176,4 +189,6 @@ def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
         out.update(size_cue=False)
     if cfg.rescorer_recipe != DEFAULT_RESCORER_RECIPE:  # absent for every fold made before it
         out.update(rescorer_recipe=cfg.rescorer_recipe)
+    if cfg.mask_weight:  # absent without it, as before --mask-weight
+        out.update(mask_weight=cfg.mask_weight)
     return out

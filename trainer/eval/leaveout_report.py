@@ -230,6 +230,10 @@ def _rescorer_words(settings: dict) -> str:
         words.append("of the bundled `fast`'s size (8,16,16 channels, hidden 64, 8 jittered boxes)")
     if not settings.get("size_cue", True):
         words.append("without the size cue")
+    if settings.get("mask_weight", 0.0):
+        words.append(
+            f"learning the object pixels of its crops from the masks (weight {settings['mask_weight']:g})"
+        )
     return (", its rescorer " + " and ".join(words)) if words else ""
 
 

@@ -285,3 +285,22 @@ def test_rescorer_recipe_fast_is_the_bundled_rescorers_size(tmp_path):
     assert leaveout_command(1, cfg).endswith("--no-size-cue --rescorer-recipe fast  # runs these:")
     with pytest.raises(ConfigError, match="--rescorer-recipe 'big': one of fast-hard-v2, fast"):
         LeaveOutConfig(rescorer_recipe="big")
+
+
+def test_mask_weight_reaches_the_rescorer_only_and_the_settings(tmp_path):
+    from sonar_proposals.runtime.errors import ConfigError
+    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
+
+    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--mask-weight", "1"])
+    plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
+    for kind in ("model", "reference"):
+        steps = model_steps(tmp_path / "fold-2", kind, 2, cfg)
+        assert rescore.parse_args(steps[2][1]).mask_weight == 1.0
+        assert steps[0][1] == model_steps(tmp_path / "fold-2", kind, 2, plain)[0][1]  # first stage unchanged
+    assert rescore.parse_args(model_steps(tmp_path / "fold-2", "model", 2, plain)[2][1]).mask_weight == 0.0
+    assert fold_settings(2, cfg)["mask_weight"] == 1.0 and "mask_weight" not in fold_settings(2, plain)
+    assert "--mask-weight 1.0" in leaveout_command(2, cfg) and "--mask-weight" not in leaveout_command(
+        2, plain
+    )
+    with pytest.raises(ConfigError, match="--mask-weight -1"):
+        parse_args(["--mask-weight", "-1"])

@@ -1,0 +1,88 @@
+"""``sonar-train-rescore``'s configuration: :class:`RescoreTrainConfig` (frozen, its fields exactly the
+command line's destinations) and :func:`parse_args`, the command line, 1:1. What each field does:
+trainer/rescore.py (training) and trainer/rescore_crops.py (the examples)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import asdict, dataclass
+
+from ..runtime.errors import ConfigError
+from ..runtime.model import LAYOUTS
+from .made import BASIC_SHAPES, SHAPES, shapes_arg
+
+DESCRIPTION = "train the rescoring stage on a proposal model's own proposals"
+
+
+@dataclass(frozen=True)
+class RescoreTrainConfig:
+    model: str = "fast"  # the proposal model (ONNX path or bundled name) whose proposals are learned
+    layout: str = "auto"  # its onnxruntime kernels (runtime/model.py): auto = a timed trial at load
+    data: str | None = None
+    train_split: str = "train"
+    val_split: str = "val"
+    synthetic: int = 0  # >0: this many synthetic frames instead (val: a quarter as many)
+    max_frames: int = 0
+    per_frame: int = 150  # proposals per frame to learn from
+    rerank: int = 50  # validation: proposals re-ranked when measuring recall
+    nms: float = 0.5
+    pre_nms: int = 6000
+    flip: bool = True
+    epochs: int = 6
+    lr: float = 0.003
+    batch_size: int = 256
+    size: int = 24
+    context: float = 1.5
+    channels: tuple[int, ...] = (8, 16, 16)
+    hidden: int = 16
+    box_deltas: bool = True  # also learn to refine each proposal (4 deltas, smooth L1)
+    size_cue: bool = True  # False: the box's log width and height (extras 0, 1) are not used
+    reg_iou: float = 0.3  # proposals with at least this IoU learn deltas towards their box
+    reg_weight: float = 1.0
+    jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
+    paste: int = 0  # training frames: paste 0..N objects into each first (trainer/copypaste.py)
+    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut from masks
+    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/made.py SHAPES)
+    paste_edge: float = 0.0  # share of pasted objects placed across the fan's edge (trainer/copypaste.py)
+    real_weight: float = 1.0  # loss weight of crops whose best box is a frame's own object, not a pasted one
+    speckle: float = 0.0  # >0: half the training crops get multiplicative speckle of this many looks
+    mask_weight: float = 0.0  # >0: also learn which pixels of each crop are object (the frames' masks)
+    seed: int = 0
+    threads: int = 1
+    out: str = "runs/rescore"
+    model_id: str = ""
+
+    def __post_init__(self):
+        if self.mask_weight < 0 or self.speckle < 0 or self.real_weight < 0:
+            raise ConfigError("--mask-weight, --speckle and --real-weight must be >= 0")
+        if self.mask_weight > 0 and len(self.channels) < 2:
+            raise ConfigError("--mask-weight needs a rescorer of at least two stages (--channels A,B,...)")
+        if self.mask_weight > 0 and self.synthetic:
+            raise ConfigError("--mask-weight needs the data's masks (masks/NAME.png), not --synthetic frames")
+
+
+def parse_args(argv=None) -> RescoreTrainConfig:
+    d = RescoreTrainConfig()
+    p = argparse.ArgumentParser(prog="sonar-train-rescore", description=DESCRIPTION)
+    for name, v in asdict(d).items():
+        flag = "--" + name.replace("_", "-")
+        if name == "flip":
+            p.add_argument("--no-flip", dest="flip", action="store_false")
+        elif name == "box_deltas":
+            p.add_argument("--no-box-deltas", dest="box_deltas", action="store_false")
+        elif name == "size_cue":
+            p.add_argument("--no-size-cue", dest="size_cue", action="store_false")
+        elif name == "channels":
+            p.add_argument(flag, type=lambda s: tuple(int(x) for x in s.split(",")), default=v)
+        elif name == "layout":
+            p.add_argument(
+                flag, choices=LAYOUTS, default=v, help="the proposal model's kernels (auto: a trial)"
+            )
+        elif name == "paste_shapes":
+            p.add_argument(flag, type=shapes_arg, default=v, metavar="LIST", help=f"of {','.join(SHAPES)}")
+        else:
+            p.add_argument(flag, type=type(v) if v is not None else str, default=v)
+    try:
+        return RescoreTrainConfig(**vars(p.parse_args(argv)))
+    except ConfigError as exc:
+        p.error(str(exc))
