@@ -18,14 +18,14 @@ second stage's features against the share of object pixels (the frames' masks, p
 included) in each cell of the crop: the object's extent, learnt for every crop, a target the same for
 every class. The convolution is not part of the exported rescorer (section 10b: it lifts the
 leave-classes-out folds' withheld classes and costs the bundled model its val figures, so it is no
-default). ``paste_edge``: the share of pasted
-objects placed across the fan's edge (trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses,
-the crops whose best box is one of the frame's own objects (with any overlap) less than those of pasted
-objects and of background; ``speckle`` lays multiplicative speckle over half the training crops
-(section 10b: neither helped). ``layout`` fixes the proposal model's kernels (runtime/model.py); with
-``auto`` a timed trial picks them, their proposals differ slightly, and the checkpoint records which ran. Validation: the same on ``val_split`` frames (no mirror), loss and
-recall at 10 / 50 when the best ``rerank`` proposals are re-ranked. The command line:
-trainer/rescore_config.py.
+default). ``paste_edge``: the share of pasted objects placed across the fan's edge
+(trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of
+the frame's own objects (with any overlap) less than those of pasted objects and of background;
+``speckle`` lays multiplicative speckle over half the training crops (section 10b: neither helped).
+``layout`` fixes the proposal model's kernels (runtime/model.py): with ``auto`` a timed trial picks
+them, the two give slightly different proposals, and the checkpoint records which ran. Validation:
+the same on ``val_split`` frames (no mirror), loss and recall at 10 / 50 when the best ``rerank``
+proposals are re-ranked. The command line: trainer/rescore_config.py.
 """
 
 from __future__ import annotations
