@@ -107,9 +107,10 @@ def proposal_crops(
             views.append((*flip_lr(image, boxes), None if fg is None else fg[:, ::-1]))
         for im, gt, fgv in views:
             im = np.ascontiguousarray(im)
+            imf = im.astype(np.float32)  # the proposals' crops and the jittered boxes' crops
             fgf = None if fgv is None else np.ascontiguousarray(fgv, np.float32)
             p = engine.propose(im, pcfg)
-            crops.append(crop_boxes(im.astype(np.float32), p.boxes, cfg.size, cfg.context).astype(np.float16))
+            crops.append(crop_boxes(imf, p.boxes, cfg.size, cfg.context).astype(np.float16))
             extras.append(rescore_extras(p.boxes, p.scores))
             objs += _object_crops(fgf, p.boxes, cfg)
             if gt.shape[0] and len(p):
@@ -127,7 +128,7 @@ def proposal_crops(
             gts.append(gt)
             if rng is not None and cfg.jitter > 0 and gt.shape[0] and len(p):
                 j = jittered(gt, cfg.jitter, im.shape, rng)
-                crops.append(crop_boxes(im.astype(np.float32), j, cfg.size, cfg.context).astype(np.float16))
+                crops.append(crop_boxes(imf, j, cfg.size, cfg.context).astype(np.float16))
                 extras.append(rescore_extras(j, p.scores[box_iou(j, p.boxes).argmax(1)]))
                 objs += _object_crops(fgf, j, cfg)
                 iou = box_iou(j, gt)

@@ -61,9 +61,7 @@ class LeaveOutConfig:
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
     rescorer_recipe: str = DEFAULT_RESCORER_RECIPE  # the rescorer's size: a key of RESCORER_RECIPES
-    mask_weight: float = (
-        0.0  # the rescorer also learns the crops' object pixels (sonar-train-rescore --mask-weight)
-    )
+    mask_weight: float = 0.0  # the rescorer also learns its crops' object pixels (--mask-weight)
 
     def __post_init__(self):
         check_paste(self.paste, self.paste_synthetic, self.paste_shapes, self.paste_edge)
