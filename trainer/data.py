@@ -99,14 +99,18 @@ def read_boxes(path: Path) -> tuple[np.ndarray, tuple[str, ...]]:
     return np.asarray(boxes, np.float32).reshape(-1, 4), tuple(labels)
 
 
-def load_sample(root: Path, name: str) -> Sample:
-    img_path = root / "images" / f"{name}.png"
-    if not img_path.is_file():
-        raise DataError(f"{img_path}: image missing")
+def read_data_png(path: Path, what: str) -> np.ndarray:
+    """One PNG of the data folder (``what`` names it in the error: image, mask); DataError if missing or bad."""
+    if not path.is_file():
+        raise DataError(f"{path}: {what} missing")
     try:
-        image = read_png(img_path)
+        return read_png(path)
     except ImageError as exc:
         raise DataError(str(exc)) from None
+
+
+def load_sample(root: Path, name: str) -> Sample:
+    image = read_data_png(root / "images" / f"{name}.png", "image")
     if image.dtype != np.uint8:
         image = (image >> 8).astype(np.uint8)
     boxes, labels = read_boxes(root / "boxes" / f"{name}.xml")

@@ -48,8 +48,9 @@ from .copypaste import check_paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
+from .masks import object_masks
 from .rescore_config import RescoreTrainConfig, parse_args
-from .rescore_crops import object_masks, proposal_crops, speckled
+from .rescore_crops import proposal_crops, speckled
 
 STAGE_LAYERS = 3  # export/rescore.py RescoreNet: Conv ReLU MaxPool per stage
 
@@ -102,7 +103,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             edge=cfg.paste_edge,
         )
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
-        masks = object_masks(cfg) if cfg.mask_weight > 0 else None
+        masks = object_masks(cfg.data, cfg.train_split, cfg.max_frames) if cfg.mask_weight > 0 else None
         t = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank, masks)
         v = proposal_crops(engine, val_frames, cfg, False, bar)
     tc, te, ty, td, tw, tm = t.crops, t.extras, t.iou, t.deltas, t.weights, t.objects

@@ -4,7 +4,7 @@ proposals on each frame, cropped (runtime/crops.py), with their targets.
 :func:`proposal_crops` gives a :class:`CropSet`: every proposal's crop, its best IoU against the frame's
 boxes (the score's target) and its deltas towards that box; ``jitter`` jittered copies of every box
 (:func:`jittered`) that teach the deltas only; ``paste`` objects pasted into each training frame first
-(trainer/copypaste.py); and, with the frames' masks (:func:`object_masks`, ``mask_weight``), which
+(trainer/copypaste.py); and, with the frames' masks (trainer/masks.py, ``mask_weight``), which
 pixels of each crop are object: the object's extent, a target that is the same for every class.
 :func:`speckled` is sonar's multiplicative speckle laid over training crops (``speckle``)."""
 
@@ -18,9 +18,7 @@ from ..runtime.boxes import box_anchors, box_iou, encode_deltas
 from ..runtime.contract import DELTA_SCALE, NUM_EXTRAS, rescore_extras
 from ..runtime.crops import crop_boxes
 from ..runtime.engine import ProposalConfig
-from ..runtime.png import read_png
 from .copypaste import paste
-from .data import read_split, resolve_root
 from .patches import flip_lr
 from .rescore_config import RescoreTrainConfig
 
@@ -60,14 +58,6 @@ def jittered(gt: np.ndarray, copies: int, shape: tuple[int, ...], rng) -> np.nda
     return b[ok].astype(np.float32)
 
 
-def object_masks(cfg: RescoreTrainConfig) -> list[np.ndarray]:
-    """Per training frame, in the order ``training_frames`` reads them (trainer/data.py), where its mask
-    (``masks/NAME.png``) holds any object: (H, W) bool."""
-    root = resolve_root(cfg.data)
-    names = read_split(root, cfg.train_split)
-    return [read_png(root / "masks" / f"{n}.png") > 0 for n in names[: cfg.max_frames or None]]
-
-
 def _object_crops(fg: np.ndarray | None, boxes: np.ndarray, cfg: RescoreTrainConfig) -> list[np.ndarray]:
     """``boxes``' crops of the object pixels ``fg`` (float32 0/1), as the image's: [(B, S, S) uint8]."""
     if fg is None:
@@ -82,7 +72,7 @@ def proposal_crops(
     ``cfg.jitter``, jittered boxes follow each frame's proposals (their extras take the score of the
     proposal that overlaps them most); with ``rng`` and ``cfg.paste``, objects (of ``bank``, or made)
     are pasted into each frame before its mirror is made; with ``masks`` (one (H, W) bool per frame,
-    :func:`object_masks`), the crops' object pixels, pasted objects included."""
+    trainer/masks.py ``object_masks``), the crops' object pixels, pasted objects included."""
     pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
     crops, extras, ious, deltas, index, props, gts, weights, objs = [], [], [], [], [], [], [], [], []
     for i, (image, boxes) in enumerate(frames):

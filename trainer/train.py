@@ -3,7 +3,10 @@
 Each epoch re-samples cells from every training frame (positives by the paper's rules, fresh random
 negatives), crops them from the padded pyramid and fits the network to their target objectness.
 Early stopping on the validation loss; ``last.pt`` allows resuming, ``best.pt`` is the result. The
-configuration and command line: trainer/train_config.py.
+configuration and command line: trainer/train_config.py. With ``mask_weight`` > 0 (``--mask-weight``),
+a second loss: binary cross-entropy of a 1x1 convolution on one backbone map (``--mask-layer``) against
+the share of object pixels under each of its cells (trainer/masks.py: the frames' masks, pasted objects
+included); the convolution is trained only (kept in ``last.pt`` to resume), never exported.
 """
 
 from __future__ import annotations
@@ -22,9 +25,7 @@ from ..export.model import (
     build_model,
     count_parameters,
     default_config,
-    factorised_head,
     feature_cell_logits,
-    narrowed_backbone,
 )
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
@@ -32,9 +33,11 @@ from .copypaste import paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
+from .masks import MASK_LAYERS, cell_shares, mask_loss, object_masks
 from .patches import augment, build_patches
 from .targets import frame_ious, sample_cells
 from .train_config import TrainConfig, parse_args
+from .warmstart import init_state
 from .windowsets import resolve_windows
 
 __all__ = ["TrainConfig", "main", "parse_args", "train"]
@@ -96,15 +99,24 @@ def train(cfg: TrainConfig) -> dict:
         n_val = sum(len(c.level) for _, c in val)
     model = build_model(mcfg)
     if cfg.init and not (cfg.resume and (out / "last.pt").is_file()):
-        model.load_state_dict(_init_state(cfg.init, mcfg))  # warm start, fresh optimiser
+        model.load_state_dict(init_state(cfg.init, mcfg))  # warm start, fresh optimiser
         print(f"initialised from {cfg.init}", file=sys.stderr)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    masks, head, tapped, mask_stride = None, None, {}, None
+    if cfg.mask_weight > 0:  # object pixels from a backbone map (MASK_LAYERS): trained, not exported
+        masks = object_masks(cfg.data, cfg.train_split, cfg.max_frames, cfg.exclude_classes)
+        at, mask_stride = MASK_LAYERS[cfg.mask_layer]
+        head = torch.nn.Conv2d(mcfg.channels[-1] if at is None else mcfg.channels[2], 1, 1)
+        if at is not None:
+            model.features[at].register_forward_hook(lambda m, i, o: tapped.__setitem__("map", o))
+    opt = torch.optim.Adam(list(model.parameters()) + (list(head.parameters()) if head else []), lr=cfg.lr)
     model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
     start, best, best_epoch, bad, history = 0, float("inf"), -1, 0, []
     last = out / "last.pt"
     if cfg.resume and last.is_file():
         blob = read_checkpoint(last)
         model.load_state_dict(blob["state_dict"])
+        if head is not None:
+            head.load_state_dict(blob["mask_head"])
         opt.load_state_dict(blob["optimizer"])
         st = blob["train_state"]
         start, best, best_epoch, bad, history = (
@@ -125,17 +137,22 @@ def train(cfg: TrainConfig) -> dict:
             x = torch.from_numpy(ps.patches[j].astype(np.float32)).unsqueeze(1)  # (B, 1, S, S)
             yield (x - norm["mean"]) / norm["std"], torch.from_numpy(ps.targets[j])
 
-    def frame_sse(image, cells, targets=None):
+    def frame_sse(image, cells, targets=None, shares=None):
         """Sum of squared errors and count of one frame's cells (plus, given the frame's target maps,
-        its ``hard_cells`` worst cells), the backbone run once per level."""
+        its ``hard_cells`` worst cells), the backbone run once per level; given the frame's
+        ``cell_shares``, also the object pixels' loss (else 0)."""
         levels = padded_levels(image, wcfg)
         lv_, row_, col_, tg_ = cells.level, cells.row, cells.col, cells.target
         # Hard cells: every level that has cells (a small frame's coarsest level may have none).
         use = [lv for lv in range(len(levels)) if targets[lv].size] if targets is not None else np.unique(lv_)
-        feats = {}
+        if shares is not None:
+            use = range(len(levels))
+        feats, maps = {}, {}
         for lv in use:
             x = torch.from_numpy((levels[lv] - norm["mean"]) / norm["std"])[None, None]  # (1, 1, Hp, Wp)
             feats[int(lv)] = model.features(x)  # (1, C, Hp/4, Wp/4)
+            if "map" in tapped:
+                maps[int(lv)] = tapped.pop("map")
         if targets is not None:
             taken = set(zip(lv_.tolist(), row_.tolist(), col_.tolist()))
             hl, hr, hc, ht = hard_cells(model, feats, targets, taken, cfg.hard_cells)
@@ -152,7 +169,8 @@ def train(cfg: TrainConfig) -> dict:
             rows, cols = torch.from_numpy(row_[sel]), torch.from_numpy(col_[sel])
             pred = torch.sigmoid(feature_cell_logits(model, feats[int(lv)], rows, cols))  # (M, K)
             sse = sse + ((pred - torch.from_numpy(tg_[sel])) ** 2).sum()
-        return sse, tg_.size
+        aux = mask_loss(head, maps or feats, shares) if shares is not None else torch.zeros(())
+        return sse, tg_.size, aux
 
     def evaluate(val) -> float:
         model.eval()
@@ -170,10 +188,11 @@ def train(cfg: TrainConfig) -> dict:
 
     def epoch_frames(bar) -> tuple[float, int]:
         model.train()
-        run, seen = 0.0, 0
+        run, seen, obj = 0.0, 0, 0.0
         opt.zero_grad(set_to_none=True)
         for k, i in enumerate(rng.permutation(len(train_frames))):
-            img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
+            fg = masks[i].copy() if masks is not None else None
+            img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain, fg)
             if cfg.paste:
                 img, boxes = paste(
                     img,
@@ -185,6 +204,7 @@ def train(cfg: TrainConfig) -> dict:
                     cfg.paste_synthetic,
                     cfg.paste_shapes,
                     cfg.paste_edge,
+                    fg,
                 )
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
             cells = sample_cells(
@@ -199,16 +219,20 @@ def train(cfg: TrainConfig) -> dict:
             )
             if len(cells.level) == 0:
                 continue
-            sse, count = frame_sse(img, cells, target_maps(ious) if cfg.hard_cells else None)
-            (sse / count / cfg.frames_per_step).backward()
+            shares = cell_shares(fg.astype(np.float32), wcfg, mask_stride) if fg is not None else None
+            sse, count, aux = frame_sse(img, cells, target_maps(ious) if cfg.hard_cells else None, shares)
+            ((sse / count + cfg.mask_weight * aux) / cfg.frames_per_step).backward()
             if (k + 1) % cfg.frames_per_step == 0:
                 opt.step()
                 opt.zero_grad(set_to_none=True)
             run += float(sse.detach())
             seen += count
+            obj += float(aux.detach())
             bar.update(1)
             bar.set_postfix(loss=f"{run / seen:.4f}")
         opt.step()
+        if masks is not None:
+            print(f"object pixels' loss {obj / len(train_frames):.5f}", file=sys.stderr)
         return run, seen
 
     params = count_parameters(model)
@@ -300,7 +324,12 @@ def train(cfg: TrainConfig) -> dict:
             model,
             metrics=metrics,
             **common,
-            extra={"optimizer": opt.state_dict(), "train_state": state, "torch_rng": torch.get_rng_state()},
+            extra={
+                "optimizer": opt.state_dict(),
+                "train_state": state,
+                "torch_rng": torch.get_rng_state(),
+                **({"mask_head": head.state_dict()} if head is not None else {}),
+            },
         )
         _write_history(out / "history.csv", history)
         if bad >= cfg.patience:
@@ -314,32 +343,6 @@ def train(cfg: TrainConfig) -> dict:
         "history": history,
         "checkpoint": str(out / "best.pt"),
     }
-
-
-def _init_state(path: str, mcfg: ModelConfig) -> dict:
-    """The weights of checkpoint ``path`` for a model of ``mcfg``: as stored, or, from a ``fast``
-    checkpoint with the same head size, its backbone narrowed to ``mcfg.channels`` and a full head
-    factorised by SVD into a separable one (export/model.py); a ``pool`` stem's weights load into a
-    ``stride`` stem as they are (the same layers)."""
-    blob = read_checkpoint(path)
-    state = blob["state_dict"]
-    try:
-        other = ModelConfig.from_dict(blob["model_config"])
-    except (TypeError, ValueError, ConfigError) as exc:
-        raise CheckpointError(f"{path}: inconsistent checkpoint ({str(exc).splitlines()[0]})") from None
-    if other == mcfg:
-        return state
-    same = (
-        dataclasses.replace(other, channels=mcfg.channels, head=mcfg.head, rank=mcfg.rank, stem=mcfg.stem)
-        == mcfg
-    )
-    if other.arch != "fast" or not same or (other.head == "separable" and other.rank != mcfg.rank):
-        raise ConfigError(f"{path}: --init needs a fast checkpoint with this model's head size")
-    if other.channels != mcfg.channels:
-        state = narrowed_backbone(state, mcfg.channels)
-    if other.head != mcfg.head:
-        state = factorised_head(state, mcfg.rank)
-    return state
 
 
 def _write_history(path: Path, history: list[dict]) -> None:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from ..runtime.argtypes import positive_int
 from .copypaste import add_made_arguments
 from .made import BASIC_SHAPES
+from .masks import MASK_LAYERS
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,8 @@ class TrainConfig:
     paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut
     paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/made.py SHAPES)
     paste_edge: float = 0.0  # share of pasted objects placed across the fan's edge (trainer/copypaste.py)
+    mask_weight: float = 0.0  # frames input: weight of the object pixels' loss (trainer/masks.py); 0: none
+    mask_layer: str = "middle"  # the backbone's map that learns them: "middle" or "output" (MASK_LAYERS)
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -118,6 +121,18 @@ def parse_args(argv=None) -> TrainConfig:
         "--paste-shadow", action="store_true", help="pasted objects cast their measured acoustic shadow"
     )
     add_made_arguments(p, d.paste_synthetic, d.paste_shapes, edge=d.paste_edge)
+    p.add_argument(
+        "--mask-weight",
+        type=float,
+        default=d.mask_weight,
+        help="frames input: also learn each feature cell's share of object pixels (the masks), this weight",
+    )
+    p.add_argument(
+        "--mask-layer",
+        choices=tuple(MASK_LAYERS),
+        default=d.mask_layer,
+        help="--mask-weight: the backbone's map that learns them, its middle or its output (the head's input)",
+    )
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -129,4 +144,10 @@ def parse_args(argv=None) -> TrainConfig:
     if (a["head"] == "separable") != (a["rank"] is not None):
         p.error("--rank goes with --head separable, and --head separable needs --rank")
     a["rank"] = a["rank"] or 0
+    if a["mask_weight"] < 0:
+        p.error("--mask-weight must be >= 0")
+    if a["mask_weight"] > 0 and (a["input"] != "frames" or a["arch"] != "fast" or a["synthetic"]):
+        p.error(
+            "--mask-weight goes with --input frames --arch fast on the watertank data (it reads their masks)"
+        )
     return TrainConfig(**a)

@@ -10,7 +10,6 @@ from sonar_proposals.trainer.rescore_crops import (
     _object_crops,
     _weights,
     jittered,
-    object_masks,
     proposal_crops,
 )
 
@@ -106,17 +105,6 @@ def test_mirrored_crops_see_the_mirrored_mask():
         sel = got.index == view
         best = np.argmax(got.iou[sel])
         assert got.iou[sel][best] > 0.5 and got.objects[sel][best].mean() > 80
-
-
-def test_object_masks_read_the_frames_masks(data_root):
-    cfg = RescoreTrainConfig(data=str(data_root), train_split="val", max_frames=3)
-    masks = object_masks(cfg)
-    names = (data_root / "splits" / "val.txt").read_text().split()[:3]
-    from sonar_proposals.runtime.png import read_png
-
-    assert len(masks) == 3 and all(m.dtype == bool for m in masks)
-    for m, n in zip(masks, names):
-        assert np.array_equal(m, read_png(data_root / "masks" / f"{n}.png") > 0)
 
 
 def test_speckle_multiplies_half_the_crops_by_noise_of_mean_one():
