@@ -3,9 +3,9 @@ then one label per class in trainer/data.py's ``CLASSES`` order): a target that 
 class, the object's extent.
 
 :func:`object_masks` reads them per training frame; :func:`cell_shares` gives, per pyramid level, the
-share of object pixels under each cell of the first stage's feature map (stride 4 on the padded level,
-as the backbone downsamples it), the target of ``sonar-train --mask-weight`` (trainer/train.py); the
-rescorer's is its crops' share (trainer/rescore_crops.py)."""
+share of object pixels under each cell of a first-stage backbone map (at that map's stride on the padded
+level, ``MASK_LAYERS``), the target of ``sonar-train --mask-weight`` (trainer/train.py) with
+:func:`mask_loss`; the rescorer's is its crops' share (trainer/rescore_crops.py)."""
 
 from __future__ import annotations
 

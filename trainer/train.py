@@ -101,22 +101,24 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.init and not (cfg.resume and (out / "last.pt").is_file()):
         model.load_state_dict(init_state(cfg.init, mcfg))  # warm start, fresh optimiser
         print(f"initialised from {cfg.init}", file=sys.stderr)
-    masks, head, tapped, mask_stride = None, None, {}, None
+    masks, mask_head, tapped, mask_stride = None, None, {}, None
     if cfg.mask_weight > 0:  # object pixels from a backbone map (MASK_LAYERS): trained, not exported
         masks = object_masks(cfg.data, cfg.train_split, cfg.max_frames, cfg.exclude_classes)
         at, mask_stride = MASK_LAYERS[cfg.mask_layer]
-        head = torch.nn.Conv2d(mcfg.channels[-1] if at is None else mcfg.channels[2], 1, 1)
+        mask_head = torch.nn.Conv2d(mcfg.channels[-1] if at is None else mcfg.channels[2], 1, 1)
         if at is not None:
             model.features[at].register_forward_hook(lambda m, i, o: tapped.__setitem__("map", o))
-    opt = torch.optim.Adam(list(model.parameters()) + (list(head.parameters()) if head else []), lr=cfg.lr)
+    opt = torch.optim.Adam(
+        list(model.parameters()) + (list(mask_head.parameters()) if mask_head else []), lr=cfg.lr
+    )
     model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
     start, best, best_epoch, bad, history = 0, float("inf"), -1, 0, []
     last = out / "last.pt"
     if cfg.resume and last.is_file():
         blob = read_checkpoint(last)
         model.load_state_dict(blob["state_dict"])
-        if head is not None:
-            head.load_state_dict(blob["mask_head"])
+        if mask_head is not None:
+            mask_head.load_state_dict(blob["mask_head"])
         opt.load_state_dict(blob["optimizer"])
         st = blob["train_state"]
         start, best, best_epoch, bad, history = (
@@ -169,7 +171,7 @@ def train(cfg: TrainConfig) -> dict:
             rows, cols = torch.from_numpy(row_[sel]), torch.from_numpy(col_[sel])
             pred = torch.sigmoid(feature_cell_logits(model, feats[int(lv)], rows, cols))  # (M, K)
             sse = sse + ((pred - torch.from_numpy(tg_[sel])) ** 2).sum()
-        aux = mask_loss(head, maps or feats, shares) if shares is not None else torch.zeros(())
+        aux = mask_loss(mask_head, maps or feats, shares) if shares is not None else torch.zeros(())
         return sse, tg_.size, aux
 
     def evaluate(val) -> float:
@@ -188,7 +190,7 @@ def train(cfg: TrainConfig) -> dict:
 
     def epoch_frames(bar) -> tuple[float, int]:
         model.train()
-        run, seen, obj = 0.0, 0, 0.0
+        run, seen, obj, n_obj = 0.0, 0, 0.0, 0
         opt.zero_grad(set_to_none=True)
         for k, i in enumerate(rng.permutation(len(train_frames))):
             fg = masks[i].copy() if masks is not None else None
@@ -227,12 +229,12 @@ def train(cfg: TrainConfig) -> dict:
                 opt.zero_grad(set_to_none=True)
             run += float(sse.detach())
             seen += count
-            obj += float(aux.detach())
+            obj, n_obj = obj + float(aux.detach()), n_obj + 1
             bar.update(1)
             bar.set_postfix(loss=f"{run / seen:.4f}")
         opt.step()
         if masks is not None:
-            print(f"object pixels' loss {obj / len(train_frames):.5f}", file=sys.stderr)
+            print(f"object pixels' loss {obj / max(n_obj, 1):.5f}", file=sys.stderr)
         return run, seen
 
     params = count_parameters(model)
@@ -328,7 +330,7 @@ def train(cfg: TrainConfig) -> dict:
                 "optimizer": opt.state_dict(),
                 "train_state": state,
                 "torch_rng": torch.get_rng_state(),
-                **({"mask_head": head.state_dict()} if head is not None else {}),
+                **({"mask_head": mask_head.state_dict()} if mask_head is not None else {}),
             },
         )
         _write_history(out / "history.csv", history)
