@@ -44,7 +44,8 @@ MASK_LAYERS = {"output": (None, 4), "middle": (6, 2)}
 def cell_shares(fg: np.ndarray, cfg: WindowConfig, stride: int | None = None) -> list[np.ndarray]:
     """Per level of ``cfg``'s pyramid, the share of object pixels (``fg`` (H, W), 0/1) under each
     ``stride`` x ``stride`` cell (default ``cfg.stride``) of the padded level (runtime/windows.py
-    ``padded_levels``), as the backbone's maps lay them: float32 ``((h + 2p) // stride, (w + 2p) // stride)``."""
+    ``padded_levels``), as the backbone's maps lay them: float32
+    ``((h + 2p) // stride, (w + 2p) // stride)``."""
     out = []
     for s in cfg.scales:
         lvl = np.pad(downscale(fg, round(1 / s)), cfg.padding)

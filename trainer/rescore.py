@@ -14,11 +14,12 @@ pixels of a tight box are learnt. ``paste`` puts 0..N objects into every trainin
 used, their weights held at 0 so the exported rescorer ignores them; it judges a proposal by its crop
 and first-stage score alone, not by the sizes the seen classes have (docs/RESULTS.md, 10b).
 ``mask_weight`` > 0 (``--mask-weight``): a third loss, binary cross-entropy of a 1x1 convolution on the
-second stage's features against the share of object pixels (the frames' masks, pasted objects
-included) in each cell of the crop: the object's extent, learnt for every crop, a target the same for
-every class. The convolution is not part of the exported rescorer (section 10b: it lifts the
-leave-classes-out folds' withheld classes and costs the bundled model its val figures, so it is no
-default). ``paste_edge``: the share of pasted objects placed across the fan's edge
+features of stage ``mask_stage`` (``--mask-stage``, default the second) against the share of object
+pixels (the frames' masks, pasted objects included) in each cell of the crop: the object's extent,
+learnt for every crop, a target the same for every class. The convolution is not part of the exported
+rescorer (section 10b: on the second stage it lifts the leave-classes-out folds' withheld classes and
+costs the bundled model its val figures, on the first it lifts nothing, so it is no default).
+``paste_edge``: the share of pasted objects placed across the fan's edge
 (trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of
 the frame's own objects (with any overlap) less than those of pasted objects and of background;
 ``speckle`` lays multiplicative speckle over half the training crops (section 10b: neither helped).
@@ -122,10 +123,10 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     tmask = (ty >= cfg.reg_iou) | (ty < 0)  # proposals near a box, and the jittered boxes
     smask = ty >= 0  # the score is learnt on proposals only
     aux, seen = None, {}
-    if cfg.mask_weight > 0:  # object pixels from the second stage's features: trained, not exported
-        aux = torch.nn.Conv2d(cfg.channels[1], 1, 1)
-        second = net.features[2 * STAGE_LAYERS - 1]  # its pooling
-        second.register_forward_hook(lambda m, i, o: seen.__setitem__("f", o))
+    if cfg.mask_weight > 0:  # object pixels from one stage's features: trained, not exported
+        aux = torch.nn.Conv2d(cfg.channels[cfg.mask_stage - 1], 1, 1)
+        stage = net.features[cfg.mask_stage * STAGE_LAYERS - 1]  # its pooling
+        stage.register_forward_hook(lambda m, i, o: seen.__setitem__("f", o))
     opt = torch.optim.Adam(list(net.parameters()) + (list(aux.parameters()) if aux else []), lr=cfg.lr)
     steps = cfg.epochs * max(1, -(-len(ty) // cfg.batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)

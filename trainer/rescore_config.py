@@ -47,6 +47,7 @@ class RescoreTrainConfig:
     real_weight: float = 1.0  # loss weight of crops whose best box is a frame's own object, not a pasted one
     speckle: float = 0.0  # >0: half the training crops get multiplicative speckle of this many looks
     mask_weight: float = 0.0  # >0: also learn which pixels of each crop are object (the frames' masks)
+    mask_stage: int = 2  # the rescorer's stage (1-based) whose features learn them
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
@@ -55,8 +56,10 @@ class RescoreTrainConfig:
     def __post_init__(self):
         if self.mask_weight < 0 or self.speckle < 0 or self.real_weight < 0:
             raise ConfigError("--mask-weight, --speckle and --real-weight must be >= 0")
-        if self.mask_weight > 0 and len(self.channels) < 2:
-            raise ConfigError("--mask-weight needs a rescorer of at least two stages (--channels A,B,...)")
+        if self.mask_weight > 0 and not 1 <= self.mask_stage <= len(self.channels):
+            raise ConfigError(
+                f"--mask-stage must name one of the rescorer's {len(self.channels)} stages (1-based)"
+            )
         if self.mask_weight > 0 and self.synthetic:
             raise ConfigError("--mask-weight needs the data's masks (masks/NAME.png), not --synthetic frames")
 

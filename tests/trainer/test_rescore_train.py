@@ -93,13 +93,17 @@ def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
 
 
 def test_mask_weight_is_checked_on_the_command_line(capsys):
-    for args in (["--mask-weight", "1", "--synthetic", "4"], ["--mask-weight", "1", "--channels", "8"],
-                 ["--mask-weight", "-1"]):  # fmt: skip
+    for args, flag in (
+        (["--mask-weight", "1", "--synthetic", "4"], "--mask-weight"),
+        (["--mask-weight", "-1"], "--mask-weight"),
+        (["--mask-weight", "1", "--channels", "8"], "--mask-stage"),  # stage 2 of a one-stage rescorer
+        (["--mask-weight", "1", "--mask-stage", "0"], "--mask-stage"),
+    ):
         with pytest.raises(SystemExit) as e:
             main(args)
         assert e.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
-        assert err.startswith("sonar-train-rescore: error: --mask-weight")
+        assert err.startswith(f"sonar-train-rescore: error: {flag}")
 
 
 def test_mask_weight_adds_a_loss_and_exports_the_same_rescorer(data_root, tmp_path):
@@ -109,12 +113,16 @@ def test_mask_weight_adds_a_loss_and_exports_the_same_rescorer(data_root, tmp_pa
               "--per-frame", "10", "--size", "8", "--channels", "4,4", "--hidden", "4", "--paste", "1",
               "--paste-synthetic", "1"]  # fmt: skip
     losses, keys = {}, {}
-    for w in ("0", "1"):
-        out = tmp_path / f"rs{w}"
-        assert main([*common, "--mask-weight", w, "--out", str(out)]) == 0
+    for w, stage in (("0", "2"), ("1", "2"), ("1", "1")):
+        out = tmp_path / f"rs{w}-{stage}"
+        assert main([*common, "--mask-weight", w, "--mask-stage", stage, "--out", str(out)]) == 0
         net, blob = load_rescorer(out / "best.pt")
         assert blob["training"]["config"]["mask_weight"] == float(w)
-        losses[w] = json.loads((out / "history.json").read_text())[0]["train_loss"]
-        keys[w] = sorted(net.state_dict())
-    assert keys["0"] == keys["1"]  # the object-pixel head is not part of the rescorer
-    assert losses["1"] > losses["0"] + 0.1  # the extent's cross-entropy (about 0.3-0.7 at the start)
+        assert blob["training"]["config"]["mask_stage"] == int(stage)
+        losses[w, stage] = json.loads((out / "history.json").read_text())[0]["train_loss"]
+        keys[w, stage] = sorted(net.state_dict())
+    assert (
+        keys["0", "2"] == keys["1", "2"] == keys["1", "1"]
+    )  # the object-pixel head is not part of the rescorer
+    for stage in ("1", "2"):  # the extent's cross-entropy (about 0.3-0.7 at the start)
+        assert losses["1", stage] > losses["0", "2"] + 0.1
