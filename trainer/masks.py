@@ -53,6 +53,14 @@ def cell_shares(fg: np.ndarray, cfg: WindowConfig, stride: int | None = None) ->
     return out
 
 
+def tap(module) -> dict:
+    """A dict that holds ``module``'s latest output under ``"map"`` (a forward hook): how both trainers
+    read the map whose cells learn the object pixels."""
+    seen: dict = {}
+    module.register_forward_hook(lambda m, i, o: seen.__setitem__("map", o))
+    return seen
+
+
 def mask_loss(head, feats: dict, shares: list[np.ndarray]):
     """Binary cross-entropy of ``head`` (a 1x1 convolution) on each level's feature map ``feats[level]``
     (1, C, h, w) against that level's :func:`cell_shares`, averaged over all cells of the levels."""

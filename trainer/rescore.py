@@ -49,7 +49,7 @@ from .copypaste import check_paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
-from .masks import object_masks
+from .masks import object_masks, tap
 from .rescore_config import RescoreTrainConfig, parse_args
 from .rescore_crops import proposal_crops, speckled
 
@@ -125,8 +125,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     aux, seen = None, {}
     if cfg.mask_weight > 0:  # object pixels from one stage's features: trained, not exported
         aux = torch.nn.Conv2d(cfg.channels[cfg.mask_stage - 1], 1, 1)
-        stage = net.features[cfg.mask_stage * STAGE_LAYERS - 1]  # its pooling
-        stage.register_forward_hook(lambda m, i, o: seen.__setitem__("f", o))
+        seen = tap(net.features[cfg.mask_stage * STAGE_LAYERS - 1])  # its pooling
     opt = torch.optim.Adam(list(net.parameters()) + (list(aux.parameters()) if aux else []), lr=cfg.lr)
     steps = cfg.epochs * max(1, -(-len(ty) // cfg.batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)
@@ -185,7 +184,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
                 )
                 loss = loss + cfg.reg_weight * (reg.mean(1) * w[m]).mean()
             if aux is not None:
-                f = seen["f"]
+                f = seen["map"]
                 target = torch.nn.functional.adaptive_avg_pool2d(
                     torch.from_numpy(tm[j].astype(np.float32) / 255)[:, None], f.shape[-2:]
                 )

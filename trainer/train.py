@@ -33,7 +33,7 @@ from .copypaste import paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
-from .masks import MASK_LAYERS, cell_shares, mask_loss, object_masks
+from .masks import MASK_LAYERS, cell_shares, mask_loss, object_masks, tap
 from .patches import augment, build_patches
 from .targets import frame_ious, sample_cells
 from .train_config import TrainConfig, parse_args
@@ -107,7 +107,7 @@ def train(cfg: TrainConfig) -> dict:
         at, mask_stride = MASK_LAYERS[cfg.mask_layer]
         mask_head = torch.nn.Conv2d(mcfg.channels[-1] if at is None else mcfg.channels[2], 1, 1)
         if at is not None:
-            model.features[at].register_forward_hook(lambda m, i, o: tapped.__setitem__("map", o))
+            tapped = tap(model.features[at])
     opt = torch.optim.Adam(
         list(model.parameters()) + (list(mask_head.parameters()) if mask_head else []), lr=cfg.lr
     )
