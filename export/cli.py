@@ -2,6 +2,11 @@
 
 ``export-onnx model.onnx --int8``: an exported proposal model's int8 variant only, ``model.int8.onnx``
 beside it (the name the engine looks for, runtime/model.py).
+
+``export-onnx model.onnx --rescorer rescore.pt -o out.onnx [--default-...]``: an exported proposal model
+with another rescorer: the same network and metadata, the rescorer written beside ``out.onnx`` and the
+defaults given laid over the model's own (a retrained rescorer on a first stage whose checkpoint is not
+at hand, as the leave-classes-out folds' published ones; the same file as exporting the checkpoint so).
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..runtime.argtypes import non_negative_int, positive_int, top_k, unit_float
+from ..runtime.contract import DEFAULTS_KEY, RESCORER_KEY
 from ..runtime.errors import SonarRuntimeError
 from .errors import CheckpointError, ExportError
 
@@ -44,7 +50,7 @@ def parse_args(argv=None) -> ExportConfig:
     p = argparse.ArgumentParser(prog="export-onnx", description=__doc__.splitlines()[0])
     p.add_argument(
         "checkpoint",
-        help="checkpoint written by sonar-train (.pt), or an exported model (.onnx, with --int8)",
+        help="checkpoint written by sonar-train (.pt), or an exported model (.onnx, with --int8 or --rescorer)",
     )
     p.add_argument("-o", "--output", help="ONNX file (default: the checkpoint's name with .onnx)")
     p.add_argument("--int8", action="store_true", help="also write a static int8 (QDQ) model, NAME.int8.onnx")
@@ -80,34 +86,15 @@ def run(cfg: ExportConfig) -> int:
     from .onnx_export import build_net, check_export, export_onnx, metadata
 
     if Path(cfg.checkpoint).suffix == ".onnx":
-        return int8_only(cfg)
+        return with_rescorer(cfg) if cfg.rescorer else int8_only(cfg)
     if cfg.default_rescore is not None and cfg.default_rescore < 0:
         raise ExportError(f"--default-rescore must be >= 0, got {cfg.default_rescore}")
     model, _mcfg, windows, blob = load_checkpoint(cfg.checkpoint)
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
     net = build_net(model, windows, blob["normalization"])
-    pairs = (
-        ("top_k", cfg.default_top_k),
-        ("nms_iou", cfg.default_nms),
-        ("pre_nms", cfg.default_pre_nms),
-        ("rescore", cfg.default_rescore),
-        ("max_side", cfg.default_max_side),
-    )
-    defaults = {k: v for k, v in pairs if v is not None}
-    meta = metadata(blob, windows, defaults)
+    meta = metadata(blob, windows, given_defaults(cfg))
     if cfg.rescorer:  # written first: a model never names a rescorer file that is not there
-        from .rescore import export_rescorer, load_rescorer
-
-        rnet, rblob = load_rescorer(cfg.rescorer)
-        rpath = out.with_name(out.stem + ".rescore.onnx")
-        err = export_rescorer(rblob, rnet, rpath)
-        print(
-            f"wrote {rpath} ({rpath.stat().st_size / 1024:.1f} KiB, rescorer {rblob['model_id']}); "
-            f"onnxruntime vs torch: max abs diff {err:.3g}"
-        )
-        if err > TOLERANCE:
-            raise ExportError(f"rescorer exactness check failed (tolerance {TOLERANCE})")
-        meta["rescorer"] = json.dumps({"file": rpath.name, "model_id": str(rblob["model_id"])})
+        meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out)
     elif cfg.default_rescore:
         raise ExportError("--default-rescore needs --rescorer")
     export_onnx(net, windows, meta, out)
@@ -118,6 +105,66 @@ def run(cfg: ExportConfig) -> int:
             print(line)
         if checks.head_vs_fc > TOLERANCE or checks.ort_vs_torch > TOLERANCE:
             raise ExportError(f"exactness check failed (tolerance {TOLERANCE})")
+    if cfg.int8:
+        write_int8(cfg, out)
+    return 0
+
+
+def given_defaults(cfg: ExportConfig, base: dict | None = None) -> dict:
+    """The model's recommended settings: ``base`` (an exported model's own) with those given laid over,
+    in one order whichever way they came."""
+    given = {
+        "top_k": cfg.default_top_k,
+        "nms_iou": cfg.default_nms,
+        "pre_nms": cfg.default_pre_nms,
+        "rescore": cfg.default_rescore,
+        "max_side": cfg.default_max_side,
+    }
+    merged = {**(base or {}), **{k: v for k, v in given.items() if v is not None}}
+    return {k: merged[k] for k in [*given, *merged] if k in merged}
+
+
+def write_rescorer(checkpoint: str, out: Path) -> str:
+    """Export the rescorer beside the model ``out`` (NAME.rescore.onnx), checked; returns the model's
+    metadata value that names it."""
+    from .rescore import export_rescorer, load_rescorer
+
+    rnet, rblob = load_rescorer(checkpoint)
+    rpath = out.with_name(out.stem + ".rescore.onnx")
+    err = export_rescorer(rblob, rnet, rpath)
+    print(
+        f"wrote {rpath} ({rpath.stat().st_size / 1024:.1f} KiB, rescorer {rblob['model_id']}); "
+        f"onnxruntime vs torch: max abs diff {err:.3g}"
+    )
+    if err > TOLERANCE:
+        raise ExportError(f"rescorer exactness check failed (tolerance {TOLERANCE})")
+    return json.dumps({"file": rpath.name, "model_id": str(rblob["model_id"])})
+
+
+def with_rescorer(cfg: ExportConfig) -> int:
+    """An exported model given with --rescorer: written to -o with that rescorer and the defaults given."""
+    import onnx
+
+    from ..runtime.model import load_model
+    from .onnx_export import write_onnx
+
+    src = Path(cfg.checkpoint)
+    if cfg.output is None or Path(cfg.output).resolve() == src.resolve():
+        raise ExportError(f"{src}: give -o, another file, for the model with its rescorer")
+    if src.stem.endswith(".int8"):
+        raise ExportError(f"{src}: an int8 variant; give its fp32 model")
+    load_model(src, precision="fp32")  # a proposal model of this project, or a one-line error
+    try:
+        proto = onnx.load(str(src))
+        meta = {p.key: p.value for p in proto.metadata_props}
+        base = json.loads(meta.get(DEFAULTS_KEY, "{}"))
+    except (OSError, ValueError) as exc:  # loaded above, so hardly: a file changed in between
+        raise ExportError(f"{src}: cannot read its metadata ({exc})") from None
+    out = Path(cfg.output)
+    meta[DEFAULTS_KEY] = json.dumps(given_defaults(cfg, base))
+    meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out)
+    write_onnx(proto, meta, out)
+    print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {meta.get('model_id', '')})")
     if cfg.int8:
         write_int8(cfg, out)
     return 0

@@ -31,6 +31,7 @@ def objectness_names(levels: int) -> list[str]:
 RESCORE_FORMAT = "sonar-proposals-rescore"
 RESCORE_VERSION = 1
 RESCORE_CONFIG_KEY = "rescore_config"  # metadata key of the rescorer's JSON configuration
+RESCORER_KEY = "rescorer"  # a proposal model's metadata naming its rescorer: {"file": NAME, "model_id": ID}
 CROP_SIZE_KEY = "size"  # crop side in pixels (in the configuration)
 CROP_CONTEXT_KEY = "context"  # crop = box grown by this factor about its centre
 BOX_DELTAS_KEY = "box_deltas"  # the rescorer also predicts 4 box deltas per proposal

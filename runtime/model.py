@@ -39,6 +39,7 @@ from .contract import (
     METADATA_VERSION,
     MODEL_FULL_SCALE,
     MODEL_STRIDE,
+    RESCORER_KEY,
     objectness_names,
 )
 from .cpu import has_int8_dot
@@ -143,7 +144,7 @@ def parse_full_scale(path: Path, meta: dict) -> float:
 
 def parse_rescorer(path: Path, meta: dict) -> Path | None:
     """The optional ``rescorer`` metadata: ``{"file": NAME}``, a file in the model's own folder."""
-    text = meta.get("rescorer")
+    text = meta.get(RESCORER_KEY)
     if not text:
         return None
     try:

@@ -18,7 +18,9 @@ features of stage ``mask_stage`` (``--mask-stage``, default the second) against 
 pixels (the frames' masks, pasted objects included) in each cell of the crop: the object's extent,
 learnt for every crop, a target the same for every class. The convolution is not part of the exported
 rescorer (section 10b: on the second stage it lifts the leave-classes-out folds' withheld classes and
-costs the bundled model its val figures, on the first it lifts nothing, so it is no default).
+costs the bundled model its val figures, on the first it lifts nothing, so it is no default);
+``mask_schedule`` ``linear`` lets its weight fall from ``mask_weight`` at the first step to 0 at the
+last (section 10b: the folds keep less of the gain).
 ``paste_edge``: the share of pasted objects placed across the fan's edge
 (trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of
 the frame's own objects (with any overlap) less than those of pasted objects and of background;
@@ -159,7 +161,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         f"recall @10/@50 {before[0]:.3f}/{before[1]:.3f} ({engine.info.layout} kernels)",
         file=sys.stderr,
     )
-    history, best = [], float("inf")
+    history, best, step = [], float("inf"), 0
     model_id = cfg.model_id or f"rescore-{engine.model_id}-s{cfg.seed}"
     for epoch in range(cfg.epochs):
         t0, net = time.perf_counter(), net.train()
@@ -188,13 +190,15 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
                 target = torch.nn.functional.adaptive_avg_pool2d(
                     torch.from_numpy(tm[j].astype(np.float32) / 255)[:, None], f.shape[-2:]
                 )
-                loss = loss + cfg.mask_weight * torch.nn.functional.binary_cross_entropy_with_logits(
+                left = 1 - step / steps if cfg.mask_schedule == "linear" else 1.0
+                loss = loss + cfg.mask_weight * left * torch.nn.functional.binary_cross_entropy_with_logits(
                     aux(f), target
                 )
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
+            step += 1
             run += float(loss.detach()) * len(j)
         pv, dv = predict(vc, ve)
         val, rec = bce(pv, vy), rerank_recall(pv, vi, vp, vg, cfg.rerank, deltas=dv, nms_iou=cfg.nms)

@@ -11,6 +11,7 @@ from ..runtime.errors import ConfigError
 from ..runtime.model import LAYOUTS
 from .made import BASIC_SHAPES, SHAPES, shapes_arg
 
+MASK_SCHEDULES = ("constant", "linear")
 DESCRIPTION = "train the rescoring stage on a proposal model's own proposals"
 
 
@@ -48,6 +49,7 @@ class RescoreTrainConfig:
     speckle: float = 0.0  # >0: half the training crops get multiplicative speckle of this many looks
     mask_weight: float = 0.0  # >0: also learn which pixels of each crop are object (the frames' masks)
     mask_stage: int = 2  # the rescorer's stage (1-based) whose features learn them
+    mask_schedule: str = "constant"  # linear: the mask loss's weight falls to 0 by the last step
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
@@ -60,6 +62,8 @@ class RescoreTrainConfig:
             raise ConfigError(
                 f"--mask-stage must name one of the rescorer's {len(self.channels)} stages (1-based)"
             )
+        if self.mask_schedule not in MASK_SCHEDULES:
+            raise ConfigError(f"--mask-schedule must be one of {', '.join(MASK_SCHEDULES)}")
         if self.mask_weight > 0 and self.synthetic:
             raise ConfigError("--mask-weight needs the data's masks (masks/NAME.png), not --synthetic frames")
 
@@ -80,6 +84,10 @@ def parse_args(argv=None) -> RescoreTrainConfig:
         elif name == "layout":
             p.add_argument(
                 flag, choices=LAYOUTS, default=v, help="the proposal model's kernels (auto: a trial)"
+            )
+        elif name == "mask_schedule":
+            p.add_argument(
+                flag, choices=MASK_SCHEDULES, default=v, help="the mask loss's weight over training"
             )
         elif name == "paste_shapes":
             p.add_argument(flag, type=shapes_arg, default=v, metavar="LIST", help=f"of {','.join(SHAPES)}")

@@ -59,6 +59,58 @@ def test_export_writes_the_rescorer_beside_the_model(tmp_path, capsys):
     assert engine.default_config().rescore == 8
 
 
+def test_a_rescorer_given_to_an_exported_model_makes_the_same_files_as_the_checkpoint(tmp_path, capsys):
+    import onnx
+
+    out, _ = _pair(tmp_path)  # s1.pt exported with rs.pt: m.onnx, m.rescore.onnx
+    s1 = tmp_path / "s1.onnx"  # the first stage alone, some defaults of its own
+    assert main([str(tmp_path / "s1.pt"), "-o", str(s1), "--no-check", "--default-pre-nms", "300"]) == 0
+    given = tmp_path / "given.onnx"
+    argv = [str(s1), "--rescorer", str(tmp_path / "rs.pt"), "--default-rescore", "8", "-o", str(given)]
+    assert main(argv) == 0
+    a, b = onnx.load(str(out)), onnx.load(str(given))
+    assert a.graph.SerializeToString() == b.graph.SerializeToString()  # the same network
+    ma = {p.key: p.value for p in a.metadata_props}
+    mb = {p.key: p.value for p in b.metadata_props}
+    assert json.loads(mb.pop("rescorer")) == {"file": "given.rescore.onnx", "model_id": "test-rs"}
+    ma.pop("rescorer")
+    assert json.loads(mb["defaults"]) == {"pre_nms": 300, "rescore": 8}  # its own, and the one given
+    assert json.loads(ma.pop("defaults")) == {"rescore": 8}
+    mb.pop("defaults")
+    assert ma == mb
+    ra = onnx.load(str(tmp_path / "m.rescore.onnx"))
+    rb = onnx.load(str(tmp_path / "given.rescore.onnx"))
+    assert ra.graph.SerializeToString() == rb.graph.SerializeToString()
+    frame = synth_frame(3).image
+    cfg = ProposalConfig(top_k=20, nms_iou=0.5, rescore=8)
+    pa, pb = (
+        Engine(out, layout="blocked").propose(frame, cfg),
+        Engine(given, layout="blocked").propose(frame, cfg),
+    )
+    assert np.array_equal(pa.boxes, pb.boxes) and np.array_equal(pa.scores, pb.scores)
+    # the defaults given win over the model's own
+    again = tmp_path / "again.onnx"
+    assert (
+        main(
+            [str(given), "--rescorer", str(tmp_path / "rs.pt"), "--default-pre-nms", "500", "-o", str(again)]
+        )
+        == 0
+    )
+    assert Engine(again).default_config().pre_nms == 500 and Engine(again).default_config().rescore == 8
+    capsys.readouterr()
+    for argv, msg in (
+        ([str(s1), "--rescorer", str(tmp_path / "rs.pt")], "give -o, another file"),
+        ([str(s1), "--rescorer", str(tmp_path / "rs.pt"), "-o", str(s1)], "give -o, another file"),
+    ):
+        assert main(argv) == 1
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and msg in err, err
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    assert main([str(tmp_path / "junk.onnx"), "--rescorer", str(tmp_path / "rs.pt"), "-o", str(again)]) != 0
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "junk.onnx" in err, err
+
+
 @pytest.mark.parametrize("box_deltas", [False, True])
 def test_engine_reranks_the_best_proposals_by_the_rescorer(tmp_path, box_deltas):
     out, net = _pair(tmp_path, box_deltas=box_deltas)

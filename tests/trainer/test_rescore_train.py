@@ -126,3 +126,32 @@ def test_mask_weight_adds_a_loss_and_exports_the_same_rescorer(data_root, tmp_pa
     )  # the object-pixel head is not part of the rescorer
     for stage in ("1", "2"):  # the extent's cross-entropy (about 0.3-0.7 at the start)
         assert losses["1", stage] > losses["0", "2"] + 0.1
+
+
+def test_mask_schedule_linear_lowers_the_mask_loss_over_training(data_root, tmp_path, capsys):
+    val = tmp_path / "val.txt"
+    val.write_text("\n".join((data_root / "splits" / "val.txt").read_text().split()[:3]) + "\n")
+    common = ["--data", str(data_root), "--max-frames", "3", "--val-split", str(val), "--epochs", "1",
+              "--per-frame", "10", "--size", "8", "--channels", "4,4", "--hidden", "4",
+              "--batch-size", "16", "--lr", "0"]  # fmt: skip
+    losses = {}
+    for name, extra in (
+        ("none", []),
+        ("constant", ["--mask-weight", "1"]),
+        ("linear", ["--mask-weight", "1", "--mask-schedule", "linear"]),
+    ):
+        out = tmp_path / name
+        assert main([*common, *extra, "--out", str(out)]) == 0
+        losses[name] = json.loads((out / "history.json").read_text())[0]["train_loss"]
+        assert load_rescorer(out / "best.pt")[1]["training"]["config"]["mask_schedule"] == (
+            "linear" if name == "linear" else "constant"
+        )
+    # lr 0: the same network every step, so the runs differ only by the mask loss's weight: 1 every
+    # step, or 1, 0.75, 0.5, ... (the mean of the steps' weights, about half, not measured exactly)
+    excess_constant = losses["constant"] - losses["none"]
+    excess_linear = losses["linear"] - losses["none"]
+    assert 0.3 < excess_linear / excess_constant < 0.8
+    with pytest.raises(SystemExit) as e:
+        main(["--mask-schedule", "cosine"])
+    assert e.value.code == 2
+    assert "--mask-schedule" in capsys.readouterr().err.strip().splitlines()[-1]

@@ -7,7 +7,8 @@ search. Per fold two models are trained with the from-scratch recipe of ``fast-h
 warm-started from it, a model that saw every class, so it cannot stand for a fold), both stages: the
 first stage ``sonar-train --arch fast ... --hard-cells 64 --epochs
 16 --patience 6``, exported with pre-NMS 20000 (unchecked: the final export checks the same weights),
-the rescorer ``sonar-train-rescore ... --epochs 8 --rerank 100 --pre-nms 20000`` on its proposals, and
+the rescorer ``sonar-train-rescore ... --epochs 8 --rerank 100 --pre-nms 20000 --layout blocked`` on its
+proposals (the first stage's kernels fixed, not left to a timed trial), and
 both exported with the bundled defaults (``--default-rescore 100 --default-nms 0.5 --default-top-k 100
 --default-pre-nms 20000``). The command runs them in-process (their ``parse_args`` and ``train`` /
 ``train_rescorer`` / ``run``); each fold's card lists them as command lines. ``--paste N

@@ -23,6 +23,10 @@ FIRST_STAGE = ("--arch", "fast", "--channels", "12,12,24,4", "--hidden", "16", "
 FIRST_STAGE += ("--patience", "6", "--hard-cells", "64")
 STAGE1_EXPORT = ("--default-pre-nms", "20000", "--no-check")  # the same weights are checked at the end
 RESCORER = ("--rerank", "100", "--pre-nms", "20000")
+# The first stage's kernels while the rescorer learns its proposals, fixed: with a timed trial at load
+# (--layout auto) the kernels, and so some proposals and the rescorer, depend on the machine's load
+# (docs/RESULTS.md 10b); blocked is what the trial picked for the published folds' first stages.
+RESCORER += ("--layout", "blocked")
 # The rescorer's size (and jittered boxes) by recipe: fast-hard-v2's, or the bundled fast's
 # (runtime/models/MODEL_CARD.md, fast-rescore-s8pj8n).
 RESCORER_RECIPES = {

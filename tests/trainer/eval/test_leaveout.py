@@ -44,11 +44,12 @@ def test_steps_are_the_bundled_recipe(tmp_path):
     e1 = export_cli.parse_args(steps[1][1])
     assert e1.checkpoint.endswith("stage1/last.pt") and e1.default_pre_nms == 20000
     r = rescore.parse_args(steps[2][1])
-    assert (r.channels, r.epochs, r.rerank, r.pre_nms, r.model) == (
+    assert (r.channels, r.epochs, r.rerank, r.pre_nms, r.layout, r.model) == (
         (8, 12, 12),
         8,
         100,
         20000,
+        "blocked",
         str(tmp_path / "fold-2" / "reference" / "stage1.onnx"),
     )
     e2 = export_cli.parse_args(steps[3][1])
