@@ -64,6 +64,8 @@ class RescoreTrainConfig:
             )
         if self.mask_schedule not in MASK_SCHEDULES:
             raise ConfigError(f"--mask-schedule must be one of {', '.join(MASK_SCHEDULES)}")
+        if self.mask_schedule != "constant" and self.mask_weight == 0:
+            raise ConfigError("--mask-schedule needs --mask-weight > 0 (there is no mask loss to schedule)")
         if self.mask_weight > 0 and self.synthetic:
             raise ConfigError("--mask-weight needs the data's masks (masks/NAME.png), not --synthetic frames")
 

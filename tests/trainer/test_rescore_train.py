@@ -98,6 +98,7 @@ def test_mask_weight_is_checked_on_the_command_line(capsys):
         (["--mask-weight", "-1"], "--mask-weight"),
         (["--mask-weight", "1", "--channels", "8"], "--mask-stage"),  # stage 2 of a one-stage rescorer
         (["--mask-weight", "1", "--mask-stage", "0"], "--mask-stage"),
+        (["--mask-schedule", "linear"], "--mask-schedule"),  # no mask loss to schedule
     ):
         with pytest.raises(SystemExit) as e:
             main(args)
