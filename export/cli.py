@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..runtime.argtypes import non_negative_int, positive_int, top_k, unit_float
-from ..runtime.contract import DEFAULTS_KEY, RESCORER_KEY
+from ..runtime.contract import DEFAULT_KEYS, DEFAULTS_KEY, RESCORER_KEY
 from ..runtime.errors import SonarRuntimeError
 from .errors import CheckpointError, ExportError
 
@@ -50,7 +50,7 @@ def parse_args(argv=None) -> ExportConfig:
     p = argparse.ArgumentParser(prog="export-onnx", description=__doc__.splitlines()[0])
     p.add_argument(
         "checkpoint",
-        help="checkpoint written by sonar-train (.pt), or an exported model (.onnx, with --int8 or --rescorer)",
+        help="checkpoint by sonar-train (.pt), or an exported model (.onnx, with --int8 or --rescorer)",
     )
     p.add_argument("-o", "--output", help="ONNX file (default: the checkpoint's name with .onnx)")
     p.add_argument("--int8", action="store_true", help="also write a static int8 (QDQ) model, NAME.int8.onnx")
@@ -105,23 +105,23 @@ def run(cfg: ExportConfig) -> int:
             print(line)
         if checks.head_vs_fc > TOLERANCE or checks.ort_vs_torch > TOLERANCE:
             raise ExportError(f"exactness check failed (tolerance {TOLERANCE})")
-    if cfg.int8:
-        write_int8(cfg, out)
+    finish_int8(cfg, out)
     return 0
 
 
 def given_defaults(cfg: ExportConfig, base: dict | None = None) -> dict:
     """The model's recommended settings: ``base`` (an exported model's own) with those given laid over,
     in one order whichever way they came."""
-    given = {
-        "top_k": cfg.default_top_k,
-        "nms_iou": cfg.default_nms,
-        "pre_nms": cfg.default_pre_nms,
-        "rescore": cfg.default_rescore,
-        "max_side": cfg.default_max_side,
-    }
+    flags = (
+        cfg.default_top_k,
+        cfg.default_nms,
+        cfg.default_pre_nms,
+        cfg.default_rescore,
+        cfg.default_max_side,
+    )
+    given = dict(zip(DEFAULT_KEYS, flags, strict=True))
     merged = {**(base or {}), **{k: v for k, v in given.items() if v is not None}}
-    return {k: merged[k] for k in [*given, *merged] if k in merged}
+    return {k: merged[k] for k in DEFAULT_KEYS if k in merged}
 
 
 def write_rescorer(checkpoint: str, out: Path) -> str:
@@ -145,29 +145,44 @@ def with_rescorer(cfg: ExportConfig) -> int:
     """An exported model given with --rescorer: written to -o with that rescorer and the defaults given."""
     import onnx
 
-    from ..runtime.model import load_model
+    from ..runtime.model import read_metadata
     from .onnx_export import write_onnx
 
-    src = Path(cfg.checkpoint)
+    src = fp32_model(cfg.checkpoint)
     if cfg.output is None or Path(cfg.output).resolve() == src.resolve():
         raise ExportError(f"{src}: give -o, another file, for the model with its rescorer")
-    if src.stem.endswith(".int8"):
-        raise ExportError(f"{src}: an int8 variant; give its fp32 model")
-    load_model(src, precision="fp32")  # a proposal model of this project, or a one-line error
+    info = read_metadata(src)  # a proposal model of this project, or a one-line error
     try:
         proto = onnx.load(str(src))
-        meta = {p.key: p.value for p in proto.metadata_props}
-        base = json.loads(meta.get(DEFAULTS_KEY, "{}"))
-    except (OSError, ValueError) as exc:  # loaded above, so hardly: a file changed in between
-        raise ExportError(f"{src}: cannot read its metadata ({exc})") from None
-    out = Path(cfg.output)
-    meta[DEFAULTS_KEY] = json.dumps(given_defaults(cfg, base))
+    except (OSError, ValueError) as exc:  # read above, so hardly: a file changed in between
+        raise ExportError(f"{src}: cannot read it ({exc})") from None
+    out, meta = Path(cfg.output), dict(info.metadata)
+    meta[DEFAULTS_KEY] = json.dumps(given_defaults(cfg, info.defaults))
     meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out)
     write_onnx(proto, meta, out)
-    print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {meta.get('model_id', '')})")
+    print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {info.model_id})")
+    finish_int8(cfg, out)
+    return 0
+
+
+def fp32_model(path: str) -> Path:
+    """An exported model given on the command line: refused if it is an int8 variant."""
+    src = Path(path)
+    if src.stem.endswith(".int8"):
+        raise ExportError(f"{src}: an int8 variant; give its fp32 model")
+    return src
+
+
+def finish_int8(cfg: ExportConfig, out: Path) -> None:
+    """Write ``out``'s int8 variant with --int8; without, remove one left from an earlier export (the
+    engine would load it, with that export's network, rescorer and defaults)."""
+    from ..runtime.model import int8_variant
+
     if cfg.int8:
         write_int8(cfg, out)
-    return 0
+    elif int8_variant(out).is_file():
+        int8_variant(out).unlink()
+        print(f"removed {int8_variant(out)} (an earlier export's; give --int8 for a new one)")
 
 
 def int8_only(cfg: ExportConfig) -> int:
@@ -178,7 +193,6 @@ def int8_only(cfg: ExportConfig) -> int:
         flag
         for flag, v in (
             ("-o", cfg.output),
-            ("--rescorer", cfg.rescorer),
             ("--default-top-k", cfg.default_top_k),
             ("--default-nms", cfg.default_nms),
             ("--default-pre-nms", cfg.default_pre_nms),
@@ -188,15 +202,11 @@ def int8_only(cfg: ExportConfig) -> int:
         if v is not None
     ]
     if given:
-        raise ExportError(
-            f"{cfg.checkpoint}: {', '.join(given)} apply to checkpoints, not to an exported model"
-        )
+        raise ExportError(f"{cfg.checkpoint}: {', '.join(given)} need --rescorer for an exported model")
     if not cfg.int8:
-        raise ExportError(f"{cfg.checkpoint}: an exported model gets only its int8 variant: give --int8")
-    src = Path(cfg.checkpoint)
+        raise ExportError(f"{cfg.checkpoint}: an exported model: give --int8, or --rescorer with -o")
+    src = fp32_model(cfg.checkpoint)
     load_model(src, precision="fp32")  # a proposal model of this project, or a one-line error
-    if src.stem.endswith(".int8"):
-        raise ExportError(f"{src}: already an int8 variant")
     write_int8(cfg, src)
     return 0
 

@@ -19,8 +19,8 @@ pixels (the frames' masks, pasted objects included) in each cell of the crop: th
 learnt for every crop, a target the same for every class. The convolution is not part of the exported
 rescorer (section 10b: on the second stage it lifts the leave-classes-out folds' withheld classes and
 costs the bundled model its val figures, on the first it lifts nothing, so it is no default);
-``mask_schedule`` ``linear`` lets its weight fall from ``mask_weight`` at the first step to 0 at the
-last (section 10b: the folds keep less of the gain).
+``mask_schedule`` ``linear`` lets its weight fall from ``mask_weight`` at the first step towards 0
+(:func:`mask_share`; section 10b: the folds keep less of the gain).
 ``paste_edge``: the share of pasted objects placed across the fan's edge
 (trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of
 the frame's own objects (with any overlap) less than those of pasted objects and of background;
@@ -57,7 +57,7 @@ from .rescore_crops import proposal_crops, speckled
 
 STAGE_LAYERS = 3  # export/rescore.py RescoreNet: Conv ReLU MaxPool per stage
 
-__all__ = ["RescoreTrainConfig", "main", "parse_args", "rerank_recall", "train_rescorer"]
+__all__ = ["RescoreTrainConfig", "main", "mask_share", "parse_args", "rerank_recall", "train_rescorer"]
 
 
 def rerank_recall(
@@ -78,6 +78,12 @@ def rerank_recall(
         )
         ranks.append(first_hit(g, out))
     return [float(x) for x in recall_at_k(np.concatenate(ranks) if ranks else np.zeros(0), ks)]
+
+
+def mask_share(step: int, steps: int, schedule: str) -> float:
+    """The share of ``mask_weight`` the object-pixel loss gets at ``step`` (0-based) of ``steps``:
+    always 1 (``constant``), or 1, 1 - 1/N, ..., 1/N (``linear``: towards 0 over the N steps)."""
+    return 1.0 - step / steps if schedule == "linear" else 1.0
 
 
 def train_rescorer(cfg: RescoreTrainConfig) -> dict:
@@ -190,7 +196,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
                 target = torch.nn.functional.adaptive_avg_pool2d(
                     torch.from_numpy(tm[j].astype(np.float32) / 255)[:, None], f.shape[-2:]
                 )
-                left = 1 - step / steps if cfg.mask_schedule == "linear" else 1.0
+                left = mask_share(step, steps, cfg.mask_schedule)
                 loss = loss + cfg.mask_weight * left * torch.nn.functional.binary_cross_entropy_with_logits(
                     aux(f), target
                 )

@@ -49,7 +49,7 @@ class RescoreTrainConfig:
     speckle: float = 0.0  # >0: half the training crops get multiplicative speckle of this many looks
     mask_weight: float = 0.0  # >0: also learn which pixels of each crop are object (the frames' masks)
     mask_stage: int = 2  # the rescorer's stage (1-based) whose features learn them
-    mask_schedule: str = "constant"  # linear: the mask loss's weight falls to 0 by the last step
+    mask_schedule: str = "constant"  # linear: the mask loss's weight falls towards 0 over the steps
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"

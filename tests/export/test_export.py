@@ -100,21 +100,25 @@ def test_int8_variant_of_an_exported_model(tmp_path, capsys):
     assert (tmp_path / "e.onnx").read_bytes() == before  # the model itself is left as it was
     assert read_metadata(tmp_path / "e.int8.onnx").model_id == "test-tiny-int8"
     for args, match in [
-        ([], "e.onnx: an exported model gets only its int8 variant: give --int8"),
+        ([], "e.onnx: an exported model: give --int8, or --rescorer with -o"),
         (
             ["--int8", "-o", str(tmp_path / "x.onnx")],
-            "e.onnx: -o apply to checkpoints, not to an exported model",
+            "e.onnx: -o need --rescorer for an exported model",
         ),
-        (["--int8", "--default-top-k", "5"], "e.onnx: --default-top-k apply to checkpoints"),
+        (["--int8", "--default-top-k", "5"], "e.onnx: --default-top-k need --rescorer"),
     ]:
         assert main([str(tmp_path / "e.onnx"), *args]) == 1
         err = capsys.readouterr().err
         assert match in err and err.count("\n") == 1
     assert main([str(tmp_path / "e.int8.onnx"), "--int8"]) == 1
-    assert "e.int8.onnx: already an int8 variant" in capsys.readouterr().err
+    assert "e.int8.onnx: an int8 variant; give its fp32 model" in capsys.readouterr().err
     (tmp_path / "n.onnx").write_bytes(b"not onnx")
     assert main([str(tmp_path / "n.onnx"), "--int8"]) == 1
     assert "n.onnx" in capsys.readouterr().err and not (tmp_path / "n.int8.onnx").exists()
+    # exported again without --int8: the old int8 variant (the engine would load it) goes
+    assert main([str(ckpt), "-o", str(tmp_path / "e.onnx"), "--no-check"]) == 0
+    assert "removed " + str(tmp_path / "e.int8.onnx") in capsys.readouterr().out
+    assert not (tmp_path / "e.int8.onnx").exists()
 
 
 def test_a_quantisation_that_fails_half_way_leaves_no_file(tmp_path, monkeypatch):

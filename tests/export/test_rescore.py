@@ -88,6 +88,12 @@ def test_a_rescorer_given_to_an_exported_model_makes_the_same_files_as_the_check
         Engine(given, layout="blocked").propose(frame, cfg),
     )
     assert np.array_equal(pa.boxes, pb.boxes) and np.array_equal(pa.scores, pb.scores)
+    # a model with no defaults of its own, written into a folder not yet there
+    bare = tmp_path / "bare.onnx"
+    assert main([str(tmp_path / "s1.pt"), "-o", str(bare), "--no-check"]) == 0
+    deep = tmp_path / "new" / "dir" / "d.onnx"
+    assert main([str(bare), "--rescorer", str(tmp_path / "rs.pt"), "-o", str(deep)]) == 0
+    assert Engine(deep).second is not None and Engine(deep).model.defaults == {}
     # the defaults given win over the model's own
     again = tmp_path / "again.onnx"
     assert (
@@ -98,15 +104,17 @@ def test_a_rescorer_given_to_an_exported_model_makes_the_same_files_as_the_check
     )
     assert Engine(again).default_config().pre_nms == 500 and Engine(again).default_config().rescore == 8
     capsys.readouterr()
+    (tmp_path / "s1.int8.onnx").write_bytes(s1.read_bytes())
     for argv, msg in (
         ([str(s1), "--rescorer", str(tmp_path / "rs.pt")], "give -o, another file"),
         ([str(s1), "--rescorer", str(tmp_path / "rs.pt"), "-o", str(s1)], "give -o, another file"),
+        ([str(tmp_path / "s1.int8.onnx"), "--rescorer", str(tmp_path / "rs.pt"), "-o", str(again)], "int8"),
     ):
         assert main(argv) == 1
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and msg in err, err
     (tmp_path / "junk.onnx").write_bytes(b"not a model")
-    assert main([str(tmp_path / "junk.onnx"), "--rescorer", str(tmp_path / "rs.pt"), "-o", str(again)]) != 0
+    assert main([str(tmp_path / "junk.onnx"), "--rescorer", str(tmp_path / "rs.pt"), "-o", str(again)]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "junk.onnx" in err, err
 

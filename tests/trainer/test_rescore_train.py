@@ -9,7 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from sonar_proposals.export.rescore import load_rescorer  # noqa: E402
-from sonar_proposals.trainer.rescore import main, rerank_recall  # noqa: E402
+from sonar_proposals.trainer.rescore import main, mask_share, rerank_recall  # noqa: E402
 
 
 def test_rerank_recall_by_hand():
@@ -127,6 +127,11 @@ def test_mask_weight_adds_a_loss_and_exports_the_same_rescorer(data_root, tmp_pa
     )  # the object-pixel head is not part of the rescorer
     for stage in ("1", "2"):  # the extent's cross-entropy (about 0.3-0.7 at the start)
         assert losses["1", stage] > losses["0", "2"] + 0.1
+
+
+def test_mask_share_by_hand():
+    assert [mask_share(i, 4, "linear") for i in range(4)] == [1.0, 0.75, 0.5, 0.25]
+    assert [mask_share(i, 4, "constant") for i in range(4)] == [1.0] * 4
 
 
 def test_mask_schedule_linear_lowers_the_mask_loss_over_training(data_root, tmp_path, capsys):
