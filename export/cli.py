@@ -27,6 +27,15 @@ from .errors import CheckpointError, ExportError
 # tiny model's onnxruntime-vs-torch check gave 1.007e-5 (1e-5 failed it); a wrong rewrite (padding, a
 # transposed kernel) differs by 1e-2 and more.
 TOLERANCE = 5e-5
+# The recommended settings stored in a model (runtime/contract.py DEFAULT_KEYS) and the ExportConfig
+# fields (--default-* flags) that give them.
+DEFAULT_FIELDS = dict(
+    zip(
+        DEFAULT_KEYS,
+        ("default_top_k", "default_nms", "default_pre_nms", "default_rescore", "default_max_side"),
+        strict=True,
+    )
+)
 
 
 @dataclass(frozen=True)
@@ -112,14 +121,7 @@ def run(cfg: ExportConfig) -> int:
 def given_defaults(cfg: ExportConfig, base: dict | None = None) -> dict:
     """The model's recommended settings: ``base`` (an exported model's own) with those given laid over,
     in one order whichever way they came."""
-    flags = (
-        cfg.default_top_k,
-        cfg.default_nms,
-        cfg.default_pre_nms,
-        cfg.default_rescore,
-        cfg.default_max_side,
-    )
-    given = dict(zip(DEFAULT_KEYS, flags, strict=True))
+    given = {k: getattr(cfg, field) for k, field in DEFAULT_FIELDS.items()}
     merged = {**(base or {}), **{k: v for k, v in given.items() if v is not None}}
     return {k: merged[k] for k in DEFAULT_KEYS if k in merged}
 
@@ -187,26 +189,19 @@ def finish_int8(cfg: ExportConfig, out: Path) -> None:
 
 def int8_only(cfg: ExportConfig) -> int:
     """An exported model given: its int8 variant only (the export settings do not apply)."""
-    from ..runtime.model import load_model
+    from ..runtime.model import read_metadata
 
-    given = [
-        flag
-        for flag, v in (
-            ("-o", cfg.output),
-            ("--default-top-k", cfg.default_top_k),
-            ("--default-nms", cfg.default_nms),
-            ("--default-pre-nms", cfg.default_pre_nms),
-            ("--default-rescore", cfg.default_rescore),
-            ("--default-max-side", cfg.default_max_side),
-        )
-        if v is not None
-    ]
+    flags = {
+        "-o": cfg.output,
+        **{"--" + f.replace("_", "-"): getattr(cfg, f) for f in DEFAULT_FIELDS.values()},
+    }
+    given = [flag for flag, v in flags.items() if v is not None]
     if given:
         raise ExportError(f"{cfg.checkpoint}: {', '.join(given)} need --rescorer for an exported model")
     if not cfg.int8:
         raise ExportError(f"{cfg.checkpoint}: an exported model: give --int8, or --rescorer with -o")
     src = fp32_model(cfg.checkpoint)
-    load_model(src, precision="fp32")  # a proposal model of this project, or a one-line error
+    read_metadata(src)  # a proposal model of this project, or a one-line error
     write_int8(cfg, src)
     return 0
 
