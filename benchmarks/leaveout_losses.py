@@ -7,8 +7,10 @@ rescorers together do (issue 16; a diagnostic on val, not a choice).
 For every withheld box (models/leave-out/fold-N/fold.json) missed in the best 50 (IoU 0.5), the stage
 that lost it: the first stage's best 100 had no box at IoU >= 0.3 with it; or the final best 100 have
 one at 0.3-0.5 only (a loose box the rescorer did not make tight); or a hit ranked 50-99 (scoring).
-Per class: recall @50 and the first stage's best-100 recall at IoU 0.5 and 0.3; the same for the boxes
-across the fan's edge (more than 5 % of their pixels outside the fan, where the frame is 0: an object
+Per class: recall @50 at IoU 0.5 and 0.3 (found, however loosely boxed) and the first stage's
+best-100 recall at IoU 0.5 and 0.3; how the best box of the final 50 misses each box (its mean IoU,
+the mean log of its width and height over the box's, and of their absolute values: a box that is too
+small has a negative log); the same for the boxes across the fan's edge (more than 5 % of their pixels outside the fan, where the frame is 0: an object
 the edge cuts, boxed whole) and the boxes inside it. With ``--rescorer``
 (two or more rescorer files trained on the same first stage): recall @10 / @50 / @100 / @300 of each
 alone and of their mean (scores and refined boxes averaged, then the engine's re-ranking).
@@ -37,6 +39,16 @@ def outside(image: np.ndarray, box) -> float:
     x0, y0, x1, y1 = (int(round(float(v))) for v in box)
     region = image[max(y0, 0) : max(y1, 0), max(x0, 0) : max(x1, 0)]
     return float((region == 0).mean()) if region.size else 0.0
+
+
+def extent(box: np.ndarray, finals: np.ndarray, iou: np.ndarray) -> tuple[float, float, float]:
+    """How the best-IoU box of ``finals`` (K, 4) misses ``box``: (its IoU, log of its width over the
+    box's, log of its height over the box's); (0, nan, nan) when ``finals`` is empty."""
+    if not len(finals):
+        return 0.0, float("nan"), float("nan")
+    b = finals[int(iou.argmax())]
+    w, h = b[2] - b[0], b[3] - b[1]
+    return float(iou.max()), float(np.log(w / (box[2] - box[0]))), float(np.log(h / (box[3] - box[1])))
 
 
 def main() -> None:
@@ -72,7 +84,8 @@ def main() -> None:
         for j, i in enumerate(keep):
             hit = np.nonzero(iou[j] >= 0.5)[0]
             rank = int(hit[0]) if len(hit) else 10**6
-            found = (rank < 50, first[j] >= 0.5, first[j] >= 0.3)
+            found = (rank < 50, bool(iou[j][:50].max(initial=0) >= 0.3), first[j] >= 0.5, first[j] >= 0.3)
+            found += extent(g[j], final[:50], iou[j][:50])
             per_class[labels[i]].append(found)
             per_place[
                 "across the fan's edge" if outside(image, boxes[i]) > ACROSS else "inside the fan"
@@ -96,9 +109,13 @@ def main() -> None:
     for why, k in lost.most_common():
         print(f"  {k:3d}  {why}")
     for cls, v in [*sorted(per_class.items()), *sorted(per_place.items())]:
-        r50, s5, s3 = (float(np.mean([t[i] for t in v])) for i in range(3))
+        t = np.array(v, np.float64)  # (boxes, 7)
+        r50, f50, s5, s3, best = np.nanmean(t[:, :5], 0)
+        lw, lh, aw, ah = (*np.nanmean(t[:, 5:], 0), *np.nanmean(np.abs(t[:, 5:]), 0))
         print(
-            f"  {cls:16s} {len(v):3d} boxes: @50 {r50:.3f}; first stage best 100 at IoU 0.5 {s5:.3f}, 0.3 {s3:.3f}"
+            f"  {cls:16s} {len(v):3d} boxes: @50 {r50:.3f} (IoU 0.3: {f50:.3f}); first stage best 100 at "
+            f"IoU 0.5 {s5:.3f}, 0.3 {s3:.3f}; best of 50: IoU {best:.3f}, log w {lw:+.3f} h {lh:+.3f}, "
+            f"|log w| {aw:.3f} |log h| {ah:.3f}"
         )
 
     def recall(which: list[int]) -> str:
