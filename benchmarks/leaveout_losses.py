@@ -10,10 +10,11 @@ one at 0.3-0.5 only (a loose box the rescorer did not make tight); or a hit rank
 Per class: recall @50 at IoU 0.5 and 0.3 (found, however loosely boxed) and the first stage's
 best-100 recall at IoU 0.5 and 0.3; how the best box of the final 50 misses each box (its mean IoU,
 the mean log of its width and height over the box's, and of their absolute values: a box that is too
-small has a negative log); the same for the boxes across the fan's edge (more than 5 % of their pixels outside the fan, where the frame is 0: an object
-the edge cuts, boxed whole) and the boxes inside it. With ``--rescorer``
-(two or more rescorer files trained on the same first stage): recall @10 / @50 / @100 / @300 of each
-alone and of their mean (scores and refined boxes averaged, then the engine's re-ranking).
+small has a negative log); the same for the boxes across the fan's edge (more than 5 % of their
+pixels outside the fan, where the frame is 0: an object the edge cuts, boxed whole) and the boxes
+inside it. With ``--rescorer`` (two or more rescorer files trained on the same first stage): recall
+@10 / @50 / @100 / @300 of each alone and of their mean (scores and refined boxes averaged, then the
+engine's re-ranking).
 """
 
 import argparse
@@ -43,12 +44,15 @@ def outside(image: np.ndarray, box) -> float:
 
 def extent(box: np.ndarray, finals: np.ndarray, iou: np.ndarray) -> tuple[float, float, float]:
     """How the best-IoU box of ``finals`` (K, 4) misses ``box``: (its IoU, log of its width over the
-    box's, log of its height over the box's); (0, nan, nan) when ``finals`` is empty."""
-    if not len(finals):
+    box's, log of its height over the box's); the logs nan where no box overlaps it or a side is 0."""
+    best = float(iou.max(initial=0))
+    if best == 0:
         return 0.0, float("nan"), float("nan")
     b = finals[int(iou.argmax())]
-    w, h = b[2] - b[0], b[3] - b[1]
-    return float(iou.max()), float(np.log(w / (box[2] - box[0]))), float(np.log(h / (box[3] - box[1])))
+    sides = np.array([b[2] - b[0], b[3] - b[1], box[2] - box[0], box[3] - box[1]], np.float64)
+    if (sides <= 0).any():
+        return best, float("nan"), float("nan")
+    return best, float(np.log(sides[0] / sides[2])), float(np.log(sides[1] / sides[3]))
 
 
 def main() -> None:

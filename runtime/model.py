@@ -213,6 +213,12 @@ def choose_precision(p: Path, threads: int, precision: str, layout: str = "auto"
     if precision == "int8":
         if not q.is_file():
             raise ModelError(f"{q}: int8 variant not found")
+        if not has_int8_dot():  # e.g. AVX2 alone: vpmaddubsw's 16-bit sums can saturate
+            log.warning(
+                "%s: int8 asked for on a CPU without integer dot-product instructions, where onnxruntime's "
+                "8-bit kernels round coarser (docs/RESULTS.md, section 9); --precision auto runs fp32 here",
+                q,
+            )
         files = [(q, "int8")]
     elif precision == "auto":
         if not q.is_file():

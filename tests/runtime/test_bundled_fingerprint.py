@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sonar_proposals.runtime.cpu import has_int8_dot, read_cpuinfo
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.model import bundled_models
 from sonar_proposals.runtime.png import read_png
@@ -25,10 +26,19 @@ from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k
 
 pytestmark = pytest.mark.data
 
+# per fp32 SIMD level (runtime/cpu.py CpuInfo.simd): onnxruntime's AVX-512 and AVX2 kernels sum in
+# different orders, so the last bits, and with them some proposals, differ between the two
 PINNED = {
-    "fast": "cabead61ed41ea72cd4bcc2d4d62fda3fe80a1c560e674aebeeb9c27ddda2c48",
-    "tiny": "9da342369026753991d30036e9b0aa40ad7ddb390a4dfa2bfa4fbbc82013fa66",
+    "avx512f": {  # Xeon (the pins' first machine)
+        "fast": "cabead61ed41ea72cd4bcc2d4d62fda3fe80a1c560e674aebeeb9c27ddda2c48",
+        "tiny": "9da342369026753991d30036e9b0aa40ad7ddb390a4dfa2bfa4fbbc82013fa66",
+    },
+    "avx2+fma": {  # AMD EPYC (family 25) without AVX-512
+        "fast": "3edfc7df4a575c8adc4bff00a510bd81e6a3c10b714ee699a1f8ddcd0de7af99",
+        "tiny": "f0ec225fef29b1667ef4d4239148c9dd3ddae4e22d0334646193f6736a93d123",
+    },
 }
+MODELS = ("fast", "tiny")
 CARD = Path(bundled_models()["fast"]).with_name("MODEL_CARD.md")
 KS = (10, 50, 100, 300)
 
@@ -50,8 +60,11 @@ def card_recall() -> dict[str, tuple[float, ...]]:
     return dict(zip(("fast", "tiny"), figures))
 
 
-@pytest.mark.parametrize("name", sorted(PINNED))
+@pytest.mark.parametrize("name", MODELS)
 def test_bundled_model_fingerprint(val, name):
+    simd = read_cpuinfo().simd
+    if simd not in PINNED:
+        pytest.skip(f"no fingerprint pinned for onnxruntime's {simd} kernels")
     frames, _ = val
     engine = Engine(name, precision="fp32", layout="blocked")  # the file and kernels the pins were made with
     cfg = engine.default_config()
@@ -62,10 +75,10 @@ def test_bundled_model_fingerprint(val, name):
         digest.update(p.boxes.tobytes())
         digest.update(p.scores.tobytes())
     assert len(frames) == 249
-    assert digest.hexdigest() == PINNED[name]
+    assert digest.hexdigest() == PINNED[simd][name]
 
 
-@pytest.mark.parametrize("name", sorted(PINNED))
+@pytest.mark.parametrize("name", MODELS)
 def test_bundled_model_recall_matches_card(val, name):
     assert val_recall(val, Engine(name, precision="fp32")) == card_recall()[name]
 
@@ -78,12 +91,16 @@ def val_recall(val, engine: Engine) -> tuple[float, ...]:
 
 
 def test_tiny_int8_variant_recall_matches_card(val):
-    """The int8 variant's row of the card; its integer kernels differ between CPUs (VNNI, AVX2) in how
-    they round back to float, so within 0.005 of the card, and never 0.01 below the fp32 file."""
+    """The int8 variant's row of the card, measured where the CPU has integer dot products (VNNI), the
+    only CPUs where ``--precision auto`` picks it: there within 0.005 of the card (their kernels round
+    back to float differently); on every CPU never 0.01 below the fp32 file (AVX2 alone saturates some
+    16-bit sums: @10 0.910 against the card's 0.930 on an AMD EPYC without VNNI)."""
     row = next(
         ln for ln in CARD.read_text().splitlines() if ln.startswith("| val recall of the int8 variant")
     )
     card = tuple(float(x) for x in re.findall(r"\d\.\d{3}", row.split("|")[3]))
     got = val_recall(val, Engine("tiny", precision="int8"))
-    assert len(card) == 4 and max(abs(a - b) for a, b in zip(got, card)) <= 0.005, (got, card)
+    assert len(card) == 4
+    if has_int8_dot():
+        assert max(abs(a - b) for a, b in zip(got, card)) <= 0.005, (got, card)
     assert all(a >= b - 0.01 for a, b in zip(got, card_recall()["tiny"]))

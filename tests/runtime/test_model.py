@@ -106,6 +106,7 @@ def test_broken_int8_variant_is_passed_over_by_auto_only(tmp_path, caplog):
 def test_bundled_tiny_has_an_int8_variant_that_agrees_with_fp32():
     import numpy as np
     from sonar_proposals.runtime.boxes import box_iou
+    from sonar_proposals.runtime.cpu import has_int8_dot
     from sonar_proposals.runtime.model import bundled_models, int8_variant, load_model
     from sonar_proposals.runtime.synth import synth_frame
 
@@ -117,7 +118,9 @@ def test_bundled_tiny_has_an_int8_variant_that_agrees_with_fp32():
     x = synth_frame(5).image.astype(np.float32)[None, None]
     a, b = s32.run(None, {"frame": x}), s8.run(None, {"frame": x})
     err = max(float(np.abs(u - v).max()) for u, v in zip(a, b))
-    assert 0 < err < 0.1  # a different computation, close to the fp32 one
+    # a different computation, close to the fp32 one; without integer dot products (AVX2 alone) some
+    # 16-bit sums saturate: up to 0.19 on the six synthetic frames on an AMD EPYC, 0.13 on this one
+    assert 0 < err < (0.1 if has_int8_dot() else 0.25)
     # the proposals: every synthetic object the fp32 file finds in its best 10, the int8 one finds in its
     # best 20 (the order of near-equal scores may change)
     e32, e8 = Engine(tiny, precision="fp32"), Engine(tiny, precision="int8")
@@ -156,3 +159,17 @@ def test_layout_asked_for_or_chosen_by_trial(tmp_path, caplog):
         info = load_model(path, precision="fp32")[1]
     assert info.layout in ("blocked", "plain")
     assert "trial fp32 blocked" in caplog.text and "fp32 plain" in caplog.text
+
+
+def test_int8_forced_without_integer_dot_products_warns(caplog):
+    """``precision="int8"`` on a CPU without VNNI or ARM dot products (where auto would run fp32, and
+    the 8-bit kernels round coarser) logs a warning naming the file; with them it does not."""
+    import logging
+
+    from sonar_proposals.runtime.cpu import has_int8_dot
+    from sonar_proposals.runtime.model import bundled_models, load_model
+
+    with caplog.at_level(logging.WARNING, logger="sonar_proposals.runtime.model"):
+        load_model(bundled_models()["tiny"], precision="int8")
+    warned = "tiny.int8.onnx: int8 asked for on a CPU without integer dot-product" in caplog.text
+    assert warned == (not has_int8_dot())

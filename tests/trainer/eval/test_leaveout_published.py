@@ -30,7 +30,8 @@ ROWS = {0.5: "| classes never seen in training", 0.3: "| the same, found (IoU 0.
 def card_row(start: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """The card's row that starts with ``start``: its first four figures (withheld) and the four after
     "against"."""
-    row = next(ln for ln in CARD.read_text().splitlines() if ln.startswith(start))
+    row = next((ln for ln in CARD.read_text().splitlines() if ln.startswith(start)), None)
+    assert row is not None, f"{CARD}: no row starting {start!r}"
     cell = row.strip("|").split("|")[1]
     withheld, rest = cell.split("against", 1)
     figures = [tuple(float(x) for x in re.findall(r"\d\.\d{3}", part)[:4]) for part in (withheld, rest)]
