@@ -201,6 +201,9 @@ def _trial_ms(sess, side: int = TRIAL_SIDE, runs: int = TRIAL_RUNS) -> float:
     return best * 1000
 
 
+_WARNED_INT8: set[Path] = set()  # int8 files forced on a CPU without integer dot products, warned of
+
+
 def choose_precision(p: Path, threads: int, precision: str, layout: str = "auto"):
     """(file, session, precision, layout, reason) for ``precision`` in :data:`PRECISIONS` and ``layout``
     in :data:`LAYOUTS` (module docstring)."""
@@ -213,10 +216,11 @@ def choose_precision(p: Path, threads: int, precision: str, layout: str = "auto"
     if precision == "int8":
         if not q.is_file():
             raise ModelError(f"{q}: int8 variant not found")
-        if not has_int8_dot():  # e.g. AVX2 alone: vpmaddubsw's 16-bit sums can saturate
+        if not has_int8_dot() and q not in _WARNED_INT8:  # once per file, however many engines load it
+            _WARNED_INT8.add(q)  # AVX2 alone: its 8-bit kernels' 16-bit sums can saturate
             log.warning(
                 "%s: int8 asked for on a CPU without integer dot-product instructions, where onnxruntime's "
-                "8-bit kernels round coarser (docs/RESULTS.md, section 9); --precision auto runs fp32 here",
+                "8-bit kernels can saturate (docs/RESULTS.md, section 9); --precision auto runs fp32 here",
                 q,
             )
         files = [(q, "int8")]

@@ -3,10 +3,13 @@
 The fingerprint of a model is the SHA-256 over, frame by frame in split order, the float32 bytes of its
 boxes (N, 4) and then of its scores (N,), at the model's default settings (``Engine.default_config()``).
 The pinned values were computed with onnxruntime's blocked kernels (``layout="blocked"``; ``auto``
-picks by a timed trial, and the plain kernels round differently in the last bit): ``tiny``'s before
-the issue-11 refactor of the stages, ``fast``'s when its rescorer became ``fast-rescore-s8pj8n`` (issue 16, no size cue); a
-change of any bit of any proposal changes them. The recall test checks the figures of runtime/models/MODEL_CARD.md with the
-project's own metric code (trainer/metrics.py).
+picks by a timed trial, and the plain kernels round differently in the last bit), one per fp32 SIMD
+level (onnxruntime and numpy pick AVX-512 or AVX2 code, which sum in different orders): ``tiny``'s
+before the issue-11 refactor of the stages, ``fast``'s when its rescorer became ``fast-rescore-s8pj8n``
+(issue 16, no size cue), both on AVX-512; the AVX2 pair in session 14 (onnxruntime 1.32.0, numpy
+2.4.6). A change of any bit of any proposal changes them; a release of either library that changes
+its kernels would too (the failure prints the new digest). The recall test checks the figures of
+runtime/models/MODEL_CARD.md with the project's own metric code (trainer/eval/metrics.py).
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ PINNED = {
     },
 }
 MODELS = ("fast", "tiny")
+# tiny.int8.onnx forced on an AMD EPYC (family 25; AVX2, no VNNI), val @10/@50/@100/@300 (session 14)
+AVX2_INT8 = (0.910, 0.980, 0.986, 0.994)
 CARD = Path(bundled_models()["fast"]).with_name("MODEL_CARD.md")
 KS = (10, 50, 100, 300)
 
@@ -63,8 +68,6 @@ def card_recall() -> dict[str, tuple[float, ...]]:
 @pytest.mark.parametrize("name", MODELS)
 def test_bundled_model_fingerprint(val, name):
     simd = read_cpuinfo().simd
-    if simd not in PINNED:
-        pytest.skip(f"no fingerprint pinned for onnxruntime's {simd} kernels")
     frames, _ = val
     engine = Engine(name, precision="fp32", layout="blocked")  # the file and kernels the pins were made with
     cfg = engine.default_config()
@@ -75,7 +78,10 @@ def test_bundled_model_fingerprint(val, name):
         digest.update(p.boxes.tobytes())
         digest.update(p.scores.tobytes())
     assert len(frames) == 249
-    assert digest.hexdigest() == PINNED[simd][name]
+    got = digest.hexdigest()
+    if simd not in PINNED:
+        pytest.skip(f"no {name} fingerprint pinned for {simd} kernels (this CPU gives {got})")
+    assert got == PINNED[simd][name], f"{name} on {simd}: {got}"
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -93,14 +99,16 @@ def val_recall(val, engine: Engine) -> tuple[float, ...]:
 def test_tiny_int8_variant_recall_matches_card(val):
     """The int8 variant's row of the card, measured where the CPU has integer dot products (VNNI), the
     only CPUs where ``--precision auto`` picks it: there within 0.005 of the card (their kernels round
-    back to float differently); on every CPU never 0.01 below the fp32 file (AVX2 alone saturates some
-    16-bit sums: @10 0.910 against the card's 0.930 on an AMD EPYC without VNNI)."""
+    back to float differently). With AVX2 alone, whose 8-bit kernels can saturate 16-bit sums, within
+    0.005 of what an AMD EPYC without VNNI gave (:data:`AVX2_INT8`). On every CPU never 0.01 below the
+    fp32 file."""
     row = next(
         ln for ln in CARD.read_text().splitlines() if ln.startswith("| val recall of the int8 variant")
     )
     card = tuple(float(x) for x in re.findall(r"\d\.\d{3}", row.split("|")[3]))
     got = val_recall(val, Engine("tiny", precision="int8"))
     assert len(card) == 4
-    if has_int8_dot():
-        assert max(abs(a - b) for a, b in zip(got, card)) <= 0.005, (got, card)
+    want = card if has_int8_dot() else AVX2_INT8 if read_cpuinfo().simd == "avx2+fma" else None
+    if want is not None:
+        assert max(abs(a - b) for a, b in zip(got, want)) <= 0.005, (got, want)
     assert all(a >= b - 0.01 for a, b in zip(got, card_recall()["tiny"]))

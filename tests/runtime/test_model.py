@@ -161,15 +161,20 @@ def test_layout_asked_for_or_chosen_by_trial(tmp_path, caplog):
     assert "trial fp32 blocked" in caplog.text and "fp32 plain" in caplog.text
 
 
-def test_int8_forced_without_integer_dot_products_warns(caplog):
+def test_int8_forced_without_integer_dot_products_warns(caplog, monkeypatch):
     """``precision="int8"`` on a CPU without VNNI or ARM dot products (where auto would run fp32, and
-    the 8-bit kernels round coarser) logs a warning naming the file; with them it does not."""
+    the 8-bit kernels can saturate) logs a warning naming the file, once per file however many engines
+    load it; with dot products it does not."""
     import logging
 
+    from sonar_proposals.runtime import model
     from sonar_proposals.runtime.cpu import has_int8_dot
-    from sonar_proposals.runtime.model import bundled_models, load_model
 
+    monkeypatch.setattr(model, "_WARNED_INT8", set())  # other tests may have forced it already
+    tiny = model.bundled_models()["tiny"]
+    needle = "tiny.int8.onnx: int8 asked for on a CPU without integer dot-product"
     with caplog.at_level(logging.WARNING, logger="sonar_proposals.runtime.model"):
-        load_model(bundled_models()["tiny"], precision="int8")
-    warned = "tiny.int8.onnx: int8 asked for on a CPU without integer dot-product" in caplog.text
-    assert warned == (not has_int8_dot())
+        model.load_model(tiny, precision="int8")
+        model.load_model(tiny, precision="int8")
+        model.load_model(tiny)  # auto never warns
+    assert caplog.text.count(needle) == (0 if has_int8_dot() else 1)
