@@ -12,7 +12,10 @@
 - :func:`encode_image`, :func:`encode_sonar_image`: the reverse (replay tools and tests).
 
 Sizes are checked before any array is built (width x height x bytes per pixel against ``step`` and
-the data length, the polar data length against ``len(ranges) * beam_count * itemsize``); every
+the data length, the polar data length against ``len(ranges) * beam_count * itemsize``), and before
+rosbags decodes a payload: at most ``MAX_MESSAGE_BYTES`` bytes, and a ProjectedSonarImage at most
+:data:`MAX_BEAMS` beam directions (rosbags builds a Python object for each: 2 million beams in 50 MB
+took 0.66 GB); every
 problem is a one-line :class:`~sonar_proposals.runtime.errors.SourceError` naming the message type.
 CDR is read and written by ``rosbags`` (imported on first use, through :func:`.msgtypes.typestore`).
 """
@@ -24,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from ...protocol import MAX_HEIGHT, MAX_PIXELS, MAX_WIDTH
+from ...protocol import MAX_HEIGHT, MAX_MESSAGE_BYTES, MAX_PIXELS, MAX_WIDTH
 from ..errors import ImageError, SourceError
 from .msgtypes import IMAGE, PROJECTED_SONAR_IMAGE, typestore
 
@@ -39,6 +42,8 @@ __all__ = [
     "ros_header",
     "decode_image",
     "decode_sonar_image",
+    "beam_directions_count",
+    "MAX_BEAMS",
     "image_from_msg",
     "sonar_image_from_msg",
     "encode_image",
@@ -107,10 +112,19 @@ class PolarImage:
     frequency: float
 
 
+MAX_BEAMS = MAX_WIDTH
+"""Most beam directions a ProjectedSonarImage may have (its fan is at most MAX_WIDTH pixels wide)."""
+
+
 def deserialize(payload: bytes | bytearray | memoryview, typename: str) -> Any:
-    """A rosbags message from CDR bytes (with the 4-byte encapsulation header); SourceError if malformed."""
+    """A rosbags message from CDR bytes (with the 4-byte encapsulation header); SourceError if malformed
+    or larger than ``MAX_MESSAGE_BYTES``."""
     from rosbags.serde import SerdeError
 
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise SourceError(
+            f"{typename}: {len(payload)} bytes, above the {MAX_MESSAGE_BYTES} a message may have"
+        )
     try:
         return typestore().deserialize_cdr(payload, typename)
     except SerdeError as exc:
@@ -175,7 +189,42 @@ def image_from_msg(msg: Any) -> RosImage:
 
 def decode_sonar_image(payload: bytes | bytearray | memoryview) -> PolarImage:
     """A marine_acoustic_msgs/msg/ProjectedSonarImage CDR payload as polar samples, beams and ranges."""
+    beams = beam_directions_count(payload)
+    if beams is not None and beams > MAX_BEAMS:
+        raise SourceError(f"{PROJECTED_SONAR_IMAGE}: {beams} beam directions, above {MAX_BEAMS}")
     return sonar_image_from_msg(deserialize(payload, PROJECTED_SONAR_IMAGE))
+
+
+def beam_directions_count(payload: bytes | bytearray | memoryview) -> int | None:
+    """The length of a ProjectedSonarImage CDR payload's ``beam_directions``, read without decoding the
+    message (the fields before it: Header ``stamp`` 8 bytes and ``frame_id`` string, PingInfo two
+    float32 and two float32 sequences; CDR aligns each field to its size, counted after the 4-byte
+    encapsulation header); None where the payload ends first or is not plain CDR (rosbags then says
+    what is wrong)."""
+    b = memoryview(payload).cast("B")
+    if len(b) < 4 or b[0] != 0 or b[1] not in (0, 1):
+        return None
+    little = b[1] == 1
+    pos = 8  # stamp: int32 sec, uint32 nanosec
+
+    def u32() -> int | None:
+        nonlocal pos
+        pos = (pos + 3) // 4 * 4
+        if 4 + pos + 4 > len(b):
+            return None
+        v = int.from_bytes(b[4 + pos : 4 + pos + 4], "little" if little else "big")
+        pos += 4
+        return v
+
+    for skip in (1, None, 4, 4):  # frame_id (bytes), frequency + sound_speed, tx and rx beamwidths
+        if skip is None:
+            pos = (pos + 3) // 4 * 4 + 8
+            continue
+        n = u32()
+        if n is None:
+            return None
+        pos += n * skip
+    return u32()
 
 
 def sonar_image_from_msg(msg: Any) -> PolarImage:

@@ -14,7 +14,11 @@ runtime/ros2/msgtypes.py for a bag that stores none) and converted by runtime/ro
 ``rosbags`` is an extra (``ros2``) imported on first use; without it opening a bag is a one-line
 SourceError saying so. Every problem is a one-line :class:`SourceError` naming the bag: no such topic
 (the available ones listed with their types), a type that is not an image, an unsupported encoding,
-a corrupt message (its index); the good messages before a bad one are yielded first.
+a corrupt message (its index), a corrupt file (whatever rosbags' parsers raise on it: a changed byte
+or a truncation can make them fail with any exception type); the good messages before a bad one are
+yielded first. A compressed bag (rosbag2 ``compression_mode`` file or message, compressed mcap or ROS 1
+chunks) is decompressed by rosbags whole, by file, message or chunk, as large as its content: it is
+read as the user's own recording, not as untrusted input.
 """
 
 from __future__ import annotations
@@ -36,6 +40,8 @@ __all__ = ["SUPPORTED_TYPES", "INSTALL_HINT", "BagFrame", "Bag", "open_bag", "ba
 
 SUPPORTED_TYPES = (IMAGE, PROJECTED_SONAR_IMAGE)
 """Message types a topic may have."""
+
+MAX_DETAIL = 160  # characters of a parser's own message kept in a corrupt file's error
 
 INSTALL_HINT = "reading bags needs rosbags: install the ros2 extra (pip install 'sonar-proposals[ros2]')"
 
@@ -61,6 +67,15 @@ def _first_line(exc: BaseException) -> str:
     return (text.strip().splitlines() or [type(exc).__name__])[0]
 
 
+def _corrupt(exc: BaseException) -> str:
+    """What a parser's unexpected exception on a corrupt file says, in one line, with its type (a
+    MemoryError: a size field far beyond the file)."""
+    if isinstance(exc, MemoryError):
+        return "a size beyond memory (corrupt size field)"
+    text = (str(exc).strip().splitlines() or [""])[0][:MAX_DETAIL]
+    return f"corrupt file ({type(exc).__name__}{': ' + text if text else ''})"
+
+
 class Bag:
     """An open bag; use as a context manager. ``topics`` maps each topic to its message type."""
 
@@ -84,8 +99,13 @@ class Bag:
             raise SourceError(f"{self.path}: not a readable bag: {_first_line(exc)}") from None
         except OSError as exc:
             raise SourceError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
+        except Exception as exc:  # noqa: BLE001 - rosbags' parsers fail on corrupt files in many ways
+            raise SourceError(f"{self.path}: not a readable bag: {_corrupt(exc)}") from None
         types: dict[str, set[str]] = {}
         for c in self._reader.connections:
+            if not isinstance(c.topic, str) or not isinstance(c.msgtype, str) or not c.msgtype:
+                self._reader.close()
+                raise SourceError(f"{self.path}: not a readable bag: a connection without a topic or type")
             types.setdefault(c.topic, set()).add(c.msgtype)
         self.topics: dict[str, str] = {t: " | ".join(sorted(m)) for t, m in sorted(types.items())}
 
@@ -114,6 +134,10 @@ class Bag:
                 raise SourceError(
                     f"{self.path}: {topic} message {index}: cannot read: {_first_line(exc)}"
                 ) from None
+            except Exception as exc:  # noqa: BLE001 - a corrupt file, as at open
+                raise SourceError(
+                    f"{self.path}: {topic} message {index}: cannot read: {_corrupt(exc)}"
+                ) from None
             if item is None:
                 return
             conn, received_ns, raw = item
@@ -122,6 +146,8 @@ class Bag:
                 msg = self._reader.deserialize(raw, conn.msgtype)
             except self._errors as exc:
                 raise SourceError(f"{where}: corrupt {msgtype}: {_first_line(exc)}") from None
+            except Exception as exc:  # noqa: BLE001 - bytes the stored definition cannot decode
+                raise SourceError(f"{where}: corrupt {msgtype}: {_corrupt(exc)}") from None
             yield _frame(msg, msgtype, index, int(received_ns), where)
             index += 1
 

@@ -152,8 +152,9 @@ class ArisFrames(FrameSource):
                     fan = aris_fan(frame)
                     yield SourceFrame(f"{self.stem}#{index}", fan.image, fan.geometry, fan.stamp_ns)
                     index += 1
-        except SourceError as exc:
-            yield SourceFrame(f"{self.stem}#{index}", None, error=str(exc), fatal=True)
+        except SourceError as exc:  # the reader's own errors name the file; a frame's header may not
+            msg = str(exc) if str(exc).startswith(str(self.path)) else f"{self.path}: frame {index}: {exc}"
+            yield SourceFrame(f"{self.stem}#{index}", None, error=msg, fatal=True)
         except ConfigError as exc:  # a frame's fan cannot be drawn (e.g. wider than a Frame may be)
             msg = f"{self.path}: frame {index}: no fan image: {exc}"
             yield SourceFrame(f"{self.stem}#{index}", None, error=msg, fatal=True)

@@ -81,7 +81,10 @@ def projected_fan(
         raise SourceError("ranges must be finite and >= 0 metres")
     if a.dtype.kind == "f" and not np.isfinite(a).all():
         raise SourceError("samples contain NaN or infinite values")
-    data = np.ascontiguousarray(a, dtype=out_dtype)
+    with np.errstate(over="ignore"):  # float64 beyond float32's range becomes inf: refused next
+        data = np.ascontiguousarray(a, dtype=out_dtype)
+    if a.dtype.kind == "f" and out_dtype != a.dtype and not np.isfinite(data).all():
+        raise SourceError(f"samples beyond the range of {np.dtype(out_dtype).name} (|x| > 3.4e38)")
     try:
         fmap = fan_map(
             bearings,

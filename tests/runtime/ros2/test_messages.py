@@ -6,13 +6,17 @@ import struct
 
 import numpy as np
 import pytest
+from sonar_proposals.protocol import MAX_MESSAGE_BYTES
 from sonar_proposals.runtime.errors import ImageError, SourceError
 from sonar_proposals.runtime.ros2.messages import (
+    MAX_BEAMS,
     Header,
+    beam_directions_count,
     decode_image,
     decode_sonar_image,
     encode_image,
     encode_sonar_image,
+    ros_header,
     serialize,
 )
 from sonar_proposals.runtime.ros2.msgtypes import PROJECTED_SONAR_IMAGE, typestore
@@ -219,3 +223,54 @@ def test_bad_sonar_images(raw, match):
     with pytest.raises(SourceError, match=match) as info:
         decode_sonar_image(raw)
     assert "\n" not in str(info.value) and PROJECTED_SONAR_IMAGE in str(info.value)
+
+
+def _ping_msg(beams: int, frame_id: str, tx: int, rx: int):
+    types = typestore().types
+    vec = types["geometry_msgs/msg/Vector3"]
+    return types[PROJECTED_SONAR_IMAGE](
+        header=ros_header(Header(1, 2, frame_id)),
+        ping_info=types["marine_acoustic_msgs/msg/PingInfo"](
+            frequency=1.2e6,
+            sound_speed=1500.0,
+            tx_beamwidths=np.full(tx, 0.1, np.float32),
+            rx_beamwidths=np.full(rx, 0.2, np.float32),
+        ),
+        beam_directions=[vec(x=0.0, y=0.01 * i, z=1.0) for i in range(beams)],
+        ranges=np.array([1.0, 2.0], np.float32),
+        image=types["marine_acoustic_msgs/msg/SonarImageData"](
+            is_bigendian=False, dtype=0, beam_count=beams, data=np.zeros(2 * beams, np.uint8)
+        ),
+    )
+
+
+@pytest.mark.parametrize("little", [True, False])
+@pytest.mark.parametrize(
+    ("beams", "frame_id", "tx", "rx"), [(1, "", 0, 0), (3, "s", 5, 3), (9, "sonar_x", 1, 9)]
+)
+def test_beam_directions_count_read_without_decoding(little, beams, frame_id, tx, rx):
+    """The count read off the raw CDR (both byte orders, strings and sequences of any length before it)
+    is the message's own."""
+    cdr = bytes(
+        typestore().serialize_cdr(
+            _ping_msg(beams, frame_id, tx, rx), PROJECTED_SONAR_IMAGE, little_endian=little
+        )
+    )
+    assert cdr[:2] == (b"\x00\x01" if little else b"\x00\x00")
+    assert beam_directions_count(cdr) == beams
+    assert beam_directions_count(cdr[:20]) is None  # ends before the count
+    assert decode_sonar_image(cdr).beam_directions.shape == (beams, 3)
+
+
+def test_too_many_beams_or_bytes_refused_before_decoding():
+    """Above MAX_BEAMS directions (rosbags would build an object per beam) or MAX_MESSAGE_BYTES, a
+    one-line SourceError, without decoding the message."""
+    cdr = bytearray(serialize(_ping_msg(2, "s", 0, 0), PROJECTED_SONAR_IMAGE))
+    at = 4 + 8 + 4 + 4 + 8 + 4 + 4  # encapsulation, stamp, frame_id "s\0" (length, 2 bytes + pad), PingInfo
+    assert struct.unpack_from("<I", cdr, at)[0] == 2
+    struct.pack_into("<I", cdr, at, MAX_BEAMS + 1)
+    with pytest.raises(SourceError, match=f"{MAX_BEAMS + 1} beam directions, above {MAX_BEAMS}$"):
+        decode_sonar_image(bytes(cdr))
+    huge = bytes(MAX_MESSAGE_BYTES + 1)
+    with pytest.raises(SourceError, match=f"{MAX_MESSAGE_BYTES + 1} bytes, above the {MAX_MESSAGE_BYTES}"):
+        decode_image(huge)

@@ -176,3 +176,52 @@ def test_errors_are_one_line_naming_the_bag(tmp_path):
 def test_unknown_storage_is_refused(tmp_path):
     with pytest.raises(SourceError, match="unknown bag storage 'zip'"):
         write_bag(tmp_path / "x", "/t", IMAGE, [], "zip")
+
+
+def _one_line_error(path, read) -> str:
+    """The SourceError ``read()`` raises: one line, naming ``path`` (the bag, or its folder)."""
+    with pytest.raises(SourceError) as e:
+        read()
+    msg = str(e.value)
+    assert msg.startswith(f"{path}: ") and "\n" not in msg, msg
+    return msg
+
+
+def _read_all(path):
+    with open_bag(path) as bag:
+        return [f.index for f in bag.frames("/img")]
+
+
+def _image_bag(tmp_path, storage):
+    tmp_path.mkdir()
+    path = _bag_path(tmp_path, storage)
+    frames = [(1000 + i, encode_image(np.full((4, 5), i, np.uint8), Header(3, 0, "s"))) for i in range(3)]
+    write_bag(path, "/img", IMAGE, frames, storage)
+    assert _read_all(path) == [0, 1, 2]
+    return path
+
+
+def test_corrupt_files_are_one_line_errors(tmp_path):
+    """Bytes that make rosbags' own parsers fail with other exception types (found by fuzzing: a
+    truncated mcap, a ROS 1 header, a metadata.yaml edited) are SourceErrors naming the bag."""
+    mcap = _image_bag(tmp_path / "m", "mcap")
+    storage = next(mcap.glob("*.mcap"))
+    alone = tmp_path / "alone.mcap"
+    alone.write_bytes(storage.read_bytes()[:8])  # the magic and nothing after it
+    assert "not a readable bag: corrupt file (TypeError" in _one_line_error(alone, lambda: _read_all(alone))
+
+    meta = mcap / "metadata.yaml"
+    text = meta.read_text()
+    assert "nanoseconds: " in text and f"type: {IMAGE}" in text
+    meta.write_text(text.replace("nanoseconds: ", "nanoseconds: x", 1))
+    assert "not a readable bag: corrupt file" in _one_line_error(mcap, lambda: _read_all(mcap))
+    meta.write_text(text.replace(f"type: {IMAGE}", "type: ''"))
+    msg = _one_line_error(mcap, lambda: _read_all(mcap))
+    assert msg == f"{mcap}: not a readable bag: a connection without a topic or type"
+
+    ros1 = _image_bag(tmp_path / "r", "ros1")
+    data = bytearray(ros1.read_bytes())
+    assert data[:13] == b"#ROSBAG V2.0\n"
+    data[4:8] = b"\xff" * 4
+    ros1.write_bytes(bytes(data))
+    assert "UnicodeDecodeError" in _one_line_error(ros1, lambda: _read_all(ros1))

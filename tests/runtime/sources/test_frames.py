@@ -71,6 +71,28 @@ def test_truncated_aris_gives_the_good_frames_then_a_fatal_one(aris_sample, tmp_
     assert last.error == f"{cut}: frame 3 is truncated: 3976 of 96000 sample bytes"
 
 
+def test_a_later_frame_without_a_beam_table_names_the_file(aris_sample, tmp_path):
+    """Every frame a 64-beam standard-lens frame of the same size (ping mode 6, 1500 samples), then frame
+    3 claims the telephoto lens, for which 64 beams have no table (runtime/sources/aris_beams.py): its
+    fatal error names the file and the frame, as the opening checks do (offsets of
+    runtime/sources/aris_headers.py)."""
+    import struct
+
+    data = bytearray(aris_sample.read_bytes())
+    frame_size = 1024 + 48 * 2000
+    for i in range(6):
+        at = 1024 + i * frame_size
+        struct.pack_into("<I", data, at + 436, 6)  # ping_mode: 64 beams
+        struct.pack_into("<I", data, at + 468, 1500)  # samples_per_beam: 64 x 1500 = 48 x 2000 bytes
+        struct.pack_into("<I", data, at + 480, 3 == i)  # large_lens: frame 3 only
+    path = tmp_path / "lens.aris"
+    path.write_bytes(bytes(data))
+    frames = list(ArisFrames(path))
+    assert [f.image is not None for f in frames] == [True, True, True, False]
+    assert frames[3].fatal
+    assert frames[3].error == f"{path}: frame 3: no beam-angle table for ARIS 1200 (64 beams, telephoto lens)"
+
+
 def test_opening_problems_raise_before_any_frame(tmp_path):
     with pytest.raises(SourceError, match="cannot open"):
         ArisFrames(tmp_path / "none.aris")

@@ -63,3 +63,15 @@ def test_dtypes_kept_or_refused():
         projected_fan(np.ones((4, 3), np.uint8), dirs, np.arange(1.0, 6.0))
     with pytest.raises(SourceError, match="NaN"):
         projected_fan(np.full((4, 3), np.nan, np.float32), dirs, ranges)
+
+
+def test_float64_beyond_float32_is_refused():
+    """Finite float64 samples that float32 cannot hold would become infinite pixels: refused."""
+    dirs, ranges = _dirs([-5.0, 0.0, 5.0]), np.array([1.0, 2.0, 3.0, 4.0])
+    a = np.ones((4, 3), np.float64)
+    a[2, 1] = 1e300
+    with pytest.raises(SourceError, match=r"beyond the range of float32"):
+        projected_fan(a, dirs, ranges, height=64)
+    a[2, 1] = 3e38  # within it
+    image, _ = projected_fan(a, dirs, ranges, height=64)
+    assert np.isfinite(image).all()
