@@ -25,6 +25,7 @@ __all__ = [
     "MAX_PROPOSALS",
     "MAX_STRING",
     "MAX_MESSAGE_BYTES",
+    "MAX_LINK_BYTES",
     "FLAG_GEOMETRY",
     "FLAG_RANGE_BEARING",
     "MessageType",
@@ -53,6 +54,9 @@ MAX_STRING = 255
 """Longest string (sonar id, service id, model id, error text) in UTF-8 bytes."""
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024 + 4096
 """Largest message of any type in bytes (a maximal float32 Frame is 67,109,187 bytes)."""
+MAX_LINK_BYTES = MAX_MESSAGE_BYTES + 64 * 1024
+"""Largest Zenoh message the programs' sessions receive (protocol/session.py sets it as
+``transport/link/rx/max_message_size``): the largest message plus 64 KiB for Zenoh's own framing."""
 
 FLAG_GEOMETRY = 0x0001
 """Frame flag: the 32-byte fan geometry block is present."""

@@ -16,7 +16,7 @@ from typing import Any
 import zenoh
 
 from .errors import ZenohConfigError
-from .messages import MAX_MESSAGE_BYTES
+from .messages import MAX_LINK_BYTES
 
 MODES = ("peer", "client", "router")
 DEFAULT_CONNECT_RETRY: Mapping[str, int] = {
@@ -28,7 +28,7 @@ DEFAULT_CONNECT_RETRY: Mapping[str, int] = {
 doubling up to 1 s (Zenoh's own default tops out at 4 s). Used unless ``--config``/``--cfg`` set one."""
 
 RX_MAX_MESSAGE_KEY = "transport/link/rx/max_message_size"
-RX_MAX_MESSAGE_SIZE = MAX_MESSAGE_BYTES + 64 * 1024
+RX_MAX_MESSAGE_SIZE = MAX_LINK_BYTES
 """Zenoh's receive limit (``transport/link/rx/max_message_size``) set by :func:`make_config`: the
 protocol's largest message plus 64 KiB for Zenoh's own framing (key expression, attachment). Zenoh
 drops a larger message before reassembling it (its default, 1 GiB, would reassemble and copy it

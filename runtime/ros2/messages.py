@@ -13,9 +13,10 @@
 
 Sizes are checked before any array is built (width x height x bytes per pixel against ``step`` and
 the data length, the polar data length against ``len(ranges) * beam_count * itemsize``), and before
-rosbags decodes a payload: at most ``MAX_MESSAGE_BYTES`` bytes, and a ProjectedSonarImage at most
-:data:`MAX_BEAMS` beam directions (rosbags builds a Python object for each: 2 million beams in 50 MB
-took 0.66 GB); every
+rosbags decodes a payload: at most ``MAX_LINK_BYTES`` bytes (what the service's Zenoh sessions
+receive), and a ProjectedSonarImage at most :data:`MAX_BEAMS` beam directions (rosbags builds a
+Python object for each: 2 million beams in 50 MB took 0.66 GB; a bag's messages, which rosbags decodes
+itself, are held to MAX_BEAMS after decoding); every
 problem is a one-line :class:`~sonar_proposals.runtime.errors.SourceError` naming the message type.
 CDR is read and written by ``rosbags`` (imported on first use, through :func:`.msgtypes.typestore`).
 """
@@ -27,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ...protocol import MAX_HEIGHT, MAX_MESSAGE_BYTES, MAX_PIXELS, MAX_WIDTH
+from ...protocol import MAX_HEIGHT, MAX_LINK_BYTES, MAX_PIXELS, MAX_WIDTH
 from ..errors import ImageError, SourceError
 from .msgtypes import IMAGE, PROJECTED_SONAR_IMAGE, typestore
 
@@ -118,13 +119,12 @@ MAX_BEAMS = MAX_WIDTH
 
 def deserialize(payload: bytes | bytearray | memoryview, typename: str) -> Any:
     """A rosbags message from CDR bytes (with the 4-byte encapsulation header); SourceError if malformed
-    or larger than ``MAX_MESSAGE_BYTES``."""
+    or larger than ``MAX_LINK_BYTES``."""
     from rosbags.serde import SerdeError
 
-    if len(payload) > MAX_MESSAGE_BYTES:
-        raise SourceError(
-            f"{typename}: {len(payload)} bytes, above the {MAX_MESSAGE_BYTES} a message may have"
-        )
+    size = memoryview(payload).nbytes
+    if size > MAX_LINK_BYTES:
+        raise SourceError(f"{typename}: {size} bytes, above the {MAX_LINK_BYTES} a message may have")
     try:
         return typestore().deserialize_cdr(payload, typename)
     except SerdeError as exc:
@@ -237,6 +237,8 @@ def sonar_image_from_msg(msg: Any) -> PolarImage:
     n_dirs = len(msg.beam_directions)
     ranges = np.asarray(msg.ranges, dtype=np.float32)
     n_ranges = int(ranges.shape[0])
+    if n_dirs > MAX_BEAMS:
+        raise SourceError(f"{PROJECTED_SONAR_IMAGE}: {n_dirs} beam directions, above {MAX_BEAMS}")
     if beams < 1 or n_dirs != beams:
         raise SourceError(
             f"{PROJECTED_SONAR_IMAGE}: beam_count {beams} must be >= 1 and equal len(beam_directions) {n_dirs}"

@@ -90,8 +90,9 @@ class Bag:
         self._errors: tuple[type[BaseException], ...] = (AnyReaderError, Reader1Error, Reader2Error)
         if not self.path.exists():
             raise SourceError(f"{self.path}: no such bag file or folder")
+        store = typestore()  # ours: outside the try, which takes any exception for a corrupt bag
         try:
-            self._reader: Any = AnyReader([self.path], default_typestore=typestore())
+            self._reader: Any = AnyReader([self.path], default_typestore=store)
             self._reader.open()
         except FileNotFoundError:
             raise SourceError(f"{self.path}: not a bag (no metadata.yaml in the folder)") from None
@@ -103,7 +104,7 @@ class Bag:
             raise SourceError(f"{self.path}: not a readable bag: {_corrupt(exc)}") from None
         types: dict[str, set[str]] = {}
         for c in self._reader.connections:
-            if not isinstance(c.topic, str) or not isinstance(c.msgtype, str) or not c.msgtype:
+            if not (isinstance(c.topic, str) and c.topic and isinstance(c.msgtype, str) and c.msgtype):
                 self._reader.close()
                 raise SourceError(f"{self.path}: not a readable bag: a connection without a topic or type")
             types.setdefault(c.topic, set()).add(c.msgtype)

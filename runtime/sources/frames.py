@@ -153,7 +153,8 @@ class ArisFrames(FrameSource):
                     yield SourceFrame(f"{self.stem}#{index}", fan.image, fan.geometry, fan.stamp_ns)
                     index += 1
         except SourceError as exc:  # the reader's own errors name the file; a frame's header may not
-            msg = str(exc) if str(exc).startswith(str(self.path)) else f"{self.path}: frame {index}: {exc}"
+            named = str(exc).startswith(f"{self.path}: ")
+            msg = str(exc) if named else f"{self.path}: frame {index}: {exc}"
             yield SourceFrame(f"{self.stem}#{index}", None, error=msg, fatal=True)
         except ConfigError as exc:  # a frame's fan cannot be drawn (e.g. wider than a Frame may be)
             msg = f"{self.path}: frame {index}: no fan image: {exc}"

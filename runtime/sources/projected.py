@@ -83,7 +83,7 @@ def projected_fan(
         raise SourceError("samples contain NaN or infinite values")
     with np.errstate(over="ignore"):  # float64 beyond float32's range becomes inf: refused next
         data = np.ascontiguousarray(a, dtype=out_dtype)
-    if a.dtype.kind == "f" and out_dtype != a.dtype and not np.isfinite(data).all():
+    if a.dtype.kind == "f" and a.dtype.itemsize > data.dtype.itemsize and not np.isfinite(data).all():
         raise SourceError(f"samples beyond the range of {np.dtype(out_dtype).name} (|x| > 3.4e38)")
     try:
         fmap = fan_map(

@@ -6,7 +6,7 @@ import struct
 
 import numpy as np
 import pytest
-from sonar_proposals.protocol import MAX_MESSAGE_BYTES
+from sonar_proposals.protocol import MAX_LINK_BYTES
 from sonar_proposals.runtime.errors import ImageError, SourceError
 from sonar_proposals.runtime.ros2.messages import (
     MAX_BEAMS,
@@ -18,6 +18,7 @@ from sonar_proposals.runtime.ros2.messages import (
     encode_sonar_image,
     ros_header,
     serialize,
+    sonar_image_from_msg,
 )
 from sonar_proposals.runtime.ros2.msgtypes import PROJECTED_SONAR_IMAGE, typestore
 
@@ -263,14 +264,18 @@ def test_beam_directions_count_read_without_decoding(little, beams, frame_id, tx
 
 
 def test_too_many_beams_or_bytes_refused_before_decoding():
-    """Above MAX_BEAMS directions (rosbags would build an object per beam) or MAX_MESSAGE_BYTES, a
-    one-line SourceError, without decoding the message."""
+    """Above MAX_BEAMS directions (rosbags would build an object per beam) or MAX_LINK_BYTES, a
+    one-line SourceError, without decoding the message; a message decoded already (a bag's) is held
+    to MAX_BEAMS too."""
     cdr = bytearray(serialize(_ping_msg(2, "s", 0, 0), PROJECTED_SONAR_IMAGE))
     at = 4 + 8 + 4 + 4 + 8 + 4 + 4  # encapsulation, stamp, frame_id "s\0" (length, 2 bytes + pad), PingInfo
     assert struct.unpack_from("<I", cdr, at)[0] == 2
     struct.pack_into("<I", cdr, at, MAX_BEAMS + 1)
     with pytest.raises(SourceError, match=f"{MAX_BEAMS + 1} beam directions, above {MAX_BEAMS}$"):
         decode_sonar_image(bytes(cdr))
-    huge = bytes(MAX_MESSAGE_BYTES + 1)
-    with pytest.raises(SourceError, match=f"{MAX_MESSAGE_BYTES + 1} bytes, above the {MAX_MESSAGE_BYTES}"):
+    huge = bytes(MAX_LINK_BYTES + 1)
+    with pytest.raises(SourceError, match=f"{MAX_LINK_BYTES + 1} bytes, above the {MAX_LINK_BYTES}"):
         decode_image(huge)
+    msg = _ping_msg(MAX_BEAMS + 1, "s", 0, 0)  # decoded already, as a bag's messages are
+    with pytest.raises(SourceError, match=f"{MAX_BEAMS + 1} beam directions, above {MAX_BEAMS}$"):
+        sonar_image_from_msg(msg)

@@ -203,7 +203,8 @@ def _image_bag(tmp_path, storage):
 
 def test_corrupt_files_are_one_line_errors(tmp_path):
     """Bytes that make rosbags' own parsers fail with other exception types (found by fuzzing: a
-    truncated mcap, a ROS 1 header, a metadata.yaml edited) are SourceErrors naming the bag."""
+    truncated mcap, a byte of a ROS 1 header record's field name, a metadata.yaml edited) are
+    SourceErrors naming the bag."""
     mcap = _image_bag(tmp_path / "m", "mcap")
     storage = next(mcap.glob("*.mcap"))
     alone = tmp_path / "alone.mcap"
@@ -221,7 +222,9 @@ def test_corrupt_files_are_one_line_errors(tmp_path):
 
     ros1 = _image_bag(tmp_path / "r", "ros1")
     data = bytearray(ros1.read_bytes())
-    assert data[:13] == b"#ROSBAG V2.0\n"
-    data[4:8] = b"\xff" * 4
+    # after the magic line (13 bytes): the bag header record's header length (4), its first field's
+    # length (4), then the field's name, "op"
+    assert data[:13] == b"#ROSBAG V2.0\n" and data[21:24] == b"op="
+    data[21] = 0xFF  # not UTF-8
     ros1.write_bytes(bytes(data))
     assert "UnicodeDecodeError" in _one_line_error(ros1, lambda: _read_all(ros1))
