@@ -25,3 +25,10 @@ class ConfigError(SonarRuntimeError):
 
 class SourceError(SonarRuntimeError):
     """A recording (ARIS file, ROS bag) or a message from one cannot be read; the text names it."""
+
+
+def first_line(exc: BaseException) -> str:
+    """An exception as one short line: the first line of its text (libraries' messages run over
+    several), at most 200 characters, or its type's name when it has no text."""
+    text = str(exc).strip()
+    return (text.splitlines()[0] if text else type(exc).__name__)[:200]

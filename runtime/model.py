@@ -43,7 +43,7 @@ from .contract import (
     objectness_names,
 )
 from .cpu import has_int8_dot
-from .errors import ConfigError, ModelError
+from .errors import ConfigError, ModelError, first_line
 from .windows import WindowConfig
 
 log = logging.getLogger(__name__)
@@ -154,12 +154,6 @@ def parse_rescorer(path: Path, meta: dict) -> Path | None:
     if not name or Path(name).name != name:
         raise ModelError(f"{path}: rescorer file {name!r} must be a plain file name beside the model")
     return path.parent / name
-
-
-def first_line(exc: BaseException) -> str:
-    """An exception as one short line (onnxruntime's messages run over several)."""
-    text = str(exc).strip()
-    return (text.splitlines()[0] if text else type(exc).__name__)[:200]
 
 
 def new_session(p: Path, threads: int, what: str = "model", layout: str = "blocked"):

@@ -34,8 +34,8 @@ from .contract import (
     rescore_extras,
 )
 from .crops import crop_canvas, padded_canvas
-from .errors import ModelError
-from .model import ModelInfo, first_line, new_session
+from .errors import ModelError, first_line
+from .model import ModelInfo, new_session
 from .stages import ProposalConfig, Proposals
 
 MAX_CROP = 256  # largest crop side a rescorer may ask for

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ..export.checkpoint import read_checkpoint
 from ..export.errors import CheckpointError
-from ..runtime.errors import ConfigError
+from ..runtime.errors import ConfigError, first_line
 from ..runtime.model import read_metadata
 from ..runtime.windows import WindowConfig
 
@@ -45,13 +45,9 @@ def resolve_windows(spec: str | None) -> WindowConfig:
         try:
             return WindowConfig.from_json(path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError, ConfigError) as exc:
-            raise ConfigError(f"{path}: not a window configuration ({_first_line(exc)})") from None
+            raise ConfigError(f"{path}: not a window configuration ({first_line(exc)})") from None
     text = read_checkpoint(path)["window_config"]  # any other file: a checkpoint (.pt)
     try:
         return WindowConfig.from_json(text)
     except (ValueError, ConfigError) as exc:
-        raise CheckpointError(f"{path}: bad window_config ({_first_line(exc)})") from None
-
-
-def _first_line(exc: BaseException) -> str:
-    return (str(exc).splitlines() or [type(exc).__name__])[0][:200]
+        raise CheckpointError(f"{path}: bad window_config ({first_line(exc)})") from None

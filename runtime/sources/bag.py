@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from ...protocol import FanGeometry
-from ..errors import SourceError
+from ..errors import SourceError, first_line
 from ..ros2.messages import image_from_msg, sonar_image_from_msg
 from ..ros2.msgtypes import IMAGE, PROJECTED_SONAR_IMAGE, typestore
 from .projected import projected_fan
@@ -40,8 +40,6 @@ __all__ = ["SUPPORTED_TYPES", "INSTALL_HINT", "BagFrame", "Bag", "open_bag", "ba
 
 SUPPORTED_TYPES = (IMAGE, PROJECTED_SONAR_IMAGE)
 """Message types a topic may have."""
-
-MAX_DETAIL = 160  # characters of a parser's own message kept in a corrupt file's error
 
 INSTALL_HINT = "reading bags needs rosbags: install the ros2 extra (pip install 'sonar-proposals[ros2]')"
 
@@ -62,18 +60,13 @@ def bag_stem(path: str | Path) -> str:
     return p.name if p.is_dir() else p.stem
 
 
-def _first_line(exc: BaseException) -> str:
-    text = " ".join(str(a) for a in exc.args) if exc.args else ""
-    return (text.strip().splitlines() or [type(exc).__name__])[0]
-
-
 def _corrupt(exc: BaseException) -> str:
     """What a parser's unexpected exception on a corrupt file says, in one line, with its type (a
     MemoryError: a size field far beyond the file)."""
     if isinstance(exc, MemoryError):
         return "a size beyond memory (corrupt size field)"
-    text = (str(exc).strip().splitlines() or [""])[0][:MAX_DETAIL]
-    return f"corrupt file ({type(exc).__name__}{': ' + text if text else ''})"
+    name, text = type(exc).__name__, first_line(exc)
+    return f"corrupt file ({name if text == name else f'{name}: {text}'})"
 
 
 class Bag:
@@ -97,7 +90,7 @@ class Bag:
         except FileNotFoundError:
             raise SourceError(f"{self.path}: not a bag (no metadata.yaml in the folder)") from None
         except self._errors as exc:
-            raise SourceError(f"{self.path}: not a readable bag: {_first_line(exc)}") from None
+            raise SourceError(f"{self.path}: not a readable bag: {first_line(exc)}") from None
         except OSError as exc:
             raise SourceError(f"{self.path}: cannot read: {exc.strerror or exc}") from None
         except Exception as exc:  # noqa: BLE001 - rosbags' parsers fail on corrupt files in many ways
@@ -133,7 +126,7 @@ class Bag:
                 item = next(messages, None)
             except self._errors as exc:
                 raise SourceError(
-                    f"{self.path}: {topic} message {index}: cannot read: {_first_line(exc)}"
+                    f"{self.path}: {topic} message {index}: cannot read: {first_line(exc)}"
                 ) from None
             except Exception as exc:  # noqa: BLE001 - a corrupt file, as at open
                 raise SourceError(
@@ -146,7 +139,7 @@ class Bag:
             try:
                 msg = self._reader.deserialize(raw, conn.msgtype)
             except self._errors as exc:
-                raise SourceError(f"{where}: corrupt {msgtype}: {_first_line(exc)}") from None
+                raise SourceError(f"{where}: corrupt {msgtype}: {first_line(exc)}") from None
             except Exception as exc:  # noqa: BLE001 - bytes the stored definition cannot decode
                 raise SourceError(f"{where}: corrupt {msgtype}: {_corrupt(exc)}") from None
             yield _frame(msg, msgtype, index, int(received_ns), where)

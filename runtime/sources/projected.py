@@ -79,11 +79,11 @@ def projected_fan(
         raise SourceError(f"{r.shape[0]} ranges for {a.shape[0]} range rows")
     if not np.isfinite(r).all() or (r < 0).any():
         raise SourceError("ranges must be finite and >= 0 metres")
-    if a.dtype.kind == "f" and not np.isfinite(a).all():
-        raise SourceError("samples contain NaN or infinite values")
     with np.errstate(over="ignore"):  # float64 beyond float32's range becomes inf: refused next
         data = np.ascontiguousarray(a, dtype=out_dtype)
-    if a.dtype.kind == "f" and a.dtype.itemsize > data.dtype.itemsize and not np.isfinite(data).all():
+    if data.dtype.kind == "f" and not np.isfinite(data).all():  # one pass over the samples kept
+        if not np.isfinite(a).all():  # only now: which of the two it is
+            raise SourceError("samples contain NaN or infinite values")
         raise SourceError(f"samples beyond the range of {np.dtype(out_dtype).name} (|x| > 3.4e38)")
     try:
         fmap = fan_map(
