@@ -19,7 +19,7 @@ from sonar_proposals.export.quantize import quantize_feeds
 from sonar_proposals.runtime.contract import CROPS_INPUT, EXTRAS_INPUT, rescore_extras
 from sonar_proposals.runtime.crops import crop_boxes
 from sonar_proposals.runtime.engine import Engine
-from sonar_proposals.runtime.model import new_session
+from sonar_proposals.runtime.loader import new_session
 from sonar_proposals.runtime.png import read_png
 
 os.sched_setaffinity(0, {0})

@@ -21,7 +21,7 @@ same case on the same frame, so every case runs with its own data in the caches,
 a stream of frames, whatever case ran before it (timed cold, the two-engine case after EdgeBoxes ran
 20% slower than after another engine). ``--numpy-nms`` adds the first model with the
 numpy NMS of runtime/boxes.py instead of the engine's onnxruntime kernel (runtime/suppress.py): the
-engine as it was before that kernel. Each model's kernels (precision and layout: runtime/model.py, a
+engine as it was before that kernel. Each model's kernels (precision and layout: runtime/loader.py, a
 trial at load) are printed with it. "network" is the
 onnxruntime run alone, "rest" the difference (validation, candidate selection, NMS, the rescorer).
 MACs per frame are counted from the ONNX graph for the working frame size (export/macs.py); the share
@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 from sonar_proposals.runtime.boxes import nms  # noqa: E402
 from sonar_proposals.runtime.cpu import FP32_MACS_PER_CYCLE, INT8_MACS_PER_CYCLE, read_cpuinfo  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
-from sonar_proposals.runtime.model import int8_variant  # noqa: E402
+from sonar_proposals.runtime.loader import int8_variant  # noqa: E402
 from sonar_proposals.runtime.pool import EnginePool  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 
@@ -194,7 +194,7 @@ def main(argv=None) -> None:
     ap.add_argument("--ghz", type=float, default=None, help="core clock for the peak (default: cpu MHz)")
     ap.add_argument("--numpy-nms", action="store_true", help="also time the first model with the numpy NMS")
     args = ap.parse_args(argv)
-    from sonar_proposals.runtime.model import resolve_model_path
+    from sonar_proposals.runtime.loader import resolve_model_path
 
     set_cores(ONE_CORE)
     source, frames = load_frames(args.data, args.frames)

@@ -15,7 +15,7 @@ import torch
 from ..runtime.errors import ConfigError
 from ..runtime.windows import WindowConfig
 from .errors import CheckpointError
-from .model import ModelConfig, build_model
+from .networks import ModelConfig, build_model
 
 FORMAT = "sonar-proposals-checkpoint"
 VERSION = 1

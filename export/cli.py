@@ -1,7 +1,7 @@
 """``export-onnx model.pt [-o model.onnx] [--int8]``: the checkpoint as a runnable ONNX model, checked.
 
 ``export-onnx model.onnx --int8``: an exported proposal model's int8 variant only, ``model.int8.onnx``
-beside it (the name the engine looks for, runtime/model.py).
+beside it (the name the engine looks for, runtime/loader.py).
 
 ``export-onnx model.onnx --rescorer rescore.pt -o out.onnx [--default-...]``: an exported proposal model
 with another rescorer: the same network and metadata, the rescorer written beside ``out.onnx`` and the
@@ -129,7 +129,7 @@ def given_defaults(cfg: ExportConfig, base: dict | None = None) -> dict:
 def write_rescorer(checkpoint: str, out: Path) -> str:
     """Export the rescorer beside the model ``out`` (NAME.rescore.onnx), checked; returns the model's
     metadata value that names it."""
-    from .rescore import export_rescorer, load_rescorer
+    from .rescore_network import export_rescorer, load_rescorer
 
     rnet, rblob = load_rescorer(checkpoint)
     rpath = out.with_name(out.stem + ".rescore.onnx")
@@ -147,7 +147,7 @@ def with_rescorer(cfg: ExportConfig) -> int:
     """An exported model given with --rescorer: written to -o with that rescorer and the defaults given."""
     import onnx
 
-    from ..runtime.model import read_metadata
+    from ..runtime.loader import read_metadata
     from .onnx_export import write_onnx
 
     src = fp32_model(cfg.checkpoint)
@@ -178,7 +178,7 @@ def fp32_model(path: str) -> Path:
 def finish_int8(cfg: ExportConfig, out: Path) -> None:
     """Write ``out``'s int8 variant with --int8; without, remove one left from an earlier export (the
     engine would load it, with that export's network, rescorer and defaults)."""
-    from ..runtime.model import int8_variant
+    from ..runtime.loader import int8_variant
 
     if cfg.int8:
         write_int8(cfg, out)
@@ -189,7 +189,7 @@ def finish_int8(cfg: ExportConfig, out: Path) -> None:
 
 def int8_only(cfg: ExportConfig) -> int:
     """An exported model given: its int8 variant only (the export settings do not apply)."""
-    from ..runtime.model import read_metadata
+    from ..runtime.loader import read_metadata
 
     flags = {
         "-o": cfg.output,
@@ -207,7 +207,7 @@ def int8_only(cfg: ExportConfig) -> int:
 
 
 def write_int8(cfg: ExportConfig, out: Path) -> None:
-    from ..runtime.model import int8_variant
+    from ..runtime.loader import int8_variant
     from .quantize import calibration_frames, compare, quantize
 
     frames = calibration_frames(cfg.calibration, cfg.calibration_frames, cfg.calibration_list)

@@ -16,7 +16,7 @@ from torch import nn
 
 from ..runtime.contract import objectness_names
 from ..runtime.windows import WindowConfig
-from .model import FastObjectness, LeNetObjectness, TinyObjectness
+from .networks import FastObjectness, LeNetObjectness, TinyObjectness
 
 
 def _conv_from_linear(fc: nn.Linear, channels: int, size: int) -> nn.Conv2d:

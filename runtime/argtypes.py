@@ -11,7 +11,7 @@ import math
 
 from ..protocol import MAX_HEIGHT, MAX_PROPOSALS, MAX_WIDTH, FanGeometry, keys
 from .errors import ConfigError
-from .model import PRECISIONS
+from .loader import PRECISIONS
 from .ros2 import names as ros_names
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
@@ -173,7 +173,7 @@ def ros_node_name(text: str) -> str:
 
 
 def add_precision_argument(p) -> None:
-    """``--precision auto|fp32|int8`` on parser ``p``: which of a model's files runs (runtime/model.py)."""
+    """``--precision auto|fp32|int8`` on parser ``p``: which of a model's files runs (runtime/loader.py)."""
     p.add_argument(
         "--precision",
         choices=PRECISIONS,

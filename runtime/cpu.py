@@ -4,7 +4,7 @@ multiply-accumulate rate of one core that follows from them.
 The peak is a model, not a measurement: ``lanes x FMA units x clock``, with the unit counts stated in
 :data:`FP32_MACS_PER_CYCLE` / :data:`INT8_MACS_PER_CYCLE` (two FMA ports, as on Xeon Gold/Platinum and
 most client cores since Haswell; one-port parts reach half). benchmarks/speed.py prints it with its
-assumptions; the engine (runtime/model.py) asks :func:`has_int8_dot` before it picks an int8 variant.
+assumptions; the engine (runtime/loader.py) asks :func:`has_int8_dot` before it picks an int8 variant.
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ class DetectConfig:
     aris: str | None = None
     bag: str | None = None
     topic: str | None = None
-    precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/model.py)
+    precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
 
 
 def parse_args(argv=None) -> DetectConfig:

@@ -5,7 +5,7 @@ optional second stage. numpy + onnxruntime only.
 (runtime/stages.py). The product's first stage is :class:`NetworkStage`: one onnxruntime session
 (CPUExecutionProvider, 1 intra-op thread by default; fp32, or the model's int8 variant, with
 onnxruntime's blocked or plain kernels, whichever a trial at load finds faster on this CPU:
-``precision`` and ``layout``, runtime/model.py) and the window table cached per frame size, so the
+``precision`` and ``layout``, runtime/loader.py) and the window table cached per frame size, so the
 per-frame work is: validate, one ``session.run``, a top-k or threshold selection over the flattened
 maps, then NMS over the survivors (in onnxruntime's C++, runtime/suppress.py; the same indices as
 runtime/boxes.py :func:`~.boxes.nms`). The second stage is the one the model names in its metadata
@@ -40,7 +40,7 @@ from ..protocol.messages import MAX_HEIGHT, MAX_PIXELS, MAX_WIDTH
 from .boxes import nms
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
-from .model import ModelInfo, load_model
+from .loader import ModelInfo, load_model
 from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
@@ -94,7 +94,7 @@ def check_image(image) -> np.ndarray:
 
 
 class NetworkStage:
-    """The first stage: the exported proposal network (one ONNX file, runtime/model.py)."""
+    """The first stage: the exported proposal network (one ONNX file, runtime/loader.py)."""
 
     def __init__(
         self,

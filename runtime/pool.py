@@ -9,7 +9,7 @@ release the GIL in their kernels). So ``--threads N`` of ``sonar-detect`` and ``
 means N engines, N frames at once: the frames per second grow with N, the time of one frame does not.
 
 :class:`EnginePool` holds the engines. The first one is loaded as asked (its precision and layout
-chosen by a trial at load, runtime/model.py); the others take the same precision and layout without a
+chosen by a trial at load, runtime/loader.py); the others take the same precision and layout without a
 second trial, so every worker runs the same kernels and gives the same proposals. :meth:`EnginePool.map`
 runs a function over a stream of items with at most ``workers`` of them in flight and yields the
 results in the items' order; it holds at most ``workers + 1`` items (the one just read waits for a free

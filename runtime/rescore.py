@@ -1,7 +1,7 @@
 """The rescorer, the product's second stage (runtime/stages.py): re-ranks a frame's best proposals.
 
 A proposal model may name a rescorer in its metadata (``rescorer``: a file beside it, written by
-export/rescore.py). :func:`load_second_stage` loads it; the engine then hands it its best
+export/rescore_network.py). :func:`load_second_stage` loads it; the engine then hands it its best
 ``ProposalConfig.rescore`` proposals: each box is cropped (runtime/crops.py), the crops and
 :func:`~.contract.rescore_extras` go through one ``session.run`` per chunk, and the rescored boxes come
 first, best first (:func:`rerank`). Names and formats are those of runtime/contract.py.
@@ -35,7 +35,7 @@ from .contract import (
 )
 from .crops import crop_canvas, padded_canvas
 from .errors import ModelError, first_line
-from .model import ModelInfo, new_session
+from .loader import ModelInfo, new_session
 from .stages import ProposalConfig, Proposals
 
 MAX_CROP = 256  # largest crop side a rescorer may ask for

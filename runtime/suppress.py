@@ -16,7 +16,7 @@ import numpy as np
 
 from .boxes import nms_inputs
 from .errors import ModelError
-from .model import new_session
+from .loader import new_session
 
 NMS_FILE = Path(__file__).with_name("kernels") / "nms.onnx"
 NMS_INPUTS = ("boxes", "scores", "max_output", "iou")

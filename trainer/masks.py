@@ -35,7 +35,7 @@ def object_masks(
 
 
 # Where the first stage learns them (``--mask-layer``): the index in the fast backbone
-# (export/model.py ``_tiny_features``) whose output is read, None for the backbone's output, and that
+# (export/networks.py ``_tiny_features``) whose output is read, None for the backbone's output, and that
 # map's stride on the padded level. "middle" is the ReLU of the 3x3 convolution before the last 1x1
 # convolution (its c2 channels), so the map the head reads is not itself tied to the mask.
 MASK_LAYERS = {"output": (None, 4), "middle": (6, 2)}

@@ -1,6 +1,6 @@
 """``sonar-train-rescore``'s configuration: :class:`RescoreTrainConfig` (frozen, its fields exactly the
 command line's destinations) and :func:`parse_args`, the command line, 1:1. What each field does:
-trainer/rescore.py (training) and trainer/rescore_crops.py (the examples)."""
+trainer/rescore_train.py (training) and trainer/rescore_crops.py (the examples)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import argparse
 from dataclasses import asdict, dataclass
 
 from ..runtime.errors import ConfigError
-from ..runtime.model import LAYOUTS
+from ..runtime.loader import LAYOUTS
 from .made import BASIC_SHAPES, SHAPES, shapes_arg
 
 MASK_SCHEDULES = ("constant", "linear")
@@ -18,7 +18,7 @@ DESCRIPTION = "train the rescoring stage on a proposal model's own proposals"
 @dataclass(frozen=True)
 class RescoreTrainConfig:
     model: str = "fast"  # the proposal model (ONNX path or bundled name) whose proposals are learned
-    layout: str = "auto"  # its onnxruntime kernels (runtime/model.py): auto = a timed trial at load
+    layout: str = "auto"  # its onnxruntime kernels (runtime/loader.py): auto = a timed trial at load
     data: str | None = None
     train_split: str = "train"
     val_split: str = "val"

@@ -1,4 +1,4 @@
-"""The rescorer's training examples (``sonar-train-rescore``, trainer/rescore.py): a proposal model's own
+"""The rescorer's training examples (``sonar-train-rescore``, trainer/rescore_train.py): a proposal model's own
 proposals on each frame, cropped (runtime/crops.py), with their targets.
 
 :func:`proposal_crops` gives a :class:`CropSet`: every proposal's crop, its best IoU against the frame's

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..export.checkpoint import check_geometry, read_checkpoint, save_checkpoint
-from ..export.model import (
+from ..export.networks import (
     ModelConfig,
     build_model,
     count_parameters,
@@ -38,7 +38,7 @@ from .patches import augment, build_patches
 from .targets import frame_ious, sample_cells
 from .train_config import TrainConfig, parse_args
 from .warmstart import init_state
-from .windowsets import resolve_windows
+from .window_presets import resolve_windows
 
 __all__ = ["TrainConfig", "main", "parse_args", "train"]
 

@@ -1,12 +1,12 @@
 """``sonar-train --init``: a warm start's weights (trainer/train.py), from a checkpoint of the same model
-or of a wider one whose backbone is narrowed and whose full head is factorised (export/model.py)."""
+or of a wider one whose backbone is narrowed and whose full head is factorised (export/networks.py)."""
 
 from __future__ import annotations
 
 import dataclasses
 
 from ..export.checkpoint import read_checkpoint
-from ..export.model import ModelConfig, factorised_head, narrowed_backbone
+from ..export.networks import ModelConfig, factorised_head, narrowed_backbone
 from ..runtime.errors import ConfigError
 from .errors import CheckpointError
 
@@ -14,7 +14,7 @@ from .errors import CheckpointError
 def init_state(path: str, mcfg: ModelConfig) -> dict:
     """The weights of checkpoint ``path`` for a model of ``mcfg``: as stored, or, from a ``fast``
     checkpoint with the same head size, its backbone narrowed to ``mcfg.channels`` and a full head
-    factorised by SVD into a separable one (export/model.py); a ``pool`` stem's weights load into a
+    factorised by SVD into a separable one (export/networks.py); a ``pool`` stem's weights load into a
     ``stride`` stem as they are (the same layers)."""
     blob = read_checkpoint(path)
     state = blob["state_dict"]

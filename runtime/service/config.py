@@ -18,7 +18,7 @@ from ...protocol.session import add_zenoh_arguments
 from .. import argtypes
 from ..argtypes import non_negative_int, positive_int
 from ..errors import ConfigError
-from ..model import PRECISIONS
+from ..loader import PRECISIONS
 from ..pool import MAX_WORKERS
 from ..ros2.names import validate_domain, validate_namespace, validate_node_name, validate_topic
 
@@ -54,7 +54,7 @@ class ServiceConfig:
     rescore: int | None = None  # None: the model's recommended number of re-ranked proposals
     max_side: int | None = None  # None: the model's working size; 0: never downscale
     threads: int = 1
-    precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/model.py)
+    precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
     # keys
     prefix: str = keys.DEFAULT_PREFIX
     sonar: tuple[str, ...] = ()

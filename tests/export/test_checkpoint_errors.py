@@ -10,7 +10,7 @@ torch = pytest.importorskip("torch")
 from sonar_proposals.export.checkpoint import read_checkpoint, save_checkpoint, torch_load  # noqa: E402
 from sonar_proposals.export.cli import main  # noqa: E402
 from sonar_proposals.export.errors import CheckpointError  # noqa: E402
-from sonar_proposals.export.model import ModelConfig, build_model  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
 
 WIN = WindowConfig.grid(sizes=(24,), aspects=(1.0,))

@@ -8,11 +8,11 @@ pytest.importorskip("onnx")
 
 from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from sonar_proposals.export.cli import TOLERANCE, main  # noqa: E402
-from sonar_proposals.export.model import ModelConfig, build_model  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model  # noqa: E402
 from sonar_proposals.export.onnx_export import build_net, check_export, export_onnx, metadata  # noqa: E402
 from sonar_proposals.runtime.contract import DEFAULT_MAX_SIDE  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
-from sonar_proposals.runtime.model import BUNDLED_MODEL, read_metadata  # noqa: E402
+from sonar_proposals.runtime.loader import BUNDLED_MODEL, read_metadata  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
 
 WIN = WindowConfig.grid(sizes=(24, 40), aspects=(0.5, 1.0, 2.0))

@@ -11,10 +11,10 @@ pytest.importorskip("onnx")
 from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from sonar_proposals.export.cli import main  # noqa: E402
 from sonar_proposals.export.errors import CheckpointError  # noqa: E402
-from sonar_proposals.export.model import ModelConfig, build_model, cell_logits, count_parameters  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model, cell_logits, count_parameters  # noqa: E402
 from sonar_proposals.runtime.engine import Engine, ProposalConfig  # noqa: E402
 from sonar_proposals.runtime.errors import ConfigError  # noqa: E402
-from sonar_proposals.runtime.model import read_metadata  # noqa: E402
+from sonar_proposals.runtime.loader import read_metadata  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig, padded_levels  # noqa: E402
 
 WIN = WindowConfig.grid(sizes=(24, 40), aspects=(0.5, 1.0, 2.0))

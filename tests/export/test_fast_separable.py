@@ -1,5 +1,5 @@
 """The separable ``fast`` head: Conv(rank, 24x1) then Conv(H, 1x24); patch, dense and exported forms agree,
-and the SVD / narrowing warm starts (export/model.py) do what they say."""
+and the SVD / narrowing warm starts (export/networks.py) do what they say."""
 
 import dataclasses
 
@@ -11,7 +11,7 @@ pytest.importorskip("onnx")
 
 from sonar_proposals.export.checkpoint import load_checkpoint, save_checkpoint  # noqa: E402
 from sonar_proposals.export.cli import main  # noqa: E402
-from sonar_proposals.export.model import (  # noqa: E402
+from sonar_proposals.export.networks import (  # noqa: E402
     ModelConfig,
     build_model,
     cell_logits,

@@ -1,4 +1,4 @@
-"""The ``stride`` stem of ``fast`` (export/model.py): a stride-2 first convolution instead of the first
+"""The ``stride`` stem of ``fast`` (export/networks.py): a stride-2 first convolution instead of the first
 max pooling; same layers and parameters as ``pool``, patch and dense forms agree (the exported form:
 tests/export/test_fast_separable.py)."""
 
@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnx")
 
-from sonar_proposals.export.model import ModelConfig, build_model, cell_logits, count_parameters  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model, cell_logits, count_parameters  # noqa: E402
 from sonar_proposals.runtime.errors import ConfigError  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
 

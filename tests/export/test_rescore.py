@@ -1,4 +1,4 @@
-"""The rescoring stage: export (export/rescore.py), loading and re-ranking in the engine."""
+"""The rescoring stage: export (export/rescore_network.py), loading and re-ranking in the engine."""
 
 import json
 
@@ -10,8 +10,8 @@ pytest.importorskip("onnx")
 
 from sonar_proposals.export.checkpoint import save_checkpoint  # noqa: E402
 from sonar_proposals.export.cli import main  # noqa: E402
-from sonar_proposals.export.model import ModelConfig, build_model  # noqa: E402
-from sonar_proposals.export.rescore import (  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model  # noqa: E402
+from sonar_proposals.export.rescore_network import (  # noqa: E402
     RescoreConfig,
     RescoreGraph,
     RescoreNet,
@@ -23,7 +23,7 @@ from sonar_proposals.runtime.contract import rescore_extras  # noqa: E402
 from sonar_proposals.runtime.crops import crop_boxes  # noqa: E402
 from sonar_proposals.runtime.engine import Engine, ProposalConfig  # noqa: E402
 from sonar_proposals.runtime.errors import ConfigError, ModelError  # noqa: E402
-from sonar_proposals.runtime.model import bundled_models  # noqa: E402
+from sonar_proposals.runtime.loader import bundled_models  # noqa: E402
 from sonar_proposals.runtime.rescore import refine_boxes  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from sonar_proposals.runtime.cpu import has_int8_dot, read_cpuinfo
 from sonar_proposals.runtime.engine import Engine
-from sonar_proposals.runtime.model import bundled_models
+from sonar_proposals.runtime.loader import bundled_models
 from sonar_proposals.runtime.png import read_png
 from sonar_proposals.trainer.data import read_boxes, read_split
 from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k

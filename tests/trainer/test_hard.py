@@ -7,7 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from sonar_proposals.export.model import ModelConfig, build_model, feature_cell_logits  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model, feature_cell_logits  # noqa: E402
 from sonar_proposals.runtime.boxes import box_iou  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
 from sonar_proposals.trainer.hard import dense_head_logits, hard_cells, target_maps  # noqa: E402

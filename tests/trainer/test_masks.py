@@ -13,7 +13,7 @@ from sonar_proposals.trainer.data import CLASSES
 from sonar_proposals.trainer.errors import DataError
 from sonar_proposals.trainer.masks import MASK_LAYERS, cell_shares, mask_loss, object_masks
 from sonar_proposals.trainer.patches import augment
-from sonar_proposals.trainer.windowsets import resolve_windows
+from sonar_proposals.trainer.window_presets import resolve_windows
 
 GRID = resolve_windows("grid21")  # scales 1, 1/2, 1/4; stride 4; padding 24
 
@@ -38,7 +38,7 @@ def test_cell_shares_by_hand():
 @pytest.mark.parametrize("stem", ["pool", "stride"])
 def test_cell_shares_lie_on_the_backbones_maps(shape, stem):
     torch = pytest.importorskip("torch")
-    from sonar_proposals.export.model import build_model, default_config
+    from sonar_proposals.export.networks import build_model, default_config
 
     cfg = dataclasses.replace(default_config("fast", GRID.num_shapes), stem=stem)
     model, seen = build_model(cfg), {}

@@ -1,4 +1,4 @@
-"""sonar-train-rescore (trainer/rescore.py, trainer/rescore_config.py) on synthetic frames and, for the
+"""sonar-train-rescore (trainer/rescore_train.py, trainer/rescore_config.py) on synthetic frames and, for the
 masks, real ones."""
 
 import json
@@ -8,8 +8,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from sonar_proposals.export.rescore import load_rescorer  # noqa: E402
-from sonar_proposals.trainer.rescore import main, mask_share, rerank_recall  # noqa: E402
+from sonar_proposals.export.rescore_network import load_rescorer  # noqa: E402
+from sonar_proposals.trainer.rescore_train import main, mask_share, rerank_recall  # noqa: E402
 
 
 def test_rerank_recall_by_hand():
@@ -36,7 +36,7 @@ def test_training_on_synthetic_frames_writes_a_loadable_rescorer(tmp_path, capsy
 
 
 def test_the_proposal_models_kernels_are_named_and_recorded(tmp_path, capsys):
-    """A trial at load picks the kernels (runtime/model.py), and the two give slightly different
+    """A trial at load picks the kernels (runtime/loader.py), and the two give slightly different
     proposals: a run names the ones it used, and --layout fixes them."""
     for layout in ("plain", "blocked"):
         out = tmp_path / layout
@@ -72,7 +72,7 @@ def test_jitter_adds_delta_only_samples(tmp_path, capsys):
 
 
 def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
-    from sonar_proposals.export.rescore import RescoreGraph
+    from sonar_proposals.export.rescore_network import RescoreGraph
 
     for flags, blind in (([], False), (["--no-size-cue"], True)):
         out = tmp_path / f"rs{blind}"

@@ -45,7 +45,7 @@ class EvalConfig:
     max_side: int | None = None  # working size (None: the model's default; 0: never resample)
     max_frames: int = 0
     threads: int = 1
-    precision: str = "auto"  # each model's kernels: auto (a trial at load), fp32 or int8 (runtime/model.py)
+    precision: str = "auto"  # each model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
     out: str = "eval"
     classes: tuple[str, ...] = ()  # restrict ground truth to these classes (e.g. held-out ones)
 

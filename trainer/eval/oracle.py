@@ -19,7 +19,7 @@ from ...runtime.errors import ConfigError, ImageError, ModelError
 from ...runtime.windows import WindowConfig
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
-from ..windowsets import resolve_windows
+from ..window_presets import resolve_windows
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 from sonar_proposals.runtime.engine import Engine
-from sonar_proposals.runtime.model import read_metadata
+from sonar_proposals.runtime.loader import read_metadata
 from sonar_proposals.runtime.png import write_png
 from sonar_proposals.runtime.synth import synth_frame
 from sonar_proposals.trainer.eval.evaluate import main, model_config, parse_args

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sonar_proposals.trainer.data import Sample
 from sonar_proposals.trainer.eval.oracle import best_ious, main, oracle_table
-from sonar_proposals.trainer.windowsets import resolve_windows
+from sonar_proposals.trainer.window_presets import resolve_windows
 
 
 def test_oracle_of_the_paper_window_by_hand():

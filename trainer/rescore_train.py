@@ -2,7 +2,7 @@
 
 For every training frame (and its left-right mirror) the proposal model (an exported ONNX file) gives
 its best ``per_frame`` proposals after NMS; each is cropped and labelled with its best IoU against the
-frame's boxes (trainer/rescore_crops.py). The rescorer (export/rescore.py) learns that IoU with binary
+frame's boxes (trainer/rescore_crops.py). The rescorer (export/rescore_network.py) learns that IoU with binary
 cross-entropy on soft targets, and (``box_deltas``) the deltas towards that box for proposals with
 IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that many jittered copies of
 every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0.2))) that teach the
@@ -25,7 +25,7 @@ costs the bundled model its val figures, on the first it lifts nothing, so it is
 (trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of
 the frame's own objects (with any overlap) less than those of pasted objects and of background;
 ``speckle`` lays multiplicative speckle over half the training crops (section 10b: neither helped).
-``layout`` fixes the proposal model's kernels (runtime/model.py): with ``auto`` a timed trial picks
+``layout`` fixes the proposal model's kernels (runtime/loader.py): with ``auto`` a timed trial picks
 them, the two give slightly different proposals, and the checkpoint records which ran. Validation:
 the same on ``val_split`` frames (no mirror), loss and recall at 10 / 50 when the best ``rerank``
 proposals are re-ranked. The command line: trainer/rescore_config.py.
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..export.rescore import RescoreConfig, RescoreNet, save_rescorer
+from ..export.rescore_network import RescoreConfig, RescoreNet, save_rescorer
 from ..runtime.contract import NUM_EXTRAS
 from ..runtime.engine import Engine
 from ..runtime.errors import SonarRuntimeError
@@ -55,7 +55,7 @@ from .masks import object_masks, tap
 from .rescore_config import RescoreTrainConfig, parse_args
 from .rescore_crops import proposal_crops, speckled
 
-STAGE_LAYERS = 3  # export/rescore.py RescoreNet: Conv ReLU MaxPool per stage
+STAGE_LAYERS = 3  # export/rescore_network.py RescoreNet: Conv ReLU MaxPool per stage
 
 __all__ = ["RescoreTrainConfig", "main", "mask_share", "parse_args", "rerank_recall", "train_rescorer"]
 

@@ -2,7 +2,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from sonar_proposals.export.model import ModelConfig, build_model, count_parameters, default_config  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model, count_parameters, default_config  # noqa: E402
 from sonar_proposals.runtime.errors import ConfigError  # noqa: E402
 
 

@@ -6,7 +6,7 @@ import pytest
 from sonar_proposals.export.errors import CheckpointError
 from sonar_proposals.runtime.errors import ConfigError, ModelError
 from sonar_proposals.runtime.windows import WindowConfig
-from sonar_proposals.trainer.windowsets import PRESETS, resolve_windows
+from sonar_proposals.trainer.window_presets import PRESETS, resolve_windows
 
 ROOT = Path(__file__).resolve().parents[2]
 FAST_PT = ROOT / "trainer" / "models" / "fast.pt"

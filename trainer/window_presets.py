@@ -1,7 +1,7 @@
 """Named window configurations, and reading one from a preset name, a JSON file or a model.
 
 A ``.pt`` checkpoint is read with export/checkpoint.py (torch), a ``.onnx`` model with
-runtime/model.py's ``read_metadata``: both give the window configuration the model was trained with.
+runtime/loader.py's ``read_metadata``: both give the window configuration the model was trained with.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 from ..export.checkpoint import read_checkpoint
 from ..export.errors import CheckpointError
 from ..runtime.errors import ConfigError, first_line
-from ..runtime.model import read_metadata
+from ..runtime.loader import read_metadata
 from ..runtime.windows import WindowConfig
 
 ASPECTS7 = (0.25, 1 / 3, 0.5, 1.0, 2.0, 3.0, 4.0)

@@ -5,7 +5,7 @@ import pytest
 from sonar_proposals.runtime.contract import MODEL_FULL_SCALE
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.errors import ModelError
-from sonar_proposals.runtime.model import bundled_models, read_metadata
+from sonar_proposals.runtime.loader import bundled_models, read_metadata
 
 onnx = pytest.importorskip("onnx")
 
@@ -54,7 +54,7 @@ def test_precision_int8_variant_beside_the_model(tmp_path, caplog):
 
     from sonar_proposals.runtime.cpu import has_int8_dot
     from sonar_proposals.runtime.errors import ConfigError
-    from sonar_proposals.runtime.model import int8_variant, load_model
+    from sonar_proposals.runtime.loader import int8_variant, load_model
 
     path = rewrite(tmp_path)
     assert int8_variant(path) == tmp_path / "m.int8.onnx"
@@ -62,7 +62,7 @@ def test_precision_int8_variant_beside_the_model(tmp_path, caplog):
         load_model(path, precision="int8")
     with pytest.raises(ConfigError, match="precision must be one of auto, fp32, int8"):
         load_model(path, precision="int4")
-    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.loader"):
         info = load_model(path)[1]
     assert (info.precision, info.path) == ("fp32", path) and "no m.int8.onnx)" in caplog.text
     # an "int8 variant" that is a copy of the fp32 file with its own id: which file ran is visible
@@ -75,7 +75,7 @@ def test_precision_int8_variant_beside_the_model(tmp_path, caplog):
     assert (info.precision, info.path.name) == ("int8", "m.int8.onnx") and info.model_id.endswith("-int8")
     assert load_model(path, precision="fp32")[1].precision == "fp32"
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.loader"):
         info = load_model(path)[1]  # auto: a timed trial where the CPU has dot products, else fp32
     assert "trial" in caplog.text  # two layouts at least
     if has_int8_dot():
@@ -89,13 +89,13 @@ def test_broken_int8_variant_is_passed_over_by_auto_only(tmp_path, caplog):
     import logging
 
     from sonar_proposals.runtime.cpu import has_int8_dot
-    from sonar_proposals.runtime.model import load_model
+    from sonar_proposals.runtime.loader import load_model
 
     path = rewrite(tmp_path)
     (tmp_path / "m.int8.onnx").write_bytes(b"half a file")  # an interrupted copy
     with pytest.raises(ModelError, match=r"m\.int8\.onnx: cannot load int8 model"):
         load_model(path, precision="int8")
-    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.loader"):
         info = load_model(path)[1]
     assert (info.precision, info.path) == ("fp32", path)
     if has_int8_dot():
@@ -107,7 +107,7 @@ def test_bundled_tiny_has_an_int8_variant_that_agrees_with_fp32():
     import numpy as np
     from sonar_proposals.runtime.boxes import box_iou
     from sonar_proposals.runtime.cpu import has_int8_dot
-    from sonar_proposals.runtime.model import bundled_models, int8_variant, load_model
+    from sonar_proposals.runtime.loader import bundled_models, int8_variant, load_model
     from sonar_proposals.runtime.synth import synth_frame
 
     tiny = bundled_models()["tiny"]
@@ -139,7 +139,7 @@ def test_layout_asked_for_or_chosen_by_trial(tmp_path, caplog):
 
     import numpy as np
     from sonar_proposals.runtime.errors import ConfigError
-    from sonar_proposals.runtime.model import load_model
+    from sonar_proposals.runtime.loader import load_model
 
     path = rewrite(tmp_path)
     with pytest.raises(ConfigError, match="layout must be one of auto, blocked, plain"):
@@ -148,14 +148,14 @@ def test_layout_asked_for_or_chosen_by_trial(tmp_path, caplog):
     outs = {}
     for layout in ("blocked", "plain"):
         caplog.clear()
-        with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+        with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.loader"):
             sess, info = load_model(path, precision="fp32", layout=layout)
         assert info.layout == layout and f"{layout} asked for" in caplog.text and "trial" not in caplog.text
         outs[layout] = sess.run(None, {info.input_name: x})
     for a, b in zip(outs["blocked"], outs["plain"]):  # the same network, other kernels
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-4)
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.model"):
+    with caplog.at_level(logging.INFO, logger="sonar_proposals.runtime.loader"):
         info = load_model(path, precision="fp32")[1]
     assert info.layout in ("blocked", "plain")
     assert "trial fp32 blocked" in caplog.text and "fp32 plain" in caplog.text
@@ -167,13 +167,13 @@ def test_int8_forced_without_integer_dot_products_warns(caplog, monkeypatch):
     load it; with dot products it does not."""
     import logging
 
-    from sonar_proposals.runtime import model
+    from sonar_proposals.runtime import loader as model
     from sonar_proposals.runtime.cpu import has_int8_dot
 
     monkeypatch.setattr(model, "_WARNED_INT8", set())  # other tests may have forced it already
     tiny = model.bundled_models()["tiny"]
     needle = "tiny.int8.onnx: int8 asked for on a CPU without integer dot-product"
-    with caplog.at_level(logging.WARNING, logger="sonar_proposals.runtime.model"):
+    with caplog.at_level(logging.WARNING, logger="sonar_proposals.runtime.loader"):
         model.load_model(tiny, precision="int8")
         model.load_model(tiny, precision="int8")
         model.load_model(tiny)  # auto never warns
