@@ -10,7 +10,8 @@ same scene at full scale 1.0), runs one warm-up call and then ``--repeats`` time
 default settings, and reports the peak RSS over all of it (frame, engine, onnxruntime's arena and the
 window table included), besides the RSS with the engine loaded and with the frame built (MiB).
 ``--max-side`` overrides the working size (``none``: every frame at its own
-size, the behaviour before issue 12). The ratio column is the time over that of the first size.
+size). Prints a Markdown table, one row per (size, dtype); its "x first" column is the time over that
+of the first row.
 """
 
 from __future__ import annotations
@@ -29,10 +30,34 @@ import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402
+from sonar_proposals.runtime import argtypes  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
+from sonar_proposals.runtime.errors import SonarRuntimeError, first_line  # noqa: E402
 from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 
 SIZES = "320x480,1024x1024,2048x2048,4096x4096,8192x2048"  # WIDTHxHEIGHT
+DTYPES = ("uint8", "float32")
+
+
+def sizes(text: str) -> list[tuple[int, int]]:
+    """``--sizes``: comma-separated WIDTHxHEIGHT."""
+    return [argtypes.frame_size(t) for t in text.split(",")]
+
+
+def dtypes(text: str) -> list[str]:
+    """``--dtypes``: comma-separated pixel types of DTYPES."""
+    out = text.split(",")
+    bad = [d for d in out if d not in DTYPES]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown {', '.join(bad)} (known: {', '.join(DTYPES)})")
+    return out
+
+
+def max_side(text: str) -> str:
+    """``--max-side``: a positive integer or ``none`` (kept as text: the child parses it)."""
+    if text != "none":
+        argtypes.positive_int(text)
+    return text
 
 
 def rss_mib() -> float:
@@ -85,14 +110,28 @@ def child(args) -> None:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
         "--model", default=None, help="ONNX file or bundled model name (default: the bundled one)"
     )
-    ap.add_argument("--repeats", type=int, default=3, help="timed calls per size after one warm-up")
-    ap.add_argument("--max-side", default=None, help="working size override (an integer, or none)")
-    ap.add_argument("--sizes", default=SIZES, help=f"comma-separated WIDTHxHEIGHT (default {SIZES})")
-    ap.add_argument("--dtypes", default="uint8,float32", help="comma-separated uint8, float32")
+    ap.add_argument(
+        "--repeats",
+        type=argtypes.positive_int,
+        default=3,
+        help="timed calls per size after one warm-up (default 3)",
+    )
+    ap.add_argument(
+        "--max-side", type=max_side, default=None, help="working size override (an integer, or none)"
+    )
+    ap.add_argument(
+        "--sizes", type=sizes, default=sizes(SIZES), help=f"comma-separated WIDTHxHEIGHT (default {SIZES})"
+    )
+    ap.add_argument(
+        "--dtypes",
+        type=dtypes,
+        default=DTYPES,
+        help="comma-separated pixel types: uint8, float32 (default both)",
+    )
     ap.add_argument("--child", help=argparse.SUPPRESS)
     ap.add_argument("--dtype", default="uint8", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -106,13 +145,13 @@ def main(argv=None) -> None:
     )
     print("|---|---|---|---|---|---|---|---|---|")
     first = None
-    for size in args.sizes.split(","):
-        for dtype in args.dtypes.split(","):
+    for w, h in args.sizes:
+        for dtype in args.dtypes:
             cmd = [
                 sys.executable,
                 __file__,
                 "--child",
-                size,
+                f"{w}x{h}",
                 "--dtype",
                 dtype,
                 "--repeats",
@@ -120,9 +159,12 @@ def main(argv=None) -> None:
             ]
             cmd += ["--model", args.model] if args.model else []
             cmd += ["--max-side", args.max_side] if args.max_side else []
-            r = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode != 0:  # the child's own message (a missing model: one line)
+                sys.stderr.write(done.stderr)
+                raise SystemExit(done.returncode)
+            r = json.loads(done.stdout)
             first = first or r["ms"]
-            w, h = (int(v) for v in size.split("x"))
             f = r["factor"]
             print(
                 f"| {w} x {h} | {dtype} | {f} | {w // f} x {h // f} | {r['ms']:.1f} | {r['ms'] / first:.1f} "
@@ -132,4 +174,8 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except SonarRuntimeError as exc:  # a missing or invalid model: one line
+        print(f"error: {first_line(exc)}", file=sys.stderr)
+        sys.exit(2)

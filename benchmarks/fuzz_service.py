@@ -1,6 +1,6 @@
 """Fuzz sonar-proposald over Zenoh: mutated frames, class by class, then the counts from its Status.
 
-    python benchmarks/fuzz_service.py [--count 300] [--seconds 240] [--seed 0]
+    python benchmarks/fuzz_service.py [--count 300] [--seconds 240] [--seed 0] [--classes truncated,...]
 
 Starts the daemon as its own process (peer mode, listening on 127.0.0.1 only) and sends it, from
 this process's session, ``--count`` frames of each mutation class (congestion control BLOCK, so
@@ -9,7 +9,8 @@ go idle and reads the class's share of the Status counters. Bounded by ``--count
 ``--seconds`` (classes not started by then are skipped). Prints, per class: sent, frames_in,
 answered (processed), dropped, rejected, and the last error; then crashes (the daemon's exit
 before the end, or an exit status other than 0 after SIGTERM). Malformed classes must be all
-rejected; "oversize" (80 MiB, above the Zenoh receive limit) must never reach the service.
+rejected; "oversize" (80 MiB, above the Zenoh receive limit) must never reach the service; a class
+that does otherwise is printed as FAILED and makes the exit status 1.
 """
 
 from __future__ import annotations
@@ -21,15 +22,13 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import zenoh
+from service_latency import free_port, wait_for
 from sonar_proposals.protocol import FanGeometry, Frame, StatusSubscriber, encode_frame, frame_key
 from sonar_proposals.protocol.session import DEFAULT_CONNECT_RETRY, make_config
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_latency import free_port, wait_for  # noqa: E402
+from sonar_proposals.runtime import argtypes
 
 SERVICE = "fuzz"
 W, H = 192, 192
@@ -131,11 +130,28 @@ CLASSES: dict[str, tuple[Mutation, float, str]] = {
 }
 
 
+def class_names(text: str) -> list[str]:
+    """``--classes``: comma-separated names of CLASSES."""
+    out = text.split(",")
+    bad = [c for c in out if c not in CLASSES]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown {', '.join(bad)} (known: {', '.join(CLASSES)})")
+    return out
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--count", type=int, default=300, help="frames per mutation class (default 300)")
-    ap.add_argument("--seconds", type=float, default=240.0, help="time bound (default 240)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "--count", type=argtypes.positive_int, default=300, help="frames per mutation class (default 300)"
+    )
+    ap.add_argument("--seconds", type=argtypes.positive_float, default=240.0, help="time bound (default 240)")
+    ap.add_argument("--seed", type=int, default=0, help="random seed of the mutations (default 0)")
+    ap.add_argument(
+        "--classes",
+        type=class_names,
+        default=list(CLASSES),
+        help=f"comma-separated (default all: {', '.join(CLASSES)})",
+    )
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -165,7 +181,8 @@ def main(argv=None) -> int:
                 and s[2]
             )
 
-        for name, (mutate, share, expect) in CLASSES.items():
+        for name in args.classes:
+            mutate, share, expect = CLASSES[name]
             if time.monotonic() > t_end or daemon.poll() is not None:
                 print(f"{name:<15} skipped (time bound or daemon gone)")
                 continue

@@ -1,32 +1,36 @@
 """Frames per second of one engine against two engines working at once, in threads and in processes.
 
-    python benchmarks/parallel_frames.py [--model fast] [--frames 40] [--repeats 3]
+    python benchmarks/parallel_frames.py [--model fast] [--frames 40] [--repeats 3] [--data DIR | --synthetic]
 
-Issue 15 asks for 1.6x from two cores. One onnxruntime session with two intra-op threads does not give
-it on a narrow network (benchmarks/speed.py ``--threads 2``); this measures the other way a vehicle
-computer with two cores can use them: two frames in flight (one per sonar, say), each engine on one
-thread. Cases, each the best of ``--repeats``: one engine doing all frames; two engines in two Python
-threads of one process, each half the frames; the same through runtime/pool.py (``EnginePool`` with two
-workers, frames handed out in order as ``sonar-detect --threads 2`` does); two processes, each an engine doing half the frames
-(after a barrier, so the loads are not timed). Prints frames/s and the ratio to one engine.
+One onnxruntime session with two intra-op threads gains little on a narrow network (benchmarks/speed.py
+``--threads 2``); this measures the other way a computer with two cores can use them: two frames in
+flight (one per sonar, say), each engine on one thread. Cases, each the best of ``--repeats``: one
+engine doing all frames; two engines in two Python threads of one process, each half the frames; the
+same through runtime/pool.py (``EnginePool`` with two workers, frames handed out in order as
+``sonar-detect --threads 2`` does); two processes, each an engine doing half the frames (after a
+barrier, so the loads are not timed). Prints frames/s per case and its ratio to one engine. Frames: the
+first ``--frames`` of the watertank data's ``splits/val.txt``, or synthetic frames (runtime/synth.py)
+with ``--synthetic`` or where no data folder is found.
 """
 
 import argparse
 import multiprocessing as mp
+import sys
 import threading
 import time
-from pathlib import Path
 
+from bench_data import add_data_flags, data_root, samples, synthetic
+from sonar_proposals.runtime import argtypes
 from sonar_proposals.runtime.engine import Engine
-from sonar_proposals.runtime.png import read_png
+from sonar_proposals.runtime.errors import SonarRuntimeError, first_line
 from sonar_proposals.runtime.pool import EnginePool
 
-D = Path("../shared/data/watertank")
-
-
-def frames(n: int):
-    names = (D / "splits" / "val.txt").read_text().split()[:n]
-    return [read_png(D / "images" / f"{name}.png") for name in names]
+CASES = (
+    "one engine",
+    "two engines, two threads",
+    "EnginePool, 2 workers (--threads 2)",
+    "two engines, two processes",
+)
 
 
 def run_all(engine, fs) -> None:
@@ -89,22 +93,34 @@ def two_processes(model: str, fs) -> float:
     return len(fs) / (max(b for _, b in spans) - min(a for a, _ in spans))
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--model", default="fast")
-    p.add_argument("--frames", type=int, default=40)
-    p.add_argument("--repeats", type=int, default=3)
-    a = p.parse_args()
-    fs = frames(a.frames)
-    print(f"{a.model}: {len(fs)} val frames 320x480, one onnxruntime thread per engine, best of {a.repeats}")
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", default="fast", help="ONNX file or bundled model name (default fast)")
+    p.add_argument("--frames", type=argtypes.positive_int, default=40, help="frames per case (default 40)")
+    p.add_argument(
+        "--repeats", type=argtypes.positive_int, default=3, help="runs per case, the best kept (default 3)"
+    )
+    add_data_flags(p)
+    a = p.parse_args(argv)
+    root = data_root(a)
+    if root is None:
+        source, fs = "synthetic", [x.image for x in synthetic(a.frames)]
+    else:
+        source, fs = "val", [x.image for x in samples(root, "val", a.frames)]
+    h, w = fs[0].shape
+    print(
+        f"{a.model}: {len(fs)} {source} frames {w}x{h}, one onnxruntime thread per engine, best of {a.repeats}"
+    )
     base = None
-    for name, fn in (("one engine", one), ("two engines, two threads", two_threads),
-                     ("EnginePool, 2 workers (--threads 2)", pool_threads),
-                     ("two engines, two processes", two_processes)):  # fmt: skip
+    for name, fn in zip(CASES, (one, two_threads, pool_threads, two_processes)):
         fps = max(fn(a.model, fs) for _ in range(a.repeats))
         base = base or fps
         print(f"  {name}: {fps:.1f} frames/s ({fps / base:.2f}x)")
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except SonarRuntimeError as exc:  # a missing or invalid model: one line
+        print(f"error: {first_line(exc)}", file=sys.stderr)
+        sys.exit(2)

@@ -29,6 +29,7 @@ import numpy as np
 import zenoh
 from sonar_proposals.protocol import FramePublisher, ProposalSubscriber, StatusSubscriber
 from sonar_proposals.protocol.session import DEFAULT_CONNECT_RETRY, make_config
+from sonar_proposals.runtime import argtypes
 from sonar_proposals.runtime.replay import synth_config
 from sonar_proposals.runtime.synth import synth_frame
 
@@ -133,18 +134,36 @@ def pct(values, qs=(50, 90, 99)) -> str:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
-        "--frames", type=int, default=150, help="frames per paced run (default 150: 10 s at 15 Hz)"
+        "--frames",
+        type=argtypes.positive_int,
+        default=150,
+        help="frames per paced run (default 150: 10 s at 15 Hz)",
     )
-    ap.add_argument("--rate", type=float, default=15.0, help="paced rate in Hz (default 15)")
-    ap.add_argument("--size", default="320x480", help="synthetic frame WIDTHxHEIGHT (default 320x480)")
-    ap.add_argument("--threads", type=int, default=1, help="daemon --threads (default 1)")
-    ap.add_argument("--flood-seconds", type=float, default=10.0, help="flood duration (0: skip)")
-    ap.add_argument("--flood-rate", type=float, default=50.0, help="flood publishing rate in Hz (default 50)")
+    ap.add_argument(
+        "--rate", type=argtypes.positive_float, default=15.0, help="paced rate in Hz (default 15)"
+    )
+    ap.add_argument(
+        "--size",
+        type=argtypes.frame_size,
+        default=(320, 480),
+        metavar="WxH",
+        help="synthetic frame WIDTHxHEIGHT (default 320x480)",
+    )
+    ap.add_argument("--threads", type=argtypes.positive_int, default=1, help="daemon --threads (default 1)")
+    ap.add_argument(
+        "--flood-seconds", type=argtypes.non_negative_float, default=10.0, help="flood duration (0: skip)"
+    )
+    ap.add_argument(
+        "--flood-rate",
+        type=argtypes.positive_float,
+        default=50.0,
+        help="flood publishing rate in Hz (default 50)",
+    )
     ap.add_argument("--via-router", action="store_true", help="route through a Zenoh router process")
     args = ap.parse_args(argv)
-    w, h = (int(v) for v in args.size.lower().split("x"))
+    w, h = args.size
     cfg = synth_config(w, h)
     images = [synth_frame(s, cfg).image for s in range(16)]
     print(

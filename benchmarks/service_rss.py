@@ -14,15 +14,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from service_latency import Bench  # noqa: E402
-from sonar_proposals.runtime.replay import synth_config  # noqa: E402
-from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
+from service_latency import Bench
+from sonar_proposals.runtime import argtypes
+from sonar_proposals.runtime.replay import synth_config
+from sonar_proposals.runtime.synth import synth_frame
 
 
 def rss_mib(pid: int) -> float:
@@ -31,13 +28,28 @@ def rss_mib(pid: int) -> float:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=10000, help="frames to publish (default 10000)")
-    ap.add_argument("--rate", type=float, default=100.0, help="publishing rate in Hz (default 100; 0: flood)")
-    ap.add_argument("--size", default="192x192", help="synthetic frame WIDTHxHEIGHT (default 192x192)")
-    ap.add_argument("--every", type=int, default=1000, help="print VmRSS every this many frames")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "--frames", type=argtypes.positive_int, default=10000, help="frames to publish (default 10000)"
+    )
+    ap.add_argument(
+        "--rate", type=argtypes.rate, default=100.0, help="publishing rate in Hz (default 100; 0: flood)"
+    )
+    ap.add_argument(
+        "--size",
+        type=argtypes.frame_size,
+        default=(192, 192),
+        metavar="WxH",
+        help="synthetic frame WIDTHxHEIGHT (default 192x192)",
+    )
+    ap.add_argument(
+        "--every",
+        type=argtypes.positive_int,
+        default=1000,
+        help="print VmRSS every this many frames (default 1000)",
+    )
     args = ap.parse_args(argv)
-    w, h = (int(v) for v in args.size.lower().split("x"))
+    w, h = args.size
     cfg = synth_config(w, h)
     images = [synth_frame(s, cfg).image for s in range(16)]
     print(

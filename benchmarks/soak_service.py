@@ -20,15 +20,13 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import zenoh
+from service_latency import free_port, wait_for
 from sonar_proposals.protocol import FramePublisher, ProposalSubscriber, StatusSubscriber
 from sonar_proposals.protocol.session import DEFAULT_CONNECT_RETRY, make_config
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_latency import free_port, wait_for  # noqa: E402
+from sonar_proposals.runtime import argtypes
 
 SERVICE = "soak"
 
@@ -41,14 +39,34 @@ def vm_mib(pid: int) -> tuple[float, float]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=120.0, help="soak duration (default 120)")
-    ap.add_argument("--rate", type=float, default=10.0, help="small frames per second (default 10)")
-    ap.add_argument("--warmup", type=float, default=20.0, help="seconds before the RSS baseline (default 20)")
-    ap.add_argument("--large", type=int, default=2, help="large frames among the small ones (default 2)")
-    ap.add_argument("--large-size", default="4096x4096", help="WIDTHxHEIGHT of the float32 large frames")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "--seconds", type=argtypes.positive_float, default=120.0, help="soak duration (default 120)"
+    )
+    ap.add_argument(
+        "--rate", type=argtypes.positive_float, default=10.0, help="small frames per second (default 10)"
+    )
+    ap.add_argument(
+        "--warmup",
+        type=argtypes.non_negative_float,
+        default=20.0,
+        help="seconds before the RSS baseline (default 20)",
+    )
+    ap.add_argument(
+        "--large",
+        type=argtypes.non_negative_int,
+        default=2,
+        help="large frames among the small ones (default 2)",
+    )
+    ap.add_argument(
+        "--large-size",
+        type=argtypes.frame_size,
+        default=(4096, 4096),
+        metavar="WxH",
+        help="size of the float32 large frames (default 4096x4096)",
+    )
     args = ap.parse_args(argv)
-    lw, lh = (int(v) for v in args.large_size.lower().split("x"))
+    lw, lh = args.large_size
     rng = np.random.default_rng(0)
     small = [rng.integers(0, 255, (192, 192), dtype=np.uint8) for _ in range(8)]
     large = rng.random((lh, lw), dtype=np.float32)

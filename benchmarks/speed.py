@@ -2,7 +2,7 @@
 EdgeBoxes, all interleaved in one run.
 
     python benchmarks/speed.py [--model fast --model runs/new/best.onnx] [--frames 20] [--repeats 3]
-        [--threads 2] [--ghz 2.0] [--no-edgeboxes]
+        [--threads 2] [--ghz 2.0] [--no-edgeboxes] [--data DIR | --synthetic]
 
 Each ``--model`` (a file or a bundled name; default: the bundled model) is timed as
 ``Engine.propose(frame)`` with its default settings (top-k, NMS, pre-NMS, rescore: ``export-onnx
@@ -27,7 +27,7 @@ onnxruntime run alone, "rest" the difference (validation, candidate selection, N
 MACs per frame are counted from the ONNX graph for the working frame size (export/macs.py); the share
 of the core's peak is network MACs / network time / peak (runtime/cpu.py, whose assumptions are printed).
 Frames: the first ``--frames`` of ``splits/val.txt`` of the watertank data, or synthetic frames
-(runtime/synth.py) when no data folder is found.
+(runtime/synth.py) with ``--synthetic`` or where no data folder is found.
 """
 
 from __future__ import annotations
@@ -38,17 +38,20 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass, field  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from bench_data import add_data_flags, data_root, samples, synthetic  # noqa: E402
+from sonar_proposals.runtime import argtypes  # noqa: E402
 from sonar_proposals.runtime.boxes import nms  # noqa: E402
 from sonar_proposals.runtime.cpu import FP32_MACS_PER_CYCLE, INT8_MACS_PER_CYCLE, read_cpuinfo  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
-from sonar_proposals.runtime.loader import int8_variant  # noqa: E402
+from sonar_proposals.runtime.errors import SonarRuntimeError, first_line  # noqa: E402
+from sonar_proposals.runtime.loader import int8_variant, resolve_model_path  # noqa: E402
 from sonar_proposals.runtime.pool import EnginePool  # noqa: E402
-from sonar_proposals.runtime.synth import synth_frame  # noqa: E402
 
 SPIN_PAUSE_S = 0.02
 POOL_RUN = 4  # frames per worker in one timed call of the N-engine case (a short stream: the workers
@@ -61,19 +64,6 @@ def set_cores(cores: set[int]) -> None:
     """Pin the calling thread (onnxruntime's intra-op pool inherits it when a session is made)."""
     if cores:
         os.sched_setaffinity(0, cores)
-
-
-def load_frames(data: str | None, count: int) -> tuple[str, list[np.ndarray]]:
-    from sonar_proposals.trainer.data import load_sample, read_split, resolve_root
-    from sonar_proposals.trainer.errors import DataError
-
-    try:
-        root = resolve_root(data)
-    except DataError as exc:
-        print(f"no real data ({exc}); using synthetic frames")
-        return "synthetic", [synth_frame(s).image for s in range(count)]
-    names = read_split(root, "val")[:count]
-    return f"{root} (val)", [load_sample(root, n).image for n in names]
 
 
 @dataclass
@@ -178,35 +168,54 @@ def model_cases(name: str, path: Path, args, frame_shape) -> tuple[list[Case], d
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", action="append", default=[], help="ONNX model or bundled name (repeatable)")
-    ap.add_argument("--data", default=None, help="watertank folder (default: $SONAR_DATA or ../shared/data)")
-    ap.add_argument("--frames", type=int, default=20)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--no-edgeboxes", dest="edgeboxes", action="store_false")
-    ap.add_argument("--top-k", type=int, default=None, help="proposals per frame (default: the model's)")
-    ap.add_argument("--top-k-alt", type=int, default=300, help="the second top-k timed (default 300)")
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "--model", action="append", default=[], help="ONNX model or bundled name (repeatable; default fast)"
+    )
+    add_data_flags(ap)
+    ap.add_argument("--frames", type=argtypes.positive_int, default=20, help="val frames timed (default 20)")
+    ap.add_argument(
+        "--repeats", type=argtypes.positive_int, default=3, help="passes per frame, the best kept (default 3)"
+    )
+    ap.add_argument(
+        "--no-edgeboxes", dest="edgeboxes", action="store_false", help="do not time EdgeBoxes (needs OpenCV)"
+    )
+    ap.add_argument(
+        "--top-k", type=argtypes.top_k, default=None, help="proposals per frame (default: the model's)"
+    )
+    ap.add_argument(
+        "--top-k-alt", type=argtypes.top_k, default=300, help="the second top-k timed (default 300)"
+    )
     ap.add_argument(
         "--pre-nms", type=int, default=None, help="candidates entering NMS (default: the model's)"
     )
     ap.add_argument("--rescore", type=int, default=None, help="proposals re-ranked (default: the model's)")
-    ap.add_argument("--threads", type=int, default=2, help="cores of the multi-core cases (0: skip them)")
-    ap.add_argument("--ghz", type=float, default=None, help="core clock for the peak (default: cpu MHz)")
+    ap.add_argument(
+        "--threads",
+        type=argtypes.non_negative_int,
+        default=2,
+        help="cores of the multi-core cases (0: skip them)",
+    )
+    ap.add_argument(
+        "--ghz", type=argtypes.positive_float, default=None, help="core clock for the peak (default: cpu MHz)"
+    )
     ap.add_argument("--numpy-nms", action="store_true", help="also time the first model with the numpy NMS")
     args = ap.parse_args(argv)
-    from sonar_proposals.runtime.loader import resolve_model_path
-
-    set_cores(ONE_CORE)
-    source, frames = load_frames(args.data, args.frames)
-    args.frames_list = frames
     models = [(m, resolve_model_path(m)) for m in (args.model or ["fast"])]
+    set_cores(ONE_CORE)
+    root = data_root(args)
+    if root is None:
+        source, frames = "synthetic", [x.image for x in synthetic(args.frames)]
+    else:
+        source, frames = f"{root} (val)", [x.image for x in samples(root, "val", args.frames)]
+    args.frames_list = frames
     args.model_names = [m for m, _ in models]
     cpu = read_cpuinfo()
     h, w = frames[0].shape
     print(
-        f"{len(frames)} frames {w}x{h} from {source}; 1-thread cases pinned to CPU {min(ONE_CORE or {0})}, "
-        f"{args.threads}-thread cases on CPUs {sorted(ALL_CORES)}; best of {args.repeats} passes per frame, "
-        "cases interleaved frame by frame"
+        f"{len(frames)} frames {w}x{h} from {source}; 1-thread cases pinned to CPU {min(ONE_CORE or {0})}"
+        + (f", {args.threads}-thread cases on CPUs {sorted(ALL_CORES)}" if args.threads > 1 else "")
+        + f"; best of {args.repeats} passes per frame, cases interleaved frame by frame"
     )
     ghz = args.ghz if args.ghz is not None else (cpu.mhz / 1000 if cpu.mhz else None)
     peak = cpu.peak_macs(ghz)
@@ -278,4 +287,8 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except SonarRuntimeError as exc:  # a missing or invalid model: one line
+        print(f"error: {first_line(exc)}", file=sys.stderr)
+        sys.exit(2)

@@ -6,7 +6,7 @@ none; ``auto`` (the default) also considers the int8 variant where it exists and
 dot-product instructions (runtime/cpu.py: avx512_vnni, avx_vnni, asimddp); a variant that onnxruntime
 cannot load is then passed over (the log line says why), not fatal. The bundled ``tiny`` has an int8
 variant (faster on such CPUs); ``fast`` has none (its 1-16-channel layers run slower in int8,
-benchmarks/int8_width.py).
+benchmarks/research/int8_width.py).
 
 Layout (``layout=``): ``blocked`` lets onnxruntime rewrite convolutions into its channel-blocked NCHWc
 kernels (graph optimisation level "all"), ``plain`` keeps NCHW (level "extended"). Blocked kernels pad

@@ -1,6 +1,6 @@
 """The rescorer in int8 against fp32: batches of real crops, one thread, interleaved (issues 15, 16).
 
-    python benchmarks/int8_rescorer.py [MODEL.onnx]
+    python benchmarks/research/int8_rescorer.py [MODEL.onnx]
 
 Takes the best 100 first-stage proposals (no rescoring) of the first 40 of the first 896 training frames
 (never val) under MODEL (default: the bundled ``fast``), crops them as the engine does, calibrates a

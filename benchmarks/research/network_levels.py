@@ -1,6 +1,6 @@
 """Where a proposal network's multiply-accumulates and time go, per pyramid level and per layer.
 
-    python benchmarks/network_levels.py trainer/models/fast.pt [more checkpoints] [--height 320 --width 480]
+    python benchmarks/research/network_levels.py trainer/models/fast.pt [more checkpoints] [--height 320 --width 480]
 
 For each checkpoint: the MACs of every convolution on every level of a ``height`` x ``width`` frame
 (counted from the layer shapes and each level's padded size: a conv's output positions times

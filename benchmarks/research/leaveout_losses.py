@@ -1,7 +1,7 @@
 """Where a leave-classes-out fold model loses its withheld classes' val boxes, and what several
 rescorers together do (issue 16; a diagnostic on val, not a choice).
 
-    python benchmarks/leaveout_losses.py --fold 3 [--model models/leave-out/fold-3/model.onnx]
+    python benchmarks/research/leaveout_losses.py --fold 3 [--model models/leave-out/fold-3/model.onnx]
         [--rescorer A.rescore.onnx --rescorer B.rescore.onnx ...]
 
 For every withheld box (models/leave-out/fold-N/fold.json) missed in the best 50 (IoU 0.5), the stage

@@ -1,6 +1,6 @@
 """int8 quantisation variants of a model against its fp32 file, one thread, interleaved (issue 15).
 
-    python benchmarks/int8_variants.py [MODEL.onnx]
+    python benchmarks/research/int8_variants.py [MODEL.onnx]
 
 Calibrates on the first 16 of the first 896 training frames (never val), writes runs/int8/v_*.onnx and
 prints the best of 15 session.run per variant on one frame, with the largest objectness error.
@@ -37,7 +37,7 @@ V = {
     "qdq_no_first": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_exclude=first),
     "qdq_no_first_head": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_exclude=first + head),
     "qdq_head_only": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_quantize=head),
-    # only the layers where int8 kernels gain (benchmarks/int8_width.py): 8 input, 16 output channels
+    # only the layers where int8 kernels gain (benchmarks/research/int8_width.py): 8 input, 16 output channels
     "qdq_8to16_only": dict(quant_format=QuantFormat.QDQ, per_channel=True, nodes_to_quantize=wide),
 }
 

@@ -1,6 +1,6 @@
 """One 3x3 convolution in fp32 and in int8 at several widths: where onnxruntime's int8 kernel wins (issue 15).
 
-    python benchmarks/int8_width.py [--repeats 20]
+    python benchmarks/research/int8_width.py [--repeats 20]
 
 For each layer shape a one-node ONNX graph (convolution + ReLU) is written (fp32) and quantised
 (static QDQ, per channel, uint8 activations, int8 weights, calibrated on 4 random inputs), both are run

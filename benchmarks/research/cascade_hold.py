@@ -1,6 +1,6 @@
 """Cascade refinement and wider rescoring on held-out TRAINING frames (issue 15; never val).
 
-    python benchmarks/cascade_hold.py
+    python benchmarks/research/cascade_hold.py
 
 Needs runs/hold: symlinks images, boxes, masks to the watertank folder and splits/hold.txt =
 ``tail -n 100 splits/train.txt`` (docs/EXPERIMENTS.md, issue 15). Prints recall at IoU 0.5 / 0.7 and AR
