@@ -3,7 +3,7 @@
 Zenoh's callback threads only decode a sample (``protocol.client.decode_sample``) and put it in its
 sonar's slot (latest frame wins); ``--threads N`` worker threads, each with its own engine (one
 onnxruntime thread, runtime/pool.py says why), take frames and publish ProposalSets, a sonar's answers
-in the order its frames were taken (slots.Turns); the main thread (:mod:`.main`) publishes Status
+in the order its frames were taken (slots.InHand); the main thread (:mod:`.main`) publishes Status
 every ``--status-period`` seconds.
 """
 
@@ -81,9 +81,7 @@ class Service:
         self.stop = threading.Event()
         self.hurry = threading.Event()  # a third signal: shutdown stops waiting for the frames in hand
         self.started = time.monotonic()
-        self.publish_lock = threading.Lock()
-        self.in_hand: dict[int, PendingFrame] = {}  # frames the workers hold, by id (guarded by publish_lock)
-        self.abandoned = False  # shutdown gave up on the frames in hand: publish none of them
+        self.publish_lock = threading.Lock()  # one answer published (and counted) at a time
         self.ros: Any = None  # the RosBridge under --ros2 (set by main.run): answers frames from ROS
 
     # ------------------------------------------------------------------ zenoh side (callback threads)
@@ -163,42 +161,29 @@ class Service:
         """Take frames and answer them with ``engine`` (default: the first) until stopped or closed."""
         limit = self.cfg.max_frames
         while limit is None or self.stats.processed < limit:
-            item = self.slots.take(on_take=self._hold)  # held before shutdown can close the slots
+            item = self.slots.take()  # in hand (slots.InHand) before shutdown can close the slots
             if item is None:
                 return
             try:
                 self.process(item, publisher, engine)
             except Exception as exc:  # noqa: BLE001 - e.g. stdout closed under --demo; keep serving
                 log_event(logger, logging.ERROR, "error", "worker error", exc_info=True, error=repr(exc))
-            finally:
-                with self.publish_lock:
-                    self.in_hand.pop(id(item), None)
-
-    def _hold(self, item: PendingFrame) -> None:
-        with self.publish_lock:
-            self.in_hand[id(item)] = item
 
     def abandon(self) -> int:
         """Shutdown gives up on the frames in hand: none of them is published or counted from now on;
         returns how many there were (the caller counts them as dropped)."""
-        with self.publish_lock:
-            self.abandoned = True
-            n = len(self.in_hand)
-            self.in_hand.clear()
-        self.slots.turns.wake()
-        return n
+        return self.slots.in_hand.abandon()
 
     def process(self, item: PendingFrame, publisher: Publisher, engine: Engine | None = None) -> None:
-        """Propose for one frame, then, in its sonar's turn, publish the answer or count the reject."""
-        sonar = item.frame.sonar_id
-        try:
-            outcome = self._propose(item, engine or self.engine)
-            if item.turn is not None and not self.slots.turns.wait(sonar, item.turn, lambda: self.abandoned):
-                return  # shutdown abandoned it: counted as dropped there
-            self._settle(item, outcome, publisher)
-        finally:
-            if item.turn is not None:
-                self.slots.turns.leave(sonar, item.turn)
+        """Propose for one frame taken from the slots, then, in its sonar's turn, publish the answer or
+        count the reject; the frame leaves the hand either way, then the published answer is logged."""
+        outcome = self._propose(item, engine or self.engine)  # never raises: a failure is a Failed
+        with self.slots.in_hand.answering(item) as wanted:
+            if not wanted:  # shutdown abandoned it: counted as dropped there
+                return
+            processed = self._settle(item, outcome, publisher)
+        if processed is not None and isinstance(outcome, ProposalSet):
+            self._report(item, outcome, processed)
 
     def _propose(self, item: PendingFrame, engine: Engine) -> ProposalSet | Failed:
         """The frame's ProposalSet, or why it failed (for :meth:`reject`, once it is the frame's turn)."""
@@ -215,38 +200,44 @@ class Service:
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the service
             return Failed(f"error processing {f.sonar_id}#{f.seq}: {exc!r}", "error", exc)
 
-    def _settle(self, item: PendingFrame, outcome: ProposalSet | Failed, publisher: Publisher) -> None:
+    def _settle(self, item: PendingFrame, outcome: ProposalSet | Failed, publisher: Publisher) -> int | None:
+        """Publish and count the answer, or count the reject; returns the processed count once published."""
         f = item.frame
         fields = {"sonar": f.sonar_id, "seq": f.seq, "key": item.key}
         with self.publish_lock:
-            if self.abandoned:  # shutdown gave up on this frame and counted it as dropped
-                return
-            self.in_hand.pop(id(item), None)
             limit = self.cfg.max_frames
             if limit is not None and self.stats.processed >= limit:  # another worker answered the last
                 with self.stats.lock:
                     self.stats.dropped += 1
-                return
+                return None
             if isinstance(outcome, Failed):
                 exc_info = outcome.exc if outcome.exc is not None else False
-                return self.reject(outcome.message, outcome.kind, exc_info=exc_info, **fields)
-            pset = outcome
+                self.reject(outcome.message, outcome.kind, exc_info=exc_info, **fields)
+                return None
             try:
-                publisher.publish(pset)
+                publisher.publish(outcome)
             except Exception as exc:  # noqa: BLE001 - EncodeError (e.g. a NaN score) or a Zenoh error
-                msg = f"cannot publish proposals for {f.sonar_id}#{f.seq}: {exc!r}"
-                return self.reject(msg, "error", exc_info=True, **fields)
-            self._answer_ros(item, pset, fields)
+                self.reject(
+                    f"cannot publish proposals for {f.sonar_id}#{f.seq}: {exc!r}", "error", True, **fields
+                )
+                return None
+            self._answer_ros(item, outcome, fields)
             latency_ms = (time.monotonic_ns() - item.received_ns) / 1e6
             with self.stats.lock:
                 self.stats.processed += 1
                 self.stats.latencies.append(latency_ms)
-                processed = self.stats.processed
+                return self.stats.processed
+
+    def _report(self, item: PendingFrame, pset: ProposalSet, processed: int) -> None:
+        """The published answer's DEBUG line (and --demo's stdout line); ``--max-frames`` reached: stop."""
+        f = item.frame
         ms, n = pset.processing_ns / 1e6, len(pset.scores)
+        fields = {"sonar": f.sonar_id, "seq": f.seq, "key": item.key}
         log_event(logger, logging.DEBUG, "proposals", "published proposals", n=n, ms=round(ms, 2), **fields)
         if self.cfg.demo:
             top = f"{float(pset.scores[0]):.3f}" if n else "-"
             print(f"{f.sonar_id} seq={f.seq} proposals={n} top={top} {ms:.1f} ms", flush=True)
+        limit = self.cfg.max_frames
         if limit is not None and processed >= limit:
             self.stop.set()
 

@@ -1,11 +1,12 @@
-"""The service's hand-over between Zenoh's threads and its workers: latest-frame-wins slots, the order
-in which answers leave, and counters."""
+"""The service's hand-over between Zenoh's threads and its workers: latest-frame-wins slots, the frames
+in hand (and the order in which their answers leave), and counters."""
 
 from __future__ import annotations
 
 import threading
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,15 +22,17 @@ class PendingFrame:
     frame: Frame
     key: str
     received_ns: int  # time.monotonic_ns() at receipt
-    turn: int | None = field(default=None, kw_only=True)  # set by LatestSlots.take (Turns.enter)
+    turn: int | None = field(default=None, kw_only=True)  # set by LatestSlots.take (InHand.enter)
 
 
-class Turns:
-    """Answers of one sonar leave in the order its frames were taken, whichever worker finishes first.
+class InHand:
+    """The frames the workers hold, from taking to answer: the service's one record of them.
 
-    ``enter`` gives a frame its turn (LatestSlots.take does, under its lock, so turns follow the order
-    of taking); ``wait`` blocks until every earlier frame of that sonar has left, or ``give_up()`` is
-    true (shutdown abandoned the frames in hand: :meth:`wake`); ``leave`` must follow every ``enter``.
+    Each frame taken gets a turn (:meth:`enter`, which LatestSlots.take calls under its own lock, so
+    turns follow the order of taking and a frame taken is in hand by the time LatestSlots.close
+    returns). A sonar's answers leave in the order its frames were taken, whichever worker finishes
+    first: :meth:`answering` waits for every earlier frame of that sonar to leave, then brackets the
+    answer. :meth:`abandon` (shutdown) gives up on every frame in hand: none is answered from then on.
     Memory: one entry per frame in hand, none for a sonar with nothing in hand.
     """
 
@@ -37,33 +40,52 @@ class Turns:
         self._cond = threading.Condition()
         self._next = 0
         self._queues: dict[str, deque[int]] = {}
+        self._answering = 0  # frames past the check in answering(), their answer being published
+        self.abandoned = False
 
     def enter(self, sonar: str) -> int:
+        """A new frame of ``sonar`` in hand; returns its turn."""
         with self._cond:
             turn, self._next = self._next, self._next + 1
             self._queues.setdefault(sonar, deque()).append(turn)
             return turn
 
-    def wait(self, sonar: str, turn: int, give_up: Callable[[], bool]) -> bool:
-        """True once ``turn`` is its sonar's oldest in hand; False if ``give_up()`` became true first."""
+    @contextmanager
+    def answering(self, item: PendingFrame) -> Iterator[bool]:
+        """Wait for ``item``'s turn, then yield True (answer it now) or False (shutdown abandoned it:
+        publish nothing); ``item`` leaves at the end either way. ``item`` must be in hand (taken)."""
+        sonar, turn = item.frame.sonar_id, item.turn
+        if turn is None:
+            raise ValueError(f"frame {sonar}#{item.frame.seq} was never taken: it has no turn")
         with self._cond:
-            self._cond.wait_for(lambda: give_up() or self._queues[sonar][0] == turn)
-            return self._queues[sonar][0] == turn and not give_up()
+            self._cond.wait_for(lambda: self.abandoned or self._queues[sonar][0] == turn)
+            wanted = not self.abandoned
+            self._answering += wanted
+        try:
+            yield wanted
+        finally:
+            with self._cond:
+                self._answering -= wanted
+                q = self._queues[sonar]
+                q.remove(turn)
+                if not q:
+                    del self._queues[sonar]
+                self._cond.notify_all()
 
-    def leave(self, sonar: str, turn: int) -> None:
+    def abandon(self) -> int:
+        """Give up on the frames in hand; returns how many, once an answer being published has left
+        (that one is not given up). 0 once abandoned: each frame is given up once."""
         with self._cond:
-            q = self._queues[sonar]
-            q.remove(turn)
-            if not q:
-                del self._queues[sonar]
+            if self.abandoned:
+                return 0
+            self.abandoned = True
+            given_up = self.count() - self._answering
             self._cond.notify_all()
+            self._cond.wait_for(lambda: self._answering == 0)
+            return given_up
 
-    def wake(self) -> None:
-        """Make every ``wait`` look at ``give_up`` again."""
-        with self._cond:
-            self._cond.notify_all()
-
-    def in_hand(self) -> int:
+    def count(self) -> int:
+        """Frames in hand now (taken, not yet left)."""
         with self._cond:
             return sum(len(q) for q in self._queues.values())
 
@@ -72,8 +94,9 @@ class LatestSlots:
     """At most one pending frame per sonar; ``put`` replaces (and reports) an older unprocessed one.
 
     ``take`` serves sonars in the order their pending frame first arrived, so one fast sonar cannot
-    starve the others, and gives the frame its turn in :attr:`turns`: with several workers a sonar's
-    next frame can be taken while its previous one is still in hand, and its answer waits for that one.
+    starve the others, and puts the frame in :attr:`in_hand` with its turn: with several workers a
+    sonar's next frame can be taken while its previous one is still in hand, and its answer waits for
+    that one.
     """
 
     def __init__(self, max_sonars: int = MAX_PENDING_SONARS):
@@ -81,7 +104,7 @@ class LatestSlots:
         self._pending: dict[str, PendingFrame] = {}
         self._max = max_sonars
         self._closed = False
-        self.turns = Turns()
+        self.in_hand = InHand()
 
     def put(self, sonar: str, item: PendingFrame) -> str | None:
         """Store ``item``; returns None, ``"replaced"`` (an older frame was dropped) or ``"refused"``."""
@@ -93,20 +116,16 @@ class LatestSlots:
             self._cond.notify()
             return "replaced" if replaced else None
 
-    def take(
-        self, timeout: float | None = None, on_take: Callable[[PendingFrame], None] | None = None
-    ) -> PendingFrame | None:
-        """The next pending frame, waiting up to ``timeout``; None on timeout or once closed.
-        ``on_take(item)`` runs before the lock is released, so a frame taken is never between the
-        slot and its taker when :meth:`close` returns."""
+    def take(self, timeout: float | None = None) -> PendingFrame | None:
+        """The next pending frame, waiting up to ``timeout``; None on timeout or once closed. The frame
+        is in hand before the lock is released, so none is between the slot and its taker when
+        :meth:`close` returns."""
         with self._cond:
             self._cond.wait_for(lambda: self._pending or self._closed, timeout)
             if self._closed or not self._pending:
                 return None
             item = self._pending.pop(next(iter(self._pending)))
-            item.turn = self.turns.enter(item.frame.sonar_id)
-            if on_take is not None:
-                on_take(item)
+            item.turn = self.in_hand.enter(item.frame.sonar_id)
             return item
 
     def close(self) -> int:

@@ -39,11 +39,18 @@ def test_process_counts_rejections_and_publishes(caplog):
     from sonar_proposals.runtime.errors import ImageError
 
     geom = FanGeometry(10.0, 50.0, 0.1)
-    item = PendingFrame(Frame(3, 99, "s1", np.zeros((20, 20), np.uint8), geom), "sonar/s1/frame", 0)
     out = _ListPublisher()
+
+    def taken(svc):  # a frame in hand, as a worker holds it
+        svc.slots.put(
+            "s1", PendingFrame(Frame(3, 99, "s1", np.zeros((20, 20), np.uint8), geom), "sonar/s1/frame", 0)
+        )
+        return svc.slots.take(0)
+
     for outcome in (RuntimeError("boom"), ImageError("frame contains NaN")):
         svc = Service(ServiceConfig(service_id="t"), _StubEngine(outcome))
-        svc.process(item, out)
+        svc.process(taken(svc), out)
+        assert svc.slots.in_hand.count() == 0
         assert svc.stats.rejected == 1 and svc.stats.processed == 0 and not out
         assert str(outcome) in svc.stats.last_error and "s1#3" in svc.stats.last_error
     assert "Traceback" in caplog.text and "boom" in caplog.text  # the unexpected one is logged with traceback
@@ -51,8 +58,8 @@ def test_process_counts_rejections_and_publishes(caplog):
     svc = Service(
         ServiceConfig(service_id="t"), _StubEngine(Proposals(boxes, np.array([0.9, 0.5], np.float32)))
     )
-    svc.process(item, out)
-    assert svc.stats.processed == 1 and len(out) == 1
+    svc.process(taken(svc), out)
+    assert svc.stats.processed == 1 and len(out) == 1 and svc.slots.in_hand.count() == 0
     p = out[0]
     assert (p.seq, p.stamp_ns, p.sonar_id, p.model_id) == (3, 99, "s1", "stub-model")
     np.testing.assert_allclose(p.range_m, geom.boxes_range_bearing(boxes)[0])
@@ -169,14 +176,14 @@ def test_two_workers_answer_a_sonar_in_order_though_the_later_frame_finishes_fir
     gate = threading.Event()
     svc, workers, finished, out = _two_workers(ServiceConfig(service_id="t", threads=2), {1: gate})
     _send(svc, "s1", 1)
-    _wait(lambda: svc.slots.turns.in_hand() == 1, "frame 1 taken")
+    _wait(lambda: svc.slots.in_hand.count() == 1, "frame 1 taken")
     _send(svc, "s1", 2)  # taken by the other worker while frame 1 is in hand
     _wait(lambda: finished == [2], "frame 2 proposed")
     assert out == []  # frame 2 waits for frame 1's answer
     gate.set()
     _wait(lambda: len(out) == 2, "both answers")
     assert finished == [2, 1] and [p.seq for p in out] == [1, 2]
-    assert (svc.stats.processed, svc.stats.dropped, svc.slots.turns.in_hand()) == (2, 0, 0)
+    assert (svc.stats.processed, svc.stats.dropped, svc.slots.in_hand.count()) == (2, 0, 0)
     svc.slots.close()
     for w in workers:
         w.join(5)
@@ -189,7 +196,7 @@ def test_abandon_drops_every_frame_in_hand_and_nothing_is_published_after():
     gate = threading.Event()
     svc, workers, finished, out = _two_workers(ServiceConfig(service_id="t", threads=2), {1: gate})
     _send(svc, "s1", 1)
-    _wait(lambda: svc.slots.turns.in_hand() == 1, "frame 1 taken")
+    _wait(lambda: svc.slots.in_hand.count() == 1, "frame 1 taken")
     _send(svc, "s1", 2)
     _wait(lambda: finished == [2], "frame 2 waiting for its turn")
     svc.slots.close()
@@ -200,7 +207,7 @@ def test_abandon_drops_every_frame_in_hand_and_nothing_is_published_after():
         assert not w.is_alive()
     assert finished == [2, 1]
     assert out == [] and svc.stats.processed == 0 and svc.stats.rejected == 0
-    assert svc.slots.turns.in_hand() == 0 and svc.in_hand == {}
+    assert svc.slots.in_hand.count() == 0 and svc.abandon() == 0  # given up once
 
 
 def test_max_frames_with_two_workers_publishes_exactly_that_many():
@@ -211,7 +218,7 @@ def test_max_frames_with_two_workers_publishes_exactly_that_many():
     svc, workers, finished, out = _two_workers(cfg, {1: gate, 2: gate})
     _send(svc, "a", 1)
     _send(svc, "b", 2)
-    _wait(lambda: svc.slots.turns.in_hand() == 2, "both frames taken")
+    _wait(lambda: svc.slots.in_hand.count() == 2, "both frames taken")
     gate.set()
     for w in workers:
         w.join(5)

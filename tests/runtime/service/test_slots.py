@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from sonar_proposals.protocol import Frame
 from sonar_proposals.runtime.service.slots import LatestSlots, PendingFrame, Stats
 
@@ -39,14 +40,14 @@ def test_turns_follow_the_order_frames_were_taken_per_sonar():
 
     slots = LatestSlots()
     a1, b1, a2 = _taken(slots, "a", 1), _taken(slots, "b", 1), _taken(slots, "a", 2)
-    turns = slots.turns
-    assert (a1.turn, b1.turn, a2.turn) == (0, 1, 2) and turns.in_hand() == 3
+    in_hand = slots.in_hand
+    assert (a1.turn, b1.turn, a2.turn) == (0, 1, 2) and in_hand.count() == 3
     left = []
 
     def answer(item):
-        assert turns.wait(item.frame.sonar_id, item.turn, lambda: False)
-        left.append((item.frame.sonar_id, item.frame.seq))
-        turns.leave(item.frame.sonar_id, item.turn)
+        with in_hand.answering(item) as wanted:
+            assert wanted
+            left.append((item.frame.sonar_id, item.frame.seq))
 
     late = threading.Thread(target=answer, args=(a2,))  # a's second frame finished first: it waits
     late.start()
@@ -56,34 +57,72 @@ def test_turns_follow_the_order_frames_were_taken_per_sonar():
     assert left == [("b", 1)]
     answer(a1)
     late.join(5)
-    assert left == [("b", 1), ("a", 1), ("a", 2)] and turns.in_hand() == 0
-    assert turns._queues == {}  # nothing kept for sonars with nothing in hand
+    assert left == [("b", 1), ("a", 1), ("a", 2)] and in_hand.count() == 0
+    assert in_hand._queues == {}  # nothing kept for sonars with nothing in hand
 
 
-def test_a_waiting_turn_gives_up_when_woken_by_shutdown():
+def test_abandon_gives_up_the_frames_in_hand_and_wakes_a_waiting_turn():
     import threading
 
     slots = LatestSlots()
     first, second = _taken(slots, "a", 1), _taken(slots, "a", 2)
-    gave_up, result = threading.Event(), []
-    waiter = threading.Thread(
-        target=lambda: result.append(slots.turns.wait("a", second.turn, gave_up.is_set))
-    )
+    result = []
+
+    def answer(item):
+        with slots.in_hand.answering(item) as wanted:
+            result.append(wanted)
+
+    waiter = threading.Thread(target=answer, args=(second,))
     waiter.start()
     waiter.join(0.1)
     assert waiter.is_alive()
-    gave_up.set()
-    slots.turns.wake()
+    assert slots.in_hand.abandon() == 2 and slots.in_hand.abandon() == 0  # each frame given up once
     waiter.join(5)
-    assert result == [False]
-    slots.turns.leave("a", second.turn)
-    slots.turns.leave("a", first.turn)
-    assert slots.turns.in_hand() == 0
+    answer(first)  # finished after shutdown gave up on it
+    assert result == [False, False] and slots.in_hand.count() == 0
 
 
-def test_on_take_sees_the_item_before_take_returns_it():
-    slots, seen = LatestSlots(), []
-    slots.put("a", PendingFrame(Frame(1, 0, "a", np.zeros((2, 2), np.uint8)), "k", 0))
-    item = slots.take(0, on_take=lambda it: seen.append((it, slots._cond._is_owned())))
-    assert seen == [(item, True)]  # called with the slots' lock held
-    assert slots.take(0.01, on_take=seen.append) is None and len(seen) == 1
+def test_abandon_waits_for_an_answer_being_published_and_does_not_count_it():
+    import threading
+
+    slots = LatestSlots()
+    a, b = _taken(slots, "a", 1), _taken(slots, "b", 1)
+    inside, release, given_up = threading.Event(), threading.Event(), []
+
+    def publish(item):
+        with slots.in_hand.answering(item) as wanted:
+            assert wanted
+            inside.set()
+            assert release.wait(10)
+
+    publisher = threading.Thread(target=publish, args=(a,))
+    publisher.start()
+    assert inside.wait(10)
+    shutdown = threading.Thread(target=lambda: given_up.append(slots.in_hand.abandon()))
+    shutdown.start()
+    shutdown.join(0.1)
+    assert shutdown.is_alive() and given_up == []  # the final Status must count a's answer
+    release.set()
+    for t in (publisher, shutdown):
+        t.join(5)
+    assert given_up == [1]  # b only: a was answered
+    with slots.in_hand.answering(b) as wanted:
+        assert not wanted
+    assert slots.in_hand.count() == 0
+
+
+def test_take_puts_the_frame_in_hand_before_returning_it():
+    slots = LatestSlots()
+    item = _taken(slots, "a", 1)
+    assert slots.close() == 0 and slots.in_hand.count() == 1  # taken: in hand, not pending
+    assert slots.take(0.01) is None and slots.in_hand.count() == 1
+    with slots.in_hand.answering(item) as wanted:
+        assert wanted
+    assert slots.in_hand.count() == 0
+
+
+def test_a_frame_never_taken_has_no_turn():
+    item = PendingFrame(Frame(1, 0, "a", np.zeros((2, 2), np.uint8)), "k", 0)
+    with pytest.raises(ValueError, match="never taken"):
+        with LatestSlots().in_hand.answering(item):
+            pass
