@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from . import keys
 from .codec import HEADER_SIZE
-from .errors import DecodeError, EncodeError, ProtocolError, ZenohConfigError
+from .errors import DecodeError, EncodeError, ProtocolError, SubscriberClosed, ZenohConfigError
 from .keys import (
     DEFAULT_PREFIX,
     frame_key,
@@ -56,68 +56,49 @@ from .wire import (
     encode_status,
 )
 
-if TYPE_CHECKING:
-    from . import client, session
-    from .client import (
-        FramePublisher,
-        FrameSubscriber,
-        ProposalPublisher,
-        ProposalSubscriber,
-        StatusPublisher,
-        StatusSubscriber,
-        answered_by,
-        decode_sample,
-    )
-    from .session import (
-        DEFAULT_CONNECT_RETRY,
-        add_zenoh_arguments,
-        config_from_args,
-        make_config,
-        open_session,
-        session_from_args,
-    )
-
-# name -> the module (importing zenoh) that defines it
+# The names of .client and .session (both import zenoh), imported on first use; each tuple is that
+# module's __all__ (tests/protocol/test_package.py checks it), which static checkers read below.
 _LAZY = {
-    **dict.fromkeys(
-        (
-            "FramePublisher",
-            "FrameSubscriber",
-            "ProposalPublisher",
-            "ProposalSubscriber",
-            "StatusPublisher",
-            "StatusSubscriber",
-            "answered_by",
-            "decode_sample",
-        ),
-        ".client",
+    ".client": (
+        "FramePublisher",
+        "FrameSubscriber",
+        "ProposalPublisher",
+        "ProposalSubscriber",
+        "StatusPublisher",
+        "StatusSubscriber",
+        "answered_by",
+        "decode_sample",
     ),
-    **dict.fromkeys(
-        (
-            "DEFAULT_CONNECT_RETRY",
-            "add_zenoh_arguments",
-            "config_from_args",
-            "make_config",
-            "open_session",
-            "session_from_args",
-        ),
-        ".session",
+    ".session": (
+        "DEFAULT_CONNECT_RETRY",
+        "add_zenoh_arguments",
+        "config_from_args",
+        "make_config",
+        "open_session",
+        "session_from_args",
     ),
 }
 _LAZY_MODULES = {"client": ".client", "session": ".session"}
+_MODULE_OF = {name: module for module, names in _LAZY.items() for name in names}
+
+if TYPE_CHECKING:
+    from . import client as client
+    from . import session as session
+    from .client import *  # noqa: F403 - the names of _LAZY[".client"]
+    from .session import *  # noqa: F403 - the names of _LAZY[".session"]
 
 
 def __getattr__(name: str) -> Any:
     """Import :mod:`.client` / :mod:`.session` (and so zenoh) only when one of their names is first used."""
     if name in _LAZY_MODULES:
         return importlib.import_module(_LAZY_MODULES[name], __name__)
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+    if name in _MODULE_OF:
+        return getattr(importlib.import_module(_MODULE_OF[name], __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY) | set(_LAZY_MODULES))
+    return sorted(set(globals()) | set(_MODULE_OF) | set(_LAZY_MODULES))
 
 
 __all__ = [
@@ -144,6 +125,7 @@ __all__ = [
     "ProposalSet",
     "ProtocolError",
     "Status",
+    "SubscriberClosed",
     "ZenohConfigError",
     "decode_any",
     "decode_frame",
@@ -164,21 +146,5 @@ __all__ = [
     "status_wildcard",
     "validate_id",
     "validate_prefix",
-    # lazily imported from .client and .session (zenoh):
-    "client",
-    "session",
-    "DEFAULT_CONNECT_RETRY",
-    "answered_by",
-    "decode_sample",
-    "FramePublisher",
-    "FrameSubscriber",
-    "ProposalPublisher",
-    "ProposalSubscriber",
-    "StatusPublisher",
-    "StatusSubscriber",
-    "add_zenoh_arguments",
-    "config_from_args",
-    "make_config",
-    "open_session",
-    "session_from_args",
 ]
+__all__ += [*_LAZY_MODULES, *_MODULE_OF]  # imported on first use (zenoh)

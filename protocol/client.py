@@ -1,7 +1,9 @@
 """Zenoh client of sonar-proposals: typed publishers and subscribers (zenoh-python 1.x).
 
 Session set-up (configuration, flags, reconnection back-off) is in :mod:`.session`. Every receiver
-of a sample (these subscribers, the service) decodes it with :func:`decode_sample`.
+of a sample (these subscribers, the service) decodes it with :func:`decode_sample`. A subscriber
+without callback is read with ``get(timeout)``: the next message, None on timeout, and
+:class:`~.errors.SubscriberClosed` once it is closed and drained (iterating over it stops there).
 """
 
 from __future__ import annotations
@@ -11,12 +13,13 @@ import threading
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from typing import Any, Generic, TypeVar
 
 import numpy as np
 import zenoh
 
-from .errors import DecodeError
+from .errors import DecodeError, SubscriberClosed
 from .keys import (
     DEFAULT_PREFIX,
     frame_key,
@@ -31,6 +34,17 @@ from .keys import (
 )
 from .messages import FanGeometry, Frame, ProposalSet, Status
 from .wire import Message, decode_frame, decode_proposal_set, decode_status, encode_frame, encode_message
+
+__all__ = [
+    "FramePublisher",
+    "FrameSubscriber",
+    "ProposalPublisher",
+    "ProposalSubscriber",
+    "StatusPublisher",
+    "StatusSubscriber",
+    "answered_by",
+    "decode_sample",
+]
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T", Frame, ProposalSet, Status)
@@ -178,7 +192,8 @@ class ProposalPublisher(_KeyedPublisher):
     """Publishes ProposalSets on ``{prefix}/{pset.sonar_id}/proposals`` (one Zenoh publisher per sonar).
 
     ``service_id`` (as the service does) goes with every sample as its Zenoh attachment, UTF-8: it
-    says which service answered (PROTOCOL.md section 8; read it back with :func:`answered_by`).
+    says which service answered (PROTOCOL.md section 8); a :class:`ProposalSubscriber` gives it as
+    each set's ``answered_by`` (:func:`answered_by` reads it off a raw sample).
     """
 
     def __init__(
@@ -247,6 +262,8 @@ class _Subscriber(_Closing, Generic[T]):
             return
         try:
             msg = decode_sample(self._kind, key, sample.payload.to_bytes(), self._prefix)
+            if isinstance(msg, ProposalSet):  # who answered: the sample's attachment
+                msg = replace(msg, answered_by=answered_by(sample))
         except Exception as exc:  # noqa: BLE001 - a bad message must never kill the subscriber
             with self._cond:
                 self.errors += 1
@@ -276,20 +293,30 @@ class _Subscriber(_Closing, Generic[T]):
     def get(self, timeout: float | None = None) -> T | None:
         """Next undelivered message, waiting up to ``timeout`` s (None: until one arrives or close()).
 
-        Returns None on timeout, or once closed and drained. Only for subscribers without callback.
+        Returns None on timeout. Once closed, the messages still queued come first, then
+        :class:`~.errors.SubscriberClosed` is raised (also in a ``get()`` waiting when :meth:`close`
+        is called). Only for subscribers without callback (``RuntimeError`` otherwise).
         """
         if self._callback is not None:
             raise RuntimeError("get() is not available on a subscriber with a callback")
         with self._cond:
             self._cond.wait_for(lambda: self._queue or self._closed, timeout)
-            return self._queue.popleft() if self._queue else None
+            if self._queue:
+                return self._queue.popleft()
+            if self._closed:
+                raise SubscriberClosed(f"subscriber on {self.key_expr} is closed")
+            return None
 
     def __iter__(self) -> Iterator[T]:
         return self
 
     def __next__(self) -> T:
-        msg = self.get()
-        if msg is None:
+        """The next message, waiting as long as it takes; stops once closed and drained."""
+        try:
+            msg = self.get()
+        except SubscriberClosed:
+            raise StopIteration from None
+        if msg is None:  # not reached: get() without a timeout waits for a message or close()
             raise StopIteration
         return msg
 
@@ -323,10 +350,12 @@ class ProposalSubscriber(_Subscriber[ProposalSet]):
     """ProposalSets of one sonar, or of every sonar with ``sonar_id="*"``.
 
     With ``callback`` each decoded set is passed to it (on a Zenoh callback thread). Without, the
-    subscriber is an iterator and has ``get(timeout)``; undelivered sets wait in a queue of
+    subscriber is an iterator and has ``get(timeout)`` (None on timeout, ``SubscriberClosed`` once
+    closed and drained); undelivered sets wait in a queue of
     ``queue_size`` (1 with ``latest_only``, keeping only the newest); when it is full the oldest is
     discarded and ``dropped`` counts it. Malformed payloads (or a payload sonar_id that differs from
-    the key's) are logged and counted in ``errors`` / ``last_error``, never raised.
+    the key's) are logged and counted in ``errors`` / ``last_error``, never raised. Each set's
+    ``answered_by`` is the id of the service that answered (the sample's attachment), or None.
     """
 
     def __init__(
@@ -338,7 +367,7 @@ class ProposalSubscriber(_Subscriber[ProposalSet]):
         latest_only: bool = False,
         queue_size: int = 64,
     ):
-        key = proposals_wildcard(prefix, sonar_id)
+        key = proposals_wildcard(sonar_id, prefix)
         super().__init__(session, key, prefix, "proposals", callback, latest_only, queue_size)
 
 
@@ -354,5 +383,5 @@ class StatusSubscriber(_Subscriber[Status]):
         latest_only: bool = False,
         queue_size: int = 64,
     ):
-        key = status_wildcard(prefix, service_id)
+        key = status_wildcard(service_id, prefix)
         super().__init__(session, key, prefix, "status", callback, latest_only, queue_size)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ProtocolError", "DecodeError", "EncodeError", "ZenohConfigError"]
+__all__ = ["ProtocolError", "DecodeError", "EncodeError", "SubscriberClosed", "ZenohConfigError"]
 
 
 class ProtocolError(Exception):
@@ -19,3 +19,8 @@ class EncodeError(ProtocolError, ValueError):
 
 class ZenohConfigError(ProtocolError):
     """The Zenoh session flags cannot make a configuration (unknown mode, a ``--cfg`` without KEY:VALUE)."""
+
+
+class SubscriberClosed(ProtocolError):
+    """``get()`` on a subscriber that is closed and has delivered every message it had queued (a
+    ``get()`` waiting when :meth:`close` is called raises it too); iteration simply stops."""

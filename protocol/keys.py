@@ -15,6 +15,10 @@ The prefix is one or more ``/``-separated chunks (e.g. ``lab/tank2/sonar``) with
 Ids (sonar ids, service ids) are single key chunks: 1..255 UTF-8 bytes, none of ``/ * $ ? #``,
 no whitespace or control characters, and not starting with ``@`` (a Zenoh verbatim chunk, which
 wildcards would not match).
+
+Every function takes what it works on (an id, or a key) first, then ``prefix``:
+``frame_key(sonar_id, prefix)``, ``proposals_wildcard(sonar_id="*", prefix)``,
+``sonar_id_from_key(key, prefix)``.
 """
 
 from __future__ import annotations
@@ -110,12 +114,12 @@ def frames_wildcard(prefix: str = DEFAULT_PREFIX) -> str:
     return f"{validate_prefix(prefix)}/*/{FRAME_SUFFIX}"
 
 
-def proposals_wildcard(prefix: str = DEFAULT_PREFIX, sonar_id: str = "*") -> str:
+def proposals_wildcard(sonar_id: str = "*", prefix: str = DEFAULT_PREFIX) -> str:
     """``{prefix}/*/proposals`` (every sonar), or one sonar's proposals key when ``sonar_id`` is given."""
     return f"{validate_prefix(prefix)}/{_sonar_or_wildcard(sonar_id)}/{PROPOSALS_SUFFIX}"
 
 
-def status_wildcard(prefix: str = DEFAULT_PREFIX, service_id: str = "*") -> str:
+def status_wildcard(service_id: str = "*", prefix: str = DEFAULT_PREFIX) -> str:
     """``{prefix}/service/*/status`` (every service), or one service's status key."""
     sid = "*" if service_id == "*" else validate_id(service_id, "service id")
     return f"{validate_prefix(prefix)}/{SERVICE_CHUNK}/{sid}/{STATUS_SUFFIX}"

@@ -10,7 +10,7 @@ they are bit-identical.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from enum import IntEnum
 from typing import Any
 
@@ -147,14 +147,18 @@ def _value_eq(a: Any, b: Any) -> bool:
 
 
 class _ArrayEq:
-    """Field-wise equality that understands numpy arrays and NaN."""
+    """Field-wise equality that understands numpy arrays and NaN (fields with ``compare=False`` aside)."""
 
     __hash__ = None  # type: ignore[assignment]
 
     def __eq__(self, other: object) -> bool:
         if type(other) is not type(self):
             return NotImplemented
-        return all(_value_eq(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))  # type: ignore[arg-type]
+        return all(
+            _value_eq(getattr(self, f.name), getattr(other, f.name))
+            for f in fields(self)  # type: ignore[arg-type]
+            if f.compare
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,6 +187,11 @@ class ProposalSet(_ArrayEq):
     ``boxes`` is float32 (N, 4) xyxy in the frame's pixel coordinates (x1 <= x < x2, y1 <= y < y2),
     ``scores`` float32 (N,) objectness in [0, 1]; ``range_m`` and ``bearing_deg`` are both None or
     both float32 (N,) (box centres, see :meth:`FanGeometry.boxes_range_bearing`).
+
+    ``answered_by`` is the id of the service that answered, where known: not part of the message (v1
+    has no such field, PROTOCOL.md section 8) but the sample's Zenoh attachment, which
+    ``ProposalSubscriber`` puts here; None for a set decoded from its bytes alone, or a sample
+    without a valid attachment. Encoders ignore it and ``==`` does not compare it.
     """
 
     seq: int
@@ -194,6 +203,7 @@ class ProposalSet(_ArrayEq):
     scores: np.ndarray
     range_m: np.ndarray | None = None
     bearing_deg: np.ndarray | None = None
+    answered_by: str | None = field(default=None, compare=False)
 
     def __len__(self) -> int:
         return int(np.shape(self.scores)[0])

@@ -18,6 +18,15 @@ import zenoh
 from .errors import ZenohConfigError
 from .messages import MAX_LINK_BYTES
 
+__all__ = [
+    "DEFAULT_CONNECT_RETRY",
+    "add_zenoh_arguments",
+    "config_from_args",
+    "make_config",
+    "open_session",
+    "session_from_args",
+]
+
 MODES = ("peer", "client", "router")
 DEFAULT_CONNECT_RETRY: Mapping[str, int] = {
     "period_init_ms": 250,

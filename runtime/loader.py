@@ -46,6 +46,21 @@ from .cpu import has_int8_dot
 from .errors import ConfigError, ModelError, first_line
 from .windows import WindowConfig
 
+__all__ = [
+    "BUNDLED_MODEL",
+    "ENV_MODEL",
+    "LAYOUTS",
+    "PRECISIONS",
+    "ModelInfo",
+    "bundled_models",
+    "default_model_path",
+    "int8_variant",
+    "load_model",
+    "new_session",
+    "read_metadata",
+    "resolve_model_path",
+]
+
 log = logging.getLogger(__name__)
 PRECISIONS = ("auto", "fp32", "int8")
 LAYOUTS = ("auto", "blocked", "plain")

@@ -47,3 +47,28 @@ def test_one_import_root():
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True, cwd="/"
     )
     assert out.stdout.strip() == "[]"
+
+
+LIGHT = """
+import json, sys
+import sonar_proposals.protocol, sonar_proposals.runtime
+loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("zenoh", "onnxruntime") or m.startswith("sonar_proposals."))
+from sonar_proposals.runtime import Engine, ProposalConfig, Proposals, PngFrames, load_model
+print(json.dumps({"loaded": loaded, "engine": "sonar_proposals.runtime.engine" in sys.modules}))
+"""
+
+
+def test_importing_the_packages_loads_only_their_init():
+    """``import sonar_proposals.protocol`` / ``.runtime`` load neither zenoh, onnxruntime nor the engine:
+    the client, the session and the runtime's API are imported on first use of one of their names."""
+    out = subprocess.run(
+        [sys.executable, "-c", LIGHT], capture_output=True, text=True, timeout=60, check=True
+    )
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    loaded = res["loaded"]
+    assert [m for m in loaded if not m.startswith("sonar_proposals.protocol.")] == [
+        "sonar_proposals.protocol",
+        "sonar_proposals.runtime",
+    ], loaded
+    assert not {"sonar_proposals.protocol.client", "sonar_proposals.protocol.session"} & set(loaded)
+    assert res["engine"]  # and the API is there once asked for

@@ -17,6 +17,7 @@ from sonar_proposals.protocol import (
     Frame,
     ProposalSet,
     Status,
+    SubscriberClosed,
     ZenohConfigError,
     decode_frame,
     encode_frame,
@@ -40,8 +41,9 @@ def test_key_scheme():
     assert proposals_key("fls1", prefix="lab/tank") == "lab/tank/fls1/proposals"
     assert status_key("svc-1") == "sonar/service/svc-1/status"
     assert frames_wildcard() == "sonar/*/frame" and frames_wildcard("a/b") == "a/b/*/frame"
-    assert proposals_wildcard() == "sonar/*/proposals" and proposals_wildcard("p", "x") == "p/x/proposals"
-    assert status_wildcard() == "sonar/service/*/status"
+    assert proposals_wildcard() == "sonar/*/proposals" and proposals_wildcard("x", "p") == "p/x/proposals"
+    assert proposals_wildcard(prefix="p") == "p/*/proposals"
+    assert status_wildcard() == "sonar/service/*/status" and status_wildcard("s", "p") == "p/service/s/status"
     assert sonar_id_from_key("sonar/fls1/frame") == "fls1"
     assert sonar_id_from_key("lab/tank/fls1/proposals", prefix="lab/tank") == "fls1"
     assert service_id_from_key("sonar/service/svc-1/status") == "svc-1"
@@ -196,13 +198,28 @@ def test_frame_publisher_to_raw_subscriber(sessions):
     seqs = [decode_frame(p).seq for _, p in got]
     assert seqs == sorted(seqs)  # auto seq counts up from 0 (early sets may precede the route)
     sub.undeclare()
+
+
+@pytest.mark.zenoh
+def test_wait_for_subscriber_waits_until_one_matches_or_stop(sessions):
+    from sonar_proposals.protocol import FramePublisher
+
+    a, b = sessions
     with FramePublisher(a, "nobody", prefix="unheard") as lonely:  # no subscriber under this prefix
-        stop = threading.Event()
-        t0 = time.monotonic()
-        assert not lonely.wait_for_subscriber(0.3) and time.monotonic() - t0 >= 0.3
-        stop.set()
-        t0 = time.monotonic()
-        assert not lonely.wait_for_subscriber(30.0, stop) and time.monotonic() - t0 < 1.0
+        assert not lonely.wait_for_subscriber(0.1)
+        stop, result = threading.Event(), []
+        waiter = threading.Thread(target=lambda: result.append(lonely.wait_for_subscriber(600.0, stop)))
+        waiter.start()
+        stop.set()  # returns on stop, long before its 600 s
+        waiter.join(30)
+        assert not waiter.is_alive() and result == [False]
+        stop.clear()
+        waiter = threading.Thread(target=lambda: result.append(lonely.wait_for_subscriber(600.0, stop)))
+        waiter.start()
+        sub = b.declare_subscriber(frame_key("nobody", "unheard"), lambda s: None)  # one matches meanwhile
+        waiter.join(30)
+        assert not waiter.is_alive() and result == [False, True]
+        sub.undeclare()
 
 
 @pytest.mark.zenoh
@@ -243,7 +260,65 @@ def test_proposal_subscriber_callback_and_iterator(sessions):
         raw.undeclare()
         cb_sub.close()
         it_sub.close()
-    assert it_sub.get(timeout=0.1) is None and list(it_sub) == []  # closed and drained
+    with pytest.raises(SubscriberClosed):  # closed and drained: not a timeout
+        it_sub.get(timeout=0.1)
+    assert list(it_sub) == []
+
+
+@pytest.mark.zenoh
+def test_get_tells_a_timeout_from_a_closed_subscriber(sessions):
+    from sonar_proposals.protocol import ProposalPublisher, ProposalSubscriber
+
+    a, b = sessions
+    sub = ProposalSubscriber(b, "fls1")
+    assert sub.get(timeout=0.05) is None  # nothing came: a timeout
+    with ProposalPublisher(a) as pub:
+        wait_until(lambda: sub.received, poke=lambda: pub.publish(pset(0)))
+    sub.close()
+    drained = []
+    with pytest.raises(SubscriberClosed):
+        while True:
+            drained.append(sub.get(timeout=0))
+    assert drained and None not in drained  # the sets queued before close() came first
+    waiting = ProposalSubscriber(b, "nothing-comes")
+    outcome: list[object] = []
+
+    def wait_forever():
+        try:
+            outcome.append(waiting.get())
+        except SubscriberClosed as exc:
+            outcome.append(exc)
+
+    t = threading.Thread(target=wait_forever)
+    t.start()
+    waiting.close()  # wakes the get() waiting without a timeout
+    t.join(30)
+    assert not t.is_alive() and len(outcome) == 1 and isinstance(outcome[0], SubscriberClosed)
+
+
+@pytest.mark.zenoh
+def test_each_received_set_names_the_service_that_answered(sessions):
+    from sonar_proposals.protocol import ProposalPublisher, ProposalSubscriber, answered_by
+
+    a, b = sessions
+    raw_samples: list[object] = []
+    raw = b.declare_subscriber(proposals_key("fls1"), raw_samples.append)
+    with ProposalSubscriber(b, "fls1") as sub, ProposalPublisher(a, service_id="proposald-a") as pub:
+        wait_until(lambda: sub.received, poke=lambda: pub.publish(pset(0)))
+        pub.publish(pset(5))
+        got = sub.get(timeout=10)
+        while got is not None and got.seq != 5:
+            got = sub.get(timeout=10)
+        assert got is not None and got.answered_by == "proposald-a"
+        assert got == pset(5) and pset(5).answered_by is None  # not part of the message: == ignores it
+        plain = a.declare_publisher(proposals_key("fls1"))
+        plain.put(encode_message(pset(6)))  # no attachment (another publisher may send none)
+        plain.put(encode_message(pset(7)), attachment=b"not an id/")  # not a valid service id
+        got = [sub.get(timeout=10) for _ in range(2)]
+        assert [(m.seq, m.answered_by) for m in got if m is not None] == [(6, None), (7, None)]
+        plain.undeclare()
+    raw.undeclare()
+    assert answered_by(raw_samples[-1]) is None and answered_by(raw_samples[0]) == "proposald-a"
 
 
 @pytest.mark.zenoh
