@@ -32,8 +32,9 @@ def test_hand_made_crop():
     im = np.arange(20 * 30, dtype=np.float32).reshape(20, 30)
     # Whole frame, 2x2 crop: samples at x = 3, 11, 18, 26 and y = 2, 7, 12, 17.
     got = crop_boxes(im, np.array([[0, 0, 30, 20]]), size=2, context=1.0)
-    want = [[(63 + 71 + 213 + 221) / 4, (78 + 86 + 228 + 236) / 4],
-            [(363 + 371 + 513 + 521) / 4, (378 + 386 + 528 + 536) / 4]]  # fmt: skip
+    top = [(63 + 71 + 213 + 221) / 4, (78 + 86 + 228 + 236) / 4]  # rows y = 2, 7
+    bottom = [(363 + 371 + 513 + 521) / 4, (378 + 386 + 528 + 536) / 4]  # rows y = 12, 17
+    want = [top, bottom]
     np.testing.assert_allclose(got[0], want)
     # Half of the box left of the frame: those samples read 0.
     got = crop_boxes(im, np.array([[-10, 0, 20, 20]]), size=2, context=1.0)

@@ -2,7 +2,6 @@ import os
 import struct
 import subprocess
 import sys
-import time
 import tracemalloc
 import zlib
 
@@ -98,6 +97,25 @@ def test_max_file_bytes_hand_computed():
     assert max_file_bytes(PngHeader(320, 480, 8, 0)) == 33 + 2 * 154101 + 12 + MAX_EXTRA_BYTES
 
 
+def inflate_calls(fn, *args) -> tuple[int, BaseException | None]:
+    """How many times ``fn(*args)`` calls zlib's decompress (a bound on the work of inflating), and
+    the exception it raised (None if none)."""
+    calls, error = 0, None
+
+    def count(frame, event, arg):
+        nonlocal calls
+        calls += event == "c_call" and getattr(arg, "__name__", "") == "decompress"
+
+    sys.setprofile(count)
+    try:
+        fn(*args)
+    except Exception as exc:  # noqa: BLE001 - returned for the caller to check
+        error = exc
+    finally:
+        sys.setprofile(None)
+    return calls, error
+
+
 def test_decompression_bomb_fails_fast_with_bounded_memory(tmp_path):
     """2 GiB of zeros in a 2 MiB file declared 320x480: refused after 154,081 inflated bytes."""
     assert zlib.decompress(zeros_stream(3)) == bytes(3 * 2**20)  # the stream builder is right
@@ -105,27 +123,26 @@ def test_decompression_bomb_fails_fast_with_bounded_memory(tmp_path):
     bomb.write_bytes(png(320, 480, zeros_stream(2048)))
     assert bomb.stat().st_size < 3 * 2**20
     tracemalloc.start()
-    start = time.perf_counter()
     try:
-        with pytest.raises(
-            ImageError, match=r"bomb.png: PNG image data inflates to more than the 154080 bytes"
-        ):
-            read_png(bomb)
+        calls, error = inflate_calls(read_png, bomb)
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert time.perf_counter() - start < 1.0
+    assert isinstance(error, ImageError), error
+    assert "bomb.png: PNG image data inflates to more than the 154080 bytes" in str(error)
     assert peak < 8 * 2**20  # the 2 MiB file read (and joined once), not 2 GiB
+    assert calls == 1  # one call, capped at the declared size + 1: not the 2 GiB inflated piece by piece
 
 
 def test_too_large_size_refused_before_inflating(tmp_path):
     """8192x8192 (over MAX_PIXELS) in ~65 KB: refused from the header alone."""
     big = tmp_path / "big.png"
     big.write_bytes(png(8192, 8192, zeros_stream(64)))
-    start = time.perf_counter()
-    with pytest.raises(ImageError, match=r"big.png: PNG size 8192x8192 outside the frame limits"):
-        read_png(big)
-    assert time.perf_counter() - start < 0.5
+    calls, error = inflate_calls(read_png, big)
+    assert isinstance(error, ImageError) and "big.png: PNG size 8192x8192 outside the frame limits" in str(
+        error
+    )
+    assert calls == 0  # refused from the header alone
     for width, height in ((8193, 1), (1, 8193), (4097, 4096), (0, 5), (5, 0)):
         with pytest.raises(ImageError, match=f"PNG size {width}x{height} outside"):
             decode_png(png(width, height, b""))
