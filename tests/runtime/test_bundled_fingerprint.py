@@ -6,7 +6,7 @@ The pinned values were computed with onnxruntime's blocked kernels (``layout="bl
 picks by a timed trial, and the plain kernels round differently in the last bit), one per fp32 SIMD
 level (onnxruntime and numpy pick AVX-512 or AVX2 code, which sum in different orders): ``tiny``'s
 before the issue-11 refactor of the stages, ``fast``'s when its rescorer became ``fast-rescore-s8pj8n``
-(issue 16, no size cue), both on AVX-512; the AVX2 pair in session 14 (onnxruntime 1.32.0, numpy
+(issue 16, no size cue), both on AVX-512; the AVX2 pair at e7e217a (onnxruntime 1.32.0, numpy
 2.4.6). A change of any bit of any proposal changes them; a release of either library that changes
 its kernels would too (the failure prints the new digest). The recall test checks the figures of
 runtime/models/MODEL_CARD.md with the project's own metric code (trainer/eval/metrics.py).
@@ -42,7 +42,7 @@ PINNED = {
     },
 }
 MODELS = ("fast", "tiny")
-# tiny.int8.onnx forced on an AMD EPYC (family 25; AVX2, no VNNI), val @10/@50/@100/@300 (session 14)
+# tiny.int8.onnx forced on an AMD EPYC (family 25; AVX2, no VNNI), val @10/@50/@100/@300 (e7e217a)
 AVX2_INT8 = (0.910, 0.980, 0.986, 0.994)
 CARD = Path(bundled_models()["fast"]).with_name("MODEL_CARD.md")
 KS = (10, 50, 100, 300)
