@@ -27,14 +27,11 @@ def flip_lr(image: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return image[:, ::-1], out
 
 
-def augment(image, boxes, rng, flip: bool, gain: float, fg=None):
-    """Sonar-safe augmentation: a left-right mirror of half the frames and a random overall gain;
-    ``fg`` (H, W), where given, is mirrored in place with its frame."""
+def augment(image, boxes, rng, flip: bool, gain: float):
+    """Sonar-safe augmentation: a left-right mirror of half the frames and a random overall gain."""
     img = image.astype(np.float32)
     if flip and rng.random() < 0.5:
         img, boxes = flip_lr(img, boxes)
-        if fg is not None:
-            fg[...] = fg[:, ::-1].copy()
     if gain > 0:
         img = np.clip(img * np.float32(np.exp(rng.uniform(-gain, gain))), 0, 255)
     return np.ascontiguousarray(img), boxes

@@ -9,9 +9,8 @@ from dataclasses import asdict, dataclass
 
 from ..runtime.errors import ConfigError
 from ..runtime.loader import LAYOUTS
-from .made import BASIC_SHAPES, SHAPES, shapes_arg
+from .copypaste import check_paste
 
-MASK_SCHEDULES = ("constant", "linear")
 DESCRIPTION = "train the rescoring stage on a proposal model's own proposals"
 
 
@@ -41,33 +40,15 @@ class RescoreTrainConfig:
     reg_iou: float = 0.3  # proposals with at least this IoU learn deltas towards their box
     reg_weight: float = 1.0
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
-    paste: int = 0  # training frames: paste 0..N objects into each first (trainer/copypaste.py)
-    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut from masks
-    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/made.py SHAPES)
-    paste_edge: float = 0.0  # share of pasted objects placed across the fan's edge (trainer/copypaste.py)
-    real_weight: float = 1.0  # loss weight of crops whose best box is a frame's own object, not a pasted one
-    speckle: float = 0.0  # >0: half the training crops get multiplicative speckle of this many looks
-    mask_weight: float = 0.0  # >0: also learn which pixels of each crop are object (the frames' masks)
-    mask_stage: int = 2  # the rescorer's stage (1-based) whose features learn them
-    mask_schedule: str = "constant"  # linear: the mask loss's weight falls towards 0 over the steps
+    paste: int = 0  # training frames: paste 0..N made objects into each first (trainer/copypaste.py)
+    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
     model_id: str = ""
 
     def __post_init__(self):
-        if self.mask_weight < 0 or self.speckle < 0 or self.real_weight < 0:
-            raise ConfigError("--mask-weight, --speckle and --real-weight must be >= 0")
-        if self.mask_weight > 0 and not 1 <= self.mask_stage <= len(self.channels):
-            raise ConfigError(
-                f"--mask-stage must name one of the rescorer's {len(self.channels)} stages (1-based)"
-            )
-        if self.mask_schedule not in MASK_SCHEDULES:
-            raise ConfigError(f"--mask-schedule must be one of {', '.join(MASK_SCHEDULES)}")
-        if self.mask_schedule != "constant" and self.mask_weight == 0:
-            raise ConfigError("--mask-schedule needs --mask-weight > 0 (there is no mask loss to schedule)")
-        if self.mask_weight > 0 and self.synthetic:
-            raise ConfigError("--mask-weight needs the data's masks (masks/NAME.png), not --synthetic frames")
+        check_paste(self.paste, self.paste_synthetic)
 
 
 def parse_args(argv=None) -> RescoreTrainConfig:
@@ -87,12 +68,6 @@ def parse_args(argv=None) -> RescoreTrainConfig:
             p.add_argument(
                 flag, choices=LAYOUTS, default=v, help="the proposal model's kernels (auto: a trial)"
             )
-        elif name == "mask_schedule":
-            p.add_argument(
-                flag, choices=MASK_SCHEDULES, default=v, help="the mask loss's weight over training"
-            )
-        elif name == "paste_shapes":
-            p.add_argument(flag, type=shapes_arg, default=v, metavar="LIST", help=f"of {','.join(SHAPES)}")
         else:
             p.add_argument(flag, type=type(v) if v is not None else str, default=v)
     try:

@@ -2,33 +2,20 @@
 
 For every training frame (and its left-right mirror) the proposal model (an exported ONNX file) gives
 its best ``per_frame`` proposals after NMS; each is cropped and labelled with its best IoU against the
-frame's boxes (trainer/rescore_crops.py). The rescorer (export/rescore_network.py) learns that IoU with binary
-cross-entropy on soft targets, and (``box_deltas``) the deltas towards that box for proposals with
-IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that many jittered copies of
+frame's boxes (trainer/rescore_crops.py). The rescorer (export/rescore_network.py) learns that IoU with
+binary cross-entropy on soft targets, and (``box_deltas``) the deltas towards that box for proposals
+with IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that many jittered copies of
 every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0.2))) that teach the
 deltas only: the proposals alone give few examples close to the object, which is where the last few
-pixels of a tight box are learnt. ``paste`` puts 0..N objects into every training frame first
-(trainer/copypaste.py: cut from the training frames' masks, or made with probability
-``paste_synthetic``), as ``sonar-train --paste`` does for the first stage. ``size_cue`` False
+pixels of a tight box are learnt. ``paste`` puts 0..N made objects into every training frame first
+(trainer/copypaste.py), as ``sonar-train --paste`` does for the first stage. ``size_cue`` False
 (``--no-size-cue``): the box's log width and height (runtime/contract.py ``rescore_extras``) are not
 used, their weights held at 0 so the exported rescorer ignores them; it judges a proposal by its crop
-and first-stage score alone, not by the sizes the seen classes have (docs/RESULTS.md, 10b).
-``mask_weight`` > 0 (``--mask-weight``): a third loss, binary cross-entropy of a 1x1 convolution on the
-features of stage ``mask_stage`` (``--mask-stage``, default the second) against the share of object
-pixels (the frames' masks, pasted objects included) in each cell of the crop: the object's extent,
-learnt for every crop, a target the same for every class. The convolution is not part of the exported
-rescorer (section 10b: on the second stage it lifts the leave-classes-out folds' withheld classes and
-costs the bundled model its val figures, on the first it lifts nothing, so it is no default);
-``mask_schedule`` ``linear`` lets its weight fall from ``mask_weight`` at the first step towards 0
-(:func:`mask_share`; section 10b: the folds keep less of the gain).
-``paste_edge``: the share of pasted objects placed across the fan's edge
-(trainer/copypaste.py). ``real_weight`` < 1 weighs, in both losses, the crops whose best box is one of
-the frame's own objects (with any overlap) less than those of pasted objects and of background;
-``speckle`` lays multiplicative speckle over half the training crops (section 10b: neither helped).
-``layout`` fixes the proposal model's kernels (runtime/loader.py): with ``auto`` a timed trial picks
-them, the two give slightly different proposals, and the checkpoint records which ran. Validation:
-the same on ``val_split`` frames (no mirror), loss and recall at 10 / 50 when the best ``rerank``
-proposals are re-ranked. The command line: trainer/rescore_config.py.
+and first-stage score alone, not by the sizes of the classes it saw. ``layout`` fixes the proposal
+model's kernels (runtime/loader.py): with ``auto`` a timed trial picks them, the two give slightly
+different proposals, and the checkpoint records which ran. Validation: the same on ``val_split``
+frames (no mirror), loss and recall at 10 / 50 when the best ``rerank`` proposals are re-ranked. The
+command line: trainer/rescore_config.py.
 """
 
 from __future__ import annotations
@@ -47,17 +34,13 @@ from ..runtime.engine import Engine
 from ..runtime.errors import SonarRuntimeError
 from ..runtime.rescore import refine_boxes
 from ..runtime.rescore import rerank as rerank_head
-from .copypaste import check_paste, paste_bank
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
-from .masks import object_masks, tap
 from .rescore_config import RescoreTrainConfig, parse_args
-from .rescore_crops import proposal_crops, speckled
+from .rescore_crops import proposal_crops
 
-STAGE_LAYERS = 3  # export/rescore_network.py RescoreNet: Conv ReLU MaxPool per stage
-
-__all__ = ["RescoreTrainConfig", "main", "mask_share", "parse_args", "rerank_recall", "train_rescorer"]
+__all__ = ["RescoreTrainConfig", "main", "parse_args", "rerank_recall", "train_rescorer"]
 
 
 def rerank_recall(
@@ -80,12 +63,6 @@ def rerank_recall(
     return [float(x) for x in recall_at_k(np.concatenate(ranks) if ranks else np.zeros(0), ks)]
 
 
-def mask_share(step: int, steps: int, schedule: str) -> float:
-    """The share of ``mask_weight`` the object-pixel loss gets at ``step`` (0-based) of ``steps``:
-    always 1 (``constant``), or 1, 1 - 1/N, ..., 1/N (``linear``: towards 0 over the N steps)."""
-    return 1.0 - step / steps if schedule == "linear" else 1.0
-
-
 def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     import torch
     from tqdm import tqdm
@@ -99,23 +76,10 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     train_frames, val_frames, desc = training_frames(
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
-    if cfg.synthetic:  # synthetic frames: no cut-outs to bank, only the settings to check
-        check_paste(cfg.paste, cfg.paste_synthetic, cfg.paste_shapes, cfg.paste_edge)
-        bank: list = []
-    else:
-        bank = paste_bank(
-            cfg.data,
-            cfg.train_split,
-            cfg.paste,
-            cfg.paste_synthetic,
-            shapes=cfg.paste_shapes,
-            edge=cfg.paste_edge,
-        )
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
-        masks = object_masks(cfg.data, cfg.train_split, cfg.max_frames) if cfg.mask_weight > 0 else None
-        t = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, bank, masks)
+        t = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng)
         v = proposal_crops(engine, val_frames, cfg, False, bar)
-    tc, te, ty, td, tw, tm = t.crops, t.extras, t.iou, t.deltas, t.weights, t.objects
+    tc, te, ty, td = t.crops, t.extras, t.iou, t.deltas
     vc, ve, vy, vi, vp, vg = v.crops, v.extras, v.iou, v.index, v.proposals, v.boxes
     if len(ty) == 0:
         raise DataError("the proposal model gave no proposals on the training frames")
@@ -130,18 +94,12 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         net.fc.weight.register_hook(lambda g: g.index_fill(1, size_columns, 0.0))
     tmask = (ty >= cfg.reg_iou) | (ty < 0)  # proposals near a box, and the jittered boxes
     smask = ty >= 0  # the score is learnt on proposals only
-    aux, seen = None, {}
-    if cfg.mask_weight > 0:  # object pixels from one stage's features: trained, not exported
-        aux = torch.nn.Conv2d(cfg.channels[cfg.mask_stage - 1], 1, 1)
-        seen = tap(net.features[cfg.mask_stage * STAGE_LAYERS - 1])  # its pooling
-    opt = torch.optim.Adam(list(net.parameters()) + (list(aux.parameters()) if aux else []), lr=cfg.lr)
+    opt = torch.optim.Adam(list(net.parameters()), lr=cfg.lr)
     steps = cfg.epochs * max(1, -(-len(ty) // cfg.batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps, pct_start=0.1)
 
-    def tensors(c, e, j, train=False):
+    def tensors(c, e, j):
         x = torch.from_numpy(c[j].astype(np.float32))[:, None]  # (B, 1, S, S)
-        if train and cfg.speckle > 0:
-            x = speckled(x, cfg.speckle)
         return (x - norm["mean"]) / norm["std"], torch.from_numpy(e[j])
 
     def predict(c, e) -> tuple[np.ndarray, np.ndarray | None]:
@@ -167,7 +125,7 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         f"recall @10/@50 {before[0]:.3f}/{before[1]:.3f} ({engine.info.layout} kernels)",
         file=sys.stderr,
     )
-    history, best, step = [], float("inf"), 0
+    history, best = [], float("inf")
     model_id = cfg.model_id or f"rescore-{engine.model_id}-s{cfg.seed}"
     for epoch in range(cfg.epochs):
         t0, net = time.perf_counter(), net.train()
@@ -176,12 +134,10 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             range(0, len(perm), cfg.batch_size), desc=f"epoch {epoch + 1}", leave=False, disable=None
         ):
             j = np.sort(perm[i : i + cfg.batch_size])
-            logit, d = net(*tensors(tc, te, j, train=True))
-            sm, w = torch.from_numpy(smask[j]), torch.from_numpy(tw[j])
+            logit, d = net(*tensors(tc, te, j))
+            sm = torch.from_numpy(smask[j])
             loss = (
-                torch.nn.functional.binary_cross_entropy_with_logits(
-                    logit[sm], torch.from_numpy(ty[j])[sm], weight=w[sm]
-                )
+                torch.nn.functional.binary_cross_entropy_with_logits(logit[sm], torch.from_numpy(ty[j])[sm])
                 if bool(sm.any())
                 else logit.sum() * 0.0
             )
@@ -190,21 +146,11 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
                 reg = torch.nn.functional.smooth_l1_loss(
                     d[m], torch.from_numpy(td[j])[m], beta=1 / 9, reduction="none"
                 )
-                loss = loss + cfg.reg_weight * (reg.mean(1) * w[m]).mean()
-            if aux is not None:
-                f = seen["map"]
-                target = torch.nn.functional.adaptive_avg_pool2d(
-                    torch.from_numpy(tm[j].astype(np.float32) / 255)[:, None], f.shape[-2:]
-                )
-                left = mask_share(step, steps, cfg.mask_schedule)
-                loss = loss + cfg.mask_weight * left * torch.nn.functional.binary_cross_entropy_with_logits(
-                    aux(f), target
-                )
+                loss = loss + cfg.reg_weight * reg.mean(1).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
-            step += 1
             run += float(loss.detach()) * len(j)
         pv, dv = predict(vc, ve)
         val, rec = bce(pv, vy), rerank_recall(pv, vi, vp, vg, cfg.rerank, deltas=dv, nms_iou=cfg.nms)

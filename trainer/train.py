@@ -3,10 +3,7 @@
 Each epoch re-samples cells from every training frame (positives by the paper's rules, fresh random
 negatives), crops them from the padded pyramid and fits the network to their target objectness.
 Early stopping on the validation loss; ``last.pt`` allows resuming, ``best.pt`` is the result. The
-configuration and command line: trainer/train_config.py. With ``mask_weight`` > 0 (``--mask-weight``),
-a second loss: binary cross-entropy of a 1x1 convolution on one backbone map (``--mask-layer``) against
-the share of object pixels under each of its cells (trainer/masks.py: the frames' masks, pasted objects
-included); the convolution is trained only (kept in ``last.pt`` to resume), never exported.
+configuration and command line: trainer/train_config.py.
 """
 
 from __future__ import annotations
@@ -29,11 +26,10 @@ from ..export.networks import (
 )
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import padded_levels
-from .copypaste import paste, paste_bank
+from .copypaste import check_paste, paste
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .hard import hard_cells, target_maps
-from .masks import MASK_LAYERS, cell_shares, mask_loss, object_masks, tap
 from .patches import augment, build_patches
 from .targets import frame_ious, sample_cells
 from .train_config import TrainConfig, parse_args
@@ -69,22 +65,9 @@ def train(cfg: TrainConfig) -> dict:
     )
     if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
         raise ConfigError("--paste goes with --input frames on the watertank data")
-    bank = paste_bank(
-        cfg.data,
-        cfg.train_split,
-        cfg.paste,
-        cfg.paste_synthetic,
-        cfg.exclude_classes,
-        cfg.paste_shadow,
-        cfg.paste_shapes,
-        cfg.paste_edge,
-    )
+    check_paste(cfg.paste, cfg.paste_synthetic)
     if cfg.paste:
-        print(
-            f"copy-paste: {len(bank)} objects, 0-{cfg.paste} pasted per training frame, "
-            f"{cfg.paste_synthetic:.0%} made ({','.join(cfg.paste_shapes)})",
-            file=sys.stderr,
-        )
+        print(f"copy-paste: 0-{cfg.paste} made objects pasted per training frame", file=sys.stderr)
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)
     norm = {"mean": float(pix.mean()), "std": float(pix.std() + 1e-6)}
     vrng = np.random.default_rng(12345)
@@ -101,24 +84,13 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.init and not (cfg.resume and (out / "last.pt").is_file()):
         model.load_state_dict(init_state(cfg.init, mcfg))  # warm start, fresh optimiser
         print(f"initialised from {cfg.init}", file=sys.stderr)
-    masks, mask_head, tapped, mask_stride = None, None, {}, None
-    if cfg.mask_weight > 0:  # object pixels from a backbone map (MASK_LAYERS): trained, not exported
-        masks = object_masks(cfg.data, cfg.train_split, cfg.max_frames, cfg.exclude_classes)
-        at, mask_stride = MASK_LAYERS[cfg.mask_layer]
-        mask_head = torch.nn.Conv2d(mcfg.channels[-1] if at is None else mcfg.channels[2], 1, 1)
-        if at is not None:
-            tapped = tap(model.features[at])
-    opt = torch.optim.Adam(
-        list(model.parameters()) + (list(mask_head.parameters()) if mask_head else []), lr=cfg.lr
-    )
+    opt = torch.optim.Adam(list(model.parameters()), lr=cfg.lr)
     model_id = cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}"
     start, best, best_epoch, bad, history = 0, float("inf"), -1, 0, []
     last = out / "last.pt"
     if cfg.resume and last.is_file():
         blob = read_checkpoint(last)
         model.load_state_dict(blob["state_dict"])
-        if mask_head is not None:
-            mask_head.load_state_dict(blob["mask_head"])
         opt.load_state_dict(blob["optimizer"])
         st = blob["train_state"]
         start, best, best_epoch, bad, history = (
@@ -139,22 +111,17 @@ def train(cfg: TrainConfig) -> dict:
             x = torch.from_numpy(ps.patches[j].astype(np.float32)).unsqueeze(1)  # (B, 1, S, S)
             yield (x - norm["mean"]) / norm["std"], torch.from_numpy(ps.targets[j])
 
-    def frame_sse(image, cells, targets=None, shares=None):
+    def frame_sse(image, cells, targets=None):
         """Sum of squared errors and count of one frame's cells (plus, given the frame's target maps,
-        its ``hard_cells`` worst cells), the backbone run once per level; given the frame's
-        ``cell_shares``, also the object pixels' loss (else 0)."""
+        its ``hard_cells`` worst cells), the backbone run once per level."""
         levels = padded_levels(image, wcfg)
         lv_, row_, col_, tg_ = cells.level, cells.row, cells.col, cells.target
         # Hard cells: every level that has cells (a small frame's coarsest level may have none).
         use = [lv for lv in range(len(levels)) if targets[lv].size] if targets is not None else np.unique(lv_)
-        if shares is not None:
-            use = range(len(levels))
-        feats, maps = {}, {}
+        feats = {}
         for lv in use:
             x = torch.from_numpy((levels[lv] - norm["mean"]) / norm["std"])[None, None]  # (1, 1, Hp, Wp)
             feats[int(lv)] = model.features(x)  # (1, C, Hp/4, Wp/4)
-            if "map" in tapped:
-                maps[int(lv)] = tapped.pop("map")
         if targets is not None:
             taken = set(zip(lv_.tolist(), row_.tolist(), col_.tolist()))
             hl, hr, hc, ht = hard_cells(model, feats, targets, taken, cfg.hard_cells)
@@ -171,8 +138,7 @@ def train(cfg: TrainConfig) -> dict:
             rows, cols = torch.from_numpy(row_[sel]), torch.from_numpy(col_[sel])
             pred = torch.sigmoid(feature_cell_logits(model, feats[int(lv)], rows, cols))  # (M, K)
             sse = sse + ((pred - torch.from_numpy(tg_[sel])) ** 2).sum()
-        aux = mask_loss(mask_head, maps or feats, shares) if shares is not None else torch.zeros(())
-        return sse, tg_.size, aux
+        return sse, tg_.size
 
     def evaluate(val) -> float:
         model.eval()
@@ -190,24 +156,12 @@ def train(cfg: TrainConfig) -> dict:
 
     def epoch_frames(bar) -> tuple[float, int]:
         model.train()
-        run, seen, obj, n_obj = 0.0, 0, 0.0, 0
+        run, seen = 0.0, 0
         opt.zero_grad(set_to_none=True)
         for k, i in enumerate(rng.permutation(len(train_frames))):
-            fg = masks[i].copy() if masks is not None else None
-            img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain, fg)
+            img, boxes = augment(*train_frames[i], rng, cfg.flip, cfg.gain)
             if cfg.paste:
-                img, boxes = paste(
-                    img,
-                    boxes,
-                    bank,
-                    cfg.paste,
-                    rng,
-                    cfg.paste_turn,
-                    cfg.paste_synthetic,
-                    cfg.paste_shapes,
-                    cfg.paste_edge,
-                    fg,
-                )
+                img, boxes = paste(img, boxes, cfg.paste, rng)
             ious = frame_ious(boxes, img.shape[0], img.shape[1], wcfg)
             cells = sample_cells(
                 boxes,
@@ -221,20 +175,16 @@ def train(cfg: TrainConfig) -> dict:
             )
             if len(cells.level) == 0:
                 continue
-            shares = cell_shares(fg.astype(np.float32), wcfg, mask_stride) if fg is not None else None
-            sse, count, aux = frame_sse(img, cells, target_maps(ious) if cfg.hard_cells else None, shares)
-            ((sse / count + cfg.mask_weight * aux) / cfg.frames_per_step).backward()
+            sse, count = frame_sse(img, cells, target_maps(ious) if cfg.hard_cells else None)
+            (sse / count / cfg.frames_per_step).backward()
             if (k + 1) % cfg.frames_per_step == 0:
                 opt.step()
                 opt.zero_grad(set_to_none=True)
             run += float(sse.detach())
             seen += count
-            obj, n_obj = obj + float(aux.detach()), n_obj + 1
             bar.update(1)
             bar.set_postfix(loss=f"{run / seen:.4f}")
         opt.step()
-        if masks is not None:
-            print(f"object pixels' loss {obj / max(n_obj, 1):.5f}", file=sys.stderr)
         return run, seen
 
     params = count_parameters(model)
@@ -330,7 +280,6 @@ def train(cfg: TrainConfig) -> dict:
                 "optimizer": opt.state_dict(),
                 "train_state": state,
                 "torch_rng": torch.get_rng_state(),
-                **({"mask_head": mask_head.state_dict()} if mask_head is not None else {}),
             },
         )
         _write_history(out / "history.csv", history)

@@ -7,9 +7,7 @@ import argparse
 from dataclasses import dataclass
 
 from ..runtime.argtypes import positive_int
-from .copypaste import add_made_arguments
-from .made import BASIC_SHAPES
-from .masks import MASK_LAYERS
+from .copypaste import add_paste_arguments
 
 
 @dataclass(frozen=True)
@@ -39,14 +37,8 @@ class TrainConfig:
     flip: bool = True
     gain: float = 0.2
     exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
-    paste: int = 0  # frames input: paste 0..N objects of the training frames into each (trainer/copypaste.py)
-    paste_turn: bool = False  # pasted objects also turned by multiples of 90 degrees
-    paste_shadow: bool = False  # pasted objects cast their measured shadow (the band above them)
-    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes), not cut
-    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (trainer/made.py SHAPES)
-    paste_edge: float = 0.0  # share of pasted objects placed across the fan's edge (trainer/copypaste.py)
-    mask_weight: float = 0.0  # frames input: weight of the object pixels' loss (trainer/masks.py); 0: none
-    mask_layer: str = "middle"  # the backbone's map that learns them: "middle" or "output" (MASK_LAYERS)
+    paste: int = 0  # frames input: paste 0..N made objects into each (trainer/copypaste.py)
+    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -80,11 +72,6 @@ def parse_args(argv=None) -> TrainConfig:
         help="fast: first downsampling by a 2x max pooling, or by a stride-2 first convolution",
     )
     p.add_argument(
-        "--no-box-deltas",
-        action="store_true",
-        help="accepted for old command lines: first-stage box deltas no longer exist (docs/EXPERIMENTS.md)",
-    )
-    p.add_argument(
         "--hard-cells", type=int, default=d.hard_cells, help="frames: also train the N worst cells per frame"
     )
     p.add_argument("--init", default=d.init, help="initial weights from this checkpoint")
@@ -108,31 +95,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--no-flip", dest="flip", action="store_false")
     p.add_argument("--gain", type=float, default=d.gain, help="log-gain augmentation range")
     p.add_argument("--exclude-classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
-    p.add_argument(
-        "--paste",
-        type=int,
-        default=d.paste,
-        help="frames input: paste 0..N objects of the training frames into each",
-    )
-    p.add_argument(
-        "--paste-turn", action="store_true", help="also turn pasted objects by multiples of 90 degrees"
-    )
-    p.add_argument(
-        "--paste-shadow", action="store_true", help="pasted objects cast their measured acoustic shadow"
-    )
-    add_made_arguments(p, d.paste_synthetic, d.paste_shapes, edge=d.paste_edge)
-    p.add_argument(
-        "--mask-weight",
-        type=float,
-        default=d.mask_weight,
-        help="frames input: also learn each feature cell's share of object pixels (the masks), this weight",
-    )
-    p.add_argument(
-        "--mask-layer",
-        choices=tuple(MASK_LAYERS),
-        default=d.mask_layer,
-        help="--mask-weight: the backbone's map that learns them, its middle or its output (the head's input)",
-    )
+    add_paste_arguments(p, d.paste, d.paste_synthetic, "frames input: ")
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -140,14 +103,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--resume", action="store_true")
     p.add_argument("--model-id", default=d.model_id)
     a = vars(p.parse_args(argv))
-    a.pop("no_box_deltas")
     if (a["head"] == "separable") != (a["rank"] is not None):
         p.error("--rank goes with --head separable, and --head separable needs --rank")
     a["rank"] = a["rank"] or 0
-    if a["mask_weight"] < 0:
-        p.error("--mask-weight must be >= 0")
-    if a["mask_weight"] > 0 and (a["input"] != "frames" or a["arch"] != "fast" or a["synthetic"]):
-        p.error(
-            "--mask-weight goes with --input frames --arch fast on the watertank data (it reads their masks)"
-        )
     return TrainConfig(**a)

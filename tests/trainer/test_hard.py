@@ -76,8 +76,8 @@ def test_hard_cells_edge_cases():
 
 
 def test_training_with_hard_cells_trains_more_cells(tmp_path, capsys):
-    common = ["--synthetic", "6", "--arch", "fast", "--no-box-deltas", "--channels", "4,4,4,2",
-              "--hidden", "4", "--epochs", "1", "--max-positives", "8"]  # fmt: skip
+    common = ["--synthetic", "6", "--arch", "fast", "--channels", "4,4,4,2", "--hidden", "4"]
+    common += ["--epochs", "1", "--max-positives", "8"]
     assert main(common + ["--out", str(tmp_path / "a")]) == 0
     assert main(common + ["--out", str(tmp_path / "b"), "--hard-cells", "5", "--keep-epochs"]) == 0
     capsys.readouterr()
@@ -92,8 +92,8 @@ def test_hard_cells_need_the_fast_frames_mode(tmp_path, capsys):
 
 
 def test_init_warm_starts_from_a_checkpoint(tmp_path, capsys):
-    common = ["--synthetic", "4", "--arch", "fast", "--no-box-deltas", "--channels", "4,4,4,2",
-              "--hidden", "4", "--epochs", "1", "--max-positives", "8"]  # fmt: skip
+    common = ["--synthetic", "4", "--arch", "fast", "--channels", "4,4,4,2", "--hidden", "4"]
+    common += ["--epochs", "1", "--max-positives", "8"]
     assert main(common + ["--out", str(tmp_path / "a")]) == 0
     trained = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert main(common + ["--out", str(tmp_path / "b"), "--init", str(tmp_path / "a" / "best.pt")]) == 0

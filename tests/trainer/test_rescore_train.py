@@ -1,5 +1,4 @@
-"""sonar-train-rescore (trainer/rescore_train.py, trainer/rescore_config.py) on synthetic frames and, for the
-masks, real ones."""
+"""sonar-train-rescore (trainer/rescore_train.py, trainer/rescore_config.py) on synthetic frames."""
 
 import json
 
@@ -9,7 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from sonar_proposals.export.rescore_network import load_rescorer  # noqa: E402
-from sonar_proposals.trainer.rescore_train import main, mask_share, rerank_recall  # noqa: E402
+from sonar_proposals.trainer.rescore_train import main, rerank_recall  # noqa: E402
 
 
 def test_rerank_recall_by_hand():
@@ -90,74 +89,3 @@ def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
         with torch.no_grad():
             same = torch.equal(graph(crops, small)[0], graph(crops, large)[0])
         assert same is blind
-
-
-def test_mask_weight_is_checked_on_the_command_line(capsys):
-    for args, flag in (
-        (["--mask-weight", "1", "--synthetic", "4"], "--mask-weight"),
-        (["--mask-weight", "-1"], "--mask-weight"),
-        (["--mask-weight", "1", "--channels", "8"], "--mask-stage"),  # stage 2 of a one-stage rescorer
-        (["--mask-weight", "1", "--mask-stage", "0"], "--mask-stage"),
-        (["--mask-schedule", "linear"], "--mask-schedule"),  # no mask loss to schedule
-    ):
-        with pytest.raises(SystemExit) as e:
-            main(args)
-        assert e.value.code == 2
-        err = capsys.readouterr().err.strip().splitlines()[-1]
-        assert err.startswith(f"sonar-train-rescore: error: {flag}")
-
-
-def test_mask_weight_adds_a_loss_and_exports_the_same_rescorer(data_root, tmp_path):
-    val = tmp_path / "val.txt"
-    val.write_text("\n".join((data_root / "splits" / "val.txt").read_text().split()[:3]) + "\n")
-    common = ["--data", str(data_root), "--max-frames", "3", "--val-split", str(val), "--epochs", "1",
-              "--per-frame", "10", "--size", "8", "--channels", "4,4", "--hidden", "4", "--paste", "1",
-              "--paste-synthetic", "1"]  # fmt: skip
-    losses, keys = {}, {}
-    for w, stage in (("0", "2"), ("1", "2"), ("1", "1")):
-        out = tmp_path / f"rs{w}-{stage}"
-        assert main([*common, "--mask-weight", w, "--mask-stage", stage, "--out", str(out)]) == 0
-        net, blob = load_rescorer(out / "best.pt")
-        assert blob["training"]["config"]["mask_weight"] == float(w)
-        assert blob["training"]["config"]["mask_stage"] == int(stage)
-        losses[w, stage] = json.loads((out / "history.json").read_text())[0]["train_loss"]
-        keys[w, stage] = sorted(net.state_dict())
-    assert (
-        keys["0", "2"] == keys["1", "2"] == keys["1", "1"]
-    )  # the object-pixel head is not part of the rescorer
-    for stage in ("1", "2"):  # the extent's cross-entropy (about 0.3-0.7 at the start)
-        assert losses["1", stage] > losses["0", "2"] + 0.1
-
-
-def test_mask_share_by_hand():
-    assert [mask_share(i, 4, "linear") for i in range(4)] == [1.0, 0.75, 0.5, 0.25]
-    assert [mask_share(i, 4, "constant") for i in range(4)] == [1.0] * 4
-
-
-def test_mask_schedule_linear_lowers_the_mask_loss_over_training(data_root, tmp_path, capsys):
-    val = tmp_path / "val.txt"
-    val.write_text("\n".join((data_root / "splits" / "val.txt").read_text().split()[:3]) + "\n")
-    common = ["--data", str(data_root), "--max-frames", "3", "--val-split", str(val), "--epochs", "1",
-              "--per-frame", "10", "--size", "8", "--channels", "4,4", "--hidden", "4",
-              "--batch-size", "16", "--lr", "0"]  # fmt: skip
-    losses = {}
-    for name, extra in (
-        ("none", []),
-        ("constant", ["--mask-weight", "1"]),
-        ("linear", ["--mask-weight", "1", "--mask-schedule", "linear"]),
-    ):
-        out = tmp_path / name
-        assert main([*common, *extra, "--out", str(out)]) == 0
-        losses[name] = json.loads((out / "history.json").read_text())[0]["train_loss"]
-        assert load_rescorer(out / "best.pt")[1]["training"]["config"]["mask_schedule"] == (
-            "linear" if name == "linear" else "constant"
-        )
-    # lr 0: the same network every step, so the runs differ only by the mask loss's weight: 1 every
-    # step, or 1, 0.75, 0.5, ... (the mean of the steps' weights, about half, not measured exactly)
-    excess_constant = losses["constant"] - losses["none"]
-    excess_linear = losses["linear"] - losses["none"]
-    assert 0.3 < excess_linear / excess_constant < 0.8
-    with pytest.raises(SystemExit) as e:
-        main(["--mask-schedule", "cosine"])
-    assert e.value.code == 2
-    assert "--mask-schedule" in capsys.readouterr().err.strip().splitlines()[-1]

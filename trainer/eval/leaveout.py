@@ -2,35 +2,20 @@
 
 Folds (trainer/eval/folds.py): three groups of object classes that together withhold every object class
 once (Wall never), chosen so the reduced training sets stay large; ``--plan`` prints them and reruns the
-search. Per fold two models are trained with the from-scratch recipe of ``fast-hard-v2`` (the bundled
-``fast`` until issue 15, step 1 of today's recipe in runtime/models/MODEL_CARD.md; today's ``fast`` is
-warm-started from it, a model that saw every class, so it cannot stand for a fold), both stages: the
-first stage ``sonar-train --arch fast ... --hard-cells 64 --epochs
-16 --patience 6``, exported with pre-NMS 20000 (unchecked: the final export checks the same weights),
-the rescorer ``sonar-train-rescore ... --epochs 8 --rerank 100 --pre-nms 20000 --layout blocked`` on its
-proposals (the first stage's kernels fixed, not left to a timed trial), and
-both exported with the bundled defaults (``--default-rescore 100 --default-nms 0.5 --default-top-k 100
---default-pre-nms 20000``). The command runs them in-process (their ``parse_args`` and ``train`` /
-``train_rescorer`` / ``run``); each fold's card lists them as command lines. ``--paste N
---paste-synthetic P`` adds copy-paste augmentation to both stages (trainer/copypaste.py; issue 16:
-made generic objects, ``--paste 2 --paste-synthetic 1``, lift the withheld classes most), and is
-recorded in the fold's settings; ``--train-seed N`` gives both stages' training ``--seed N`` (one fold's
-withheld recall @50 moved 7-8 points between two seeds: docs/RESULTS.md section 10b);
-``--no-size-cue``, ``--rescorer-recipe fast`` (the bundled ``fast``'s rescorer: ``--channels 8,16,16
---hidden 64 --jitter 8``) and ``--mask-weight W`` (the rescorer also learns its crops' object pixels
-from the masks) change the rescorer of both models. The two
-models of a fold:
+search. Per fold two models are trained from scratch, both stages, by the recipe of
+trainer/eval/leaveout_config.py (the first stage's of step 1 of runtime/models/MODEL_CARD.md; the
+bundled ``fast`` itself is warm-started from a model that saw every class, so it cannot stand for a
+fold). The command runs the steps in-process (their ``parse_args`` and ``train`` / ``train_rescorer`` /
+``run``); each fold's card lists them as command lines. The two models of a fold:
 
 - the fold's *model*: every frame of the training split that contains a withheld class is removed (the
   objects are not merely unlabelled: the model never sees them);
 - its *reference*: the same recipe on as many frames, drawn at random (seeded) from the whole training
   split, so it does see the withheld classes. The gap between the two then measures classes, not frame
-  count. (The literal reading, "the reduced frames with nothing withheld", is the fold's model itself:
-  those frames hold no withheld object. The whole split would give it two thirds more frames.)
+  count.
 
-Model selection as in that recipe, never on val: of each model's frames the last ``--hold`` (100)
-are the validation split, the rest train. The first stage's last epoch is kept (``last.pt``: ``fast-hard-v2``
-kept its last epoch, 16, not the one with the lowest validation loss; should early stopping end a
+Model selection never on val: of each model's frames the last ``--hold`` (100) are the validation
+split, the rest train. The first stage's last epoch is kept (``last.pt``; should early stopping end a
 run sooner, the epoch it stopped at), and the rescorer with the best validation loss (``best.pt``).
 
 Scoring (trainer/eval/leaveout_report.py) on ``--val-split`` (splits/val.txt): Engine.propose with each
@@ -44,8 +29,7 @@ interrupted first stage resumes from its ``last.pt``). ``--publish [DIR]`` copie
 ``fold.json`` and card to ``DIR/fold-N/`` (default ``models/leave-out``, at the repo root when run from
 there; not installed with the package). Folds may run at once in separate processes (``--fold N``
 each, one core each, the same ``--out``): each writes only its own folder, and the summary files are
-rewritten atomically from every fold scored so far. The recipe's flags and the command line are
-trainer/eval/leaveout_config.py.
+rewritten atomically from every fold scored so far.
 """
 
 from __future__ import annotations
@@ -63,11 +47,10 @@ from ...export import cli as export_cli
 from ...export.errors import ExportError
 from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, SonarRuntimeError
-from .. import rescore as rescore_trainer
+from .. import rescore_train as rescore_trainer
 from .. import train as first_trainer
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
-from ..made import BASIC_SHAPES
 from . import leaveout_report as report
 from .folds import FOLDS, check_folds, frame_classes, plan_report, reference_names
 from .folds import remaining as remaining_frames
@@ -108,10 +91,6 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     common = [*(["--data", cfg.data] if cfg.data else []), *lists, "--threads", str(cfg.threads)]
     last, stage1, rs = str(wd / "stage1" / "last.pt"), str(wd / "stage1.onnx"), wd / "rescore"
     both = ["--paste", str(cfg.paste), "--paste-synthetic", str(cfg.paste_synthetic)] if cfg.paste else []
-    if cfg.paste and cfg.paste_shapes != BASIC_SHAPES:
-        both += ["--paste-shapes", ",".join(cfg.paste_shapes)]
-    if cfg.paste and cfg.paste_edge:
-        both += ["--paste-edge", str(cfg.paste_edge)]
     if cfg.train_seed:  # flags of both stages
         both += ["--seed", str(cfg.train_seed)]
     first = [
@@ -130,7 +109,6 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
         *RESCORER,
         *both,
         *([] if cfg.size_cue else ["--no-size-cue"]),
-        *(["--mask-weight", str(cfg.mask_weight)] if cfg.mask_weight else []),
         "--epochs",
         str(cfg.rescore_epochs),
         "--out",

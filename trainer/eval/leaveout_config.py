@@ -12,8 +12,7 @@ from dataclasses import asdict, dataclass
 
 from ...runtime.argtypes import int_at_least, positive_int
 from ...runtime.errors import ConfigError
-from ..copypaste import add_made_arguments, check_paste
-from ..made import BASIC_SHAPES
+from ..copypaste import add_paste_arguments, check_paste
 from .folds import FOLDS
 
 DESCRIPTION = (
@@ -59,24 +58,19 @@ class LeaveOutConfig:
     score_only: bool = False
     force: bool = False
     publish: str | None = None
-    paste: int = 0  # both stages: 0..N objects pasted into each training frame (trainer/copypaste.py)
-    paste_synthetic: float = 0.0  # share of those made as generic objects (--paste-synthetic)
-    paste_shapes: tuple[str, ...] = BASIC_SHAPES  # the shapes made (--paste-shapes)
-    paste_edge: float = 0.0  # share of them placed across the fan's edge (--paste-edge)
+    paste: int = 0  # both stages: 0..N made objects pasted into each training frame (trainer/copypaste.py)
+    paste_synthetic: float = 0.0  # share of those that are made (--paste-synthetic): 1 where any are
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
     rescorer_recipe: str = DEFAULT_RESCORER_RECIPE  # the rescorer's size: a key of RESCORER_RECIPES
-    mask_weight: float = 0.0  # the rescorer also learns its crops' object pixels (--mask-weight)
 
     def __post_init__(self):
-        check_paste(self.paste, self.paste_synthetic, self.paste_shapes, self.paste_edge)
+        check_paste(self.paste, self.paste_synthetic)
         if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
             raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
         if bad:
             raise ConfigError(f"--fold {bad[0]}: folds are 1 to {len(FOLDS)}")
-        if self.mask_weight < 0:
-            raise ConfigError(f"--mask-weight {self.mask_weight}: must be >= 0")
         if self.rescorer_recipe not in RESCORER_RECIPES:
             raise ConfigError(
                 f"--rescorer-recipe {self.rescorer_recipe!r}: one of {', '.join(RESCORER_RECIPES)}"
@@ -124,15 +118,7 @@ def parse_args(argv=None) -> LeaveOutConfig:
         help="the rescorer's size: fast-hard-v2's (8,12,12) or the bundled fast's (8,16,16, hidden 64, "
         "8 jittered boxes)",
     )
-    p.add_argument(
-        "--mask-weight",
-        type=float,
-        default=d.mask_weight,
-        help="the rescorer also learns which pixels of each crop are object, this loss weight "
-        "(sonar-train-rescore --mask-weight; default 0: not)",
-    )
-    p.add_argument("--paste", type=int, default=d.paste, help="both stages: objects pasted, --paste N")
-    add_made_arguments(p, d.paste_synthetic, d.paste_shapes, "both stages: ", d.paste_edge)
+    add_paste_arguments(p, d.paste, d.paste_synthetic, "both stages: ")
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
     p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
     p.add_argument(
@@ -162,14 +148,10 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
         "threads",
         "paste",
         "paste_synthetic",
-        "paste_edge",
-        "mask_weight",
     )
     for name in names:
         if getattr(cfg, name) != getattr(d, name):
             argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
-    if cfg.paste_shapes != d.paste_shapes:
-        argv += ["--paste-shapes", ",".join(cfg.paste_shapes)]
     if not cfg.size_cue:
         argv += ["--no-size-cue"]
     if cfg.rescorer_recipe != d.rescorer_recipe:
@@ -182,16 +164,10 @@ def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
     out = {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
     if cfg.paste:  # absent otherwise, so folds made before --paste existed keep their settings
         out.update(paste=cfg.paste, paste_synthetic=cfg.paste_synthetic)
-        if cfg.paste_shapes != BASIC_SHAPES:  # absent for the shapes of section 10b, as before
-            out.update(paste_shapes=list(cfg.paste_shapes))
-        if cfg.paste_edge:  # absent when none is placed across the edge, as before
-            out.update(paste_edge=cfg.paste_edge)
     if cfg.train_seed:  # absent for seed 0, so folds made before --train-seed keep their settings
         out.update(train_seed=cfg.train_seed)
     if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue
         out.update(size_cue=False)
     if cfg.rescorer_recipe != DEFAULT_RESCORER_RECIPE:  # absent for every fold made before it
         out.update(rescorer_recipe=cfg.rescorer_recipe)
-    if cfg.mask_weight:  # absent without it, as before --mask-weight
-        out.update(mask_weight=cfg.mask_weight)
     return out

@@ -21,7 +21,6 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..errors import DataError
-from ..made import BASIC_SHAPES
 from .leaveout_config import DEFAULT_RESCORER_RECIPE
 from .metrics import NEVER, first_hit, recall_at_k
 
@@ -215,11 +214,9 @@ def _paste_words(settings: dict) -> str:
     if not n:
         return ""
     made = settings.get("paste_synthetic", 0.0)
-    shapes = settings.get("paste_shapes", list(BASIC_SHAPES))
-    what = "ellipses and bars" if shapes == list(BASIC_SHAPES) else ", ".join(shapes)
     return (
         f" with 0-{n} objects pasted into every training frame of both stages, {made:.0%} of them made "
-        f"(generic {what} with a shadow, trainer/copypaste.py)"
+        "(generic ellipses and bars with a shadow, trainer/copypaste.py)"
     )
 
 
@@ -230,10 +227,6 @@ def _rescorer_words(settings: dict) -> str:
         words.append("of the bundled `fast`'s size (8,16,16 channels, hidden 64, 8 jittered boxes)")
     if not settings.get("size_cue", True):
         words.append("without the size cue")
-    if settings.get("mask_weight", 0.0):
-        words.append(
-            f"learning the object pixels of its crops from the masks (weight {settings['mask_weight']:g})"
-        )
     return (", its rescorer " + " and ".join(words)) if words else ""
 
 

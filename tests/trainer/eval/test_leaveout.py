@@ -14,7 +14,8 @@ torch = pytest.importorskip("torch")
 import sonar_proposals.runtime as runtime_pkg  # noqa: E402
 from sonar_proposals.export import cli as export_cli  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
-from sonar_proposals.trainer import rescore, train  # noqa: E402
+from sonar_proposals.trainer import rescore_train as rescore  # noqa: E402
+from sonar_proposals.trainer import train  # noqa: E402
 from sonar_proposals.trainer.data import load_split  # noqa: E402
 from sonar_proposals.trainer.eval.folds import reference_names  # noqa: E402
 from sonar_proposals.trainer.eval.leaveout import main, model_steps  # noqa: E402
@@ -79,41 +80,17 @@ def test_paste_reaches_the_first_stage_and_the_settings(tmp_path):
     assert "--paste 2 --paste-synthetic 1.0" in leaveout_command(1, cfg)
 
 
-def test_shapes_and_train_seed_reach_both_stages_and_the_settings(tmp_path):
+def test_train_seed_reaches_both_stages_and_the_settings(tmp_path):
     from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
 
-    cfg = parse_args(
-        ["--paste", "2", "--paste-synthetic", "1", "--paste-shapes", "ring,beads", "--train-seed", "3"]
-    )
+    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--train-seed", "3"])
     steps = model_steps(tmp_path / "fold-1", "model", 1, cfg)
-    first, second = train.parse_args(steps[0][1]), rescore.parse_args(steps[2][1])
-    assert (first.paste_shapes, first.seed) == (second.paste_shapes, second.seed) == (("ring", "beads"), 3)
-    assert (
-        fold_settings(1, cfg)["paste_shapes"] == ["ring", "beads"]
-        and fold_settings(1, cfg)["train_seed"] == 3
-    )
-    assert "--train-seed 3 " in leaveout_command(1, cfg) and "--paste-shapes ring,beads" in leaveout_command(
-        1, cfg
-    )
+    assert train.parse_args(steps[0][1]).seed == rescore.parse_args(steps[2][1]).seed == 3
+    assert fold_settings(1, cfg)["train_seed"] == 3 and "--train-seed 3 " in leaveout_command(1, cfg)
     plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
-    assert "train_seed" not in fold_settings(1, plain) and "paste_shapes" not in fold_settings(1, plain)
+    assert "train_seed" not in fold_settings(1, plain)
     assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
     assert rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1]).size_cue
-
-
-def test_paste_edge_reaches_both_stages_and_the_settings(tmp_path):
-    from sonar_proposals.runtime.errors import ConfigError
-    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
-
-    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--paste-edge", "0.5"])
-    steps = model_steps(tmp_path / "fold-1", "model", 1, cfg)
-    assert train.parse_args(steps[0][1]).paste_edge == rescore.parse_args(steps[2][1]).paste_edge == 0.5
-    assert fold_settings(1, cfg)["paste_edge"] == 0.5 and "--paste-edge 0.5" in leaveout_command(1, cfg)
-    plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
-    assert "paste_edge" not in fold_settings(1, plain) and "--paste-edge" not in leaveout_command(1, plain)
-    assert "--paste-edge" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
-    with pytest.raises(ConfigError, match="--paste-edge 1.5"):
-        parse_args(["--paste", "2", "--paste-synthetic", "1", "--paste-edge", "1.5"])
     assert "size_cue" not in fold_settings(1, plain) and "--no-size-cue" not in leaveout_command(1, plain)
 
 
@@ -286,22 +263,3 @@ def test_rescorer_recipe_fast_is_the_bundled_rescorers_size(tmp_path):
     assert leaveout_command(1, cfg).endswith("--no-size-cue --rescorer-recipe fast  # runs these:")
     with pytest.raises(ConfigError, match="--rescorer-recipe 'big': one of fast-hard-v2, fast"):
         LeaveOutConfig(rescorer_recipe="big")
-
-
-def test_mask_weight_reaches_the_rescorer_only_and_the_settings(tmp_path):
-    from sonar_proposals.runtime.errors import ConfigError
-    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
-
-    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--mask-weight", "1"])
-    plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
-    for kind in ("model", "reference"):
-        steps = model_steps(tmp_path / "fold-2", kind, 2, cfg)
-        assert rescore.parse_args(steps[2][1]).mask_weight == 1.0
-        assert steps[0][1] == model_steps(tmp_path / "fold-2", kind, 2, plain)[0][1]  # first stage unchanged
-    assert rescore.parse_args(model_steps(tmp_path / "fold-2", "model", 2, plain)[2][1]).mask_weight == 0.0
-    assert fold_settings(2, cfg)["mask_weight"] == 1.0 and "mask_weight" not in fold_settings(2, plain)
-    assert "--mask-weight 1.0" in leaveout_command(2, cfg) and "--mask-weight" not in leaveout_command(
-        2, plain
-    )
-    with pytest.raises(ConfigError, match="--mask-weight -1"):
-        parse_args(["--mask-weight", "-1"])

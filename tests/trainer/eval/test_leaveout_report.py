@@ -96,17 +96,3 @@ def test_card_says_when_the_rescorer_had_no_size_cue():
         in fast
     )
     assert "8,16,16 channels" not in without
-
-
-def test_card_says_when_the_rescorer_learnt_the_object_pixels():
-    from sonar_proposals.trainer.eval.leaveout_report import card
-
-    fold = {"fold": 1, "withheld": ["Tire"], "frames": 600}
-    info = {"model": "model.onnx", "model_id": "m", "reference": "reference.onnx", "reference_id": "r"}
-    info.update(removed=10, hold=100, seed=0)
-    plain = card(fold, {**info, "settings": {"size_cue": False}}, ["cmd"])
-    masks = card(fold, {**info, "settings": {"size_cue": False, "mask_weight": 1.0}}, ["cmd"])
-    assert "object pixels" not in plain
-    assert (
-        "without the size cue and learning the object pixels of its crops from the masks (weight 1)" in masks
-    )
