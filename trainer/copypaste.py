@@ -21,22 +21,30 @@ from .made import made_object
 MIN_SIDE = 6  # pasted objects smaller than this (pixels, either side) are skipped
 MAX_TRIES = 20  # placements tried per object before it is skipped
 LOG_SCALE = 0.4
+# Settings' earlier names: what a checkpoint's training config or a fold's run.json made before the
+# rename records (read by current_names, the one place that knows them).
+RENAMED = {"paste_synthetic": "paste_made"}
+
+
+def current_names(settings: dict) -> dict:
+    """``settings`` (a checkpoint's ``training["config"]``, a fold's run.json settings) with every key
+    of :data:`RENAMED` under its current name."""
+    return {RENAMED.get(k, k): v for k, v in settings.items()}
 
 
 def check_paste(count: int, made: float) -> None:
     """ConfigError unless ``count`` (objects pasted per frame) >= 0 and ``made`` (the share of them that
     are made) is 0..1, and 1 where anything is pasted: made objects are the only ones there are."""
     if count < 0 or not 0.0 <= made <= 1.0:
-        raise ConfigError(f"--paste {count} --paste-synthetic {made}: a count >= 0 and a share, 0 to 1")
+        raise ConfigError(f"--paste {count} --paste-made {made}: a count >= 0 and a share, 0 to 1")
     if count and made != 1.0:
         raise ConfigError(
-            f"--paste {count} --paste-synthetic {made}: made objects are the only ones pasted, "
-            "so the share is 1"
+            f"--paste {count} --paste-made {made}: made objects are the only ones pasted, so the share is 1"
         )
 
 
 def add_paste_arguments(p, count: int, made: float, where: str = "") -> None:
-    """``--paste`` and ``--paste-synthetic`` on parser ``p`` (defaults ``count``, ``made``; ``where``: e.g.
+    """``--paste`` and ``--paste-made`` on parser ``p`` (defaults ``count``, ``made``; ``where``: e.g.
     "both stages: " before their help)."""
     p.add_argument(
         "--paste",
@@ -45,7 +53,7 @@ def add_paste_arguments(p, count: int, made: float, where: str = "") -> None:
         help=f"{where}paste 0..N made objects into each training frame (frames input, watertank data)",
     )
     p.add_argument(
-        "--paste-synthetic",
+        "--paste-made",
         type=float,
         default=made,
         help=f"{where}share (0-1) of pasted objects made as generic shapes with a shadow: 1",

@@ -41,14 +41,14 @@ class RescoreTrainConfig:
     reg_weight: float = 1.0
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
     paste: int = 0  # training frames: paste 0..N made objects into each first (trainer/copypaste.py)
-    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
+    paste_made: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
     model_id: str = ""
 
     def __post_init__(self):
-        check_paste(self.paste, self.paste_synthetic)
+        check_paste(self.paste, self.paste_made)
 
 
 def parse_args(argv=None) -> RescoreTrainConfig:

@@ -65,7 +65,7 @@ def train(cfg: TrainConfig) -> dict:
     )
     if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
         raise ConfigError("--paste goes with --input frames on the watertank data")
-    check_paste(cfg.paste, cfg.paste_synthetic)
+    check_paste(cfg.paste, cfg.paste_made)
     if cfg.paste:
         print(f"copy-paste: 0-{cfg.paste} made objects pasted per training frame", file=sys.stderr)
     pix = np.concatenate([im[::4, ::4].ravel() for im, _ in train_frames]).astype(np.float64)

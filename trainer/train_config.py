@@ -38,7 +38,7 @@ class TrainConfig:
     gain: float = 0.2
     exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
     paste: int = 0  # frames input: paste 0..N made objects into each (trainer/copypaste.py)
-    paste_synthetic: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
+    paste_made: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -95,7 +95,7 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--no-flip", dest="flip", action="store_false")
     p.add_argument("--gain", type=float, default=d.gain, help="log-gain augmentation range")
     p.add_argument("--exclude-classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
-    add_paste_arguments(p, d.paste, d.paste_synthetic, "frames input: ")
+    add_paste_arguments(p, d.paste, d.paste_made, "frames input: ")
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)

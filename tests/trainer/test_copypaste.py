@@ -94,3 +94,21 @@ def test_paste_settings_are_checked():
         check_paste(-1, 1.0)
     with pytest.raises(ConfigError, match="made objects are the only ones pasted"):
         check_paste(2, 0.5)
+
+
+def test_the_old_name_of_the_made_share_reads_as_the_new_one():
+    """The bundled checkpoints (trained as --paste-synthetic) record paste_synthetic; current_names reads
+    it as paste_made, and keeps every other key."""
+    pytest.importorskip("torch")
+    from pathlib import Path
+
+    import sonar_proposals.trainer as trainer_pkg
+    from sonar_proposals.export.checkpoint import read_checkpoint
+    from sonar_proposals.trainer.copypaste import current_names
+
+    config = read_checkpoint(Path(trainer_pkg.__file__).parent / "models" / "fast.pt")["training"]["config"]
+    assert config["paste_synthetic"] == 1.0 and "paste_made" not in config
+    now = current_names(config)
+    assert now["paste_made"] == 1.0 and now["paste"] == 2 and "paste_synthetic" not in now
+    assert len(now) == len(config)
+    assert current_names({"paste": 2, "paste_made": 1.0}) == {"paste": 2, "paste_made": 1.0}

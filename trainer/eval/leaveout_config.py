@@ -59,13 +59,13 @@ class LeaveOutConfig:
     force: bool = False
     publish: str | None = None
     paste: int = 0  # both stages: 0..N made objects pasted into each training frame (trainer/copypaste.py)
-    paste_synthetic: float = 0.0  # share of those that are made (--paste-synthetic): 1 where any are
+    paste_made: float = 0.0  # share of those that are made (--paste-made): 1 where any are
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
     rescorer_recipe: str = DEFAULT_RESCORER_RECIPE  # the rescorer's size: a key of RESCORER_RECIPES
 
     def __post_init__(self):
-        check_paste(self.paste, self.paste_synthetic)
+        check_paste(self.paste, self.paste_made)
         if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
             raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
@@ -118,7 +118,7 @@ def parse_args(argv=None) -> LeaveOutConfig:
         help="the rescorer's size: fast-hard-v2's (8,12,12) or the bundled fast's (8,16,16, hidden 64, "
         "8 jittered boxes)",
     )
-    add_paste_arguments(p, d.paste, d.paste_synthetic, "both stages: ")
+    add_paste_arguments(p, d.paste, d.paste_made, "both stages: ")
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
     p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
     p.add_argument(
@@ -147,7 +147,7 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
         "train_seed",
         "threads",
         "paste",
-        "paste_synthetic",
+        "paste_made",
     )
     for name in names:
         if getattr(cfg, name) != getattr(d, name):
@@ -163,7 +163,7 @@ def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
     keep = ("train_split", "epochs", "rescore_epochs", "hold", "seed")
     out = {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
     if cfg.paste:  # absent otherwise, so folds made before --paste existed keep their settings
-        out.update(paste=cfg.paste, paste_synthetic=cfg.paste_synthetic)
+        out.update(paste=cfg.paste, paste_made=cfg.paste_made)
     if cfg.train_seed:  # absent for seed 0, so folds made before --train-seed keep their settings
         out.update(train_seed=cfg.train_seed)
     if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue

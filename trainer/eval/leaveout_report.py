@@ -213,7 +213,7 @@ def _paste_words(settings: dict) -> str:
     n = settings.get("paste", 0)
     if not n:
         return ""
-    made = settings.get("paste_synthetic", 0.0)
+    made = settings.get("paste_made", 0.0)
     return (
         f" with 0-{n} objects pasted into every training frame of both stages, {made:.0%} of them made "
         "(generic ellipses and bars with a shadow, trainer/copypaste.py)"

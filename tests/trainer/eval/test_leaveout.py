@@ -64,30 +64,30 @@ def test_steps_are_the_bundled_recipe(tmp_path):
         20000,
     )
     assert e2.check
-    assert (t.paste, t.paste_synthetic) == (0, 0.0)
+    assert (t.paste, t.paste_made) == (0, 0.0)
 
 
 def test_paste_reaches_the_first_stage_and_the_settings(tmp_path):
     from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
 
-    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1"])
+    cfg = parse_args(["--paste", "2", "--paste-made", "1"])
     first = train.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[0][1])
-    assert (first.paste, first.paste_synthetic) == (2, 1.0)
+    assert (first.paste, first.paste_made) == (2, 1.0)
     second = rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[2][1])
-    assert (second.paste, second.paste_synthetic) == (2, 1.0)
-    assert fold_settings(1, cfg)["paste"] == 2 and fold_settings(1, cfg)["paste_synthetic"] == 1.0
+    assert (second.paste, second.paste_made) == (2, 1.0)
+    assert fold_settings(1, cfg)["paste"] == 2 and fold_settings(1, cfg)["paste_made"] == 1.0
     assert "paste" not in fold_settings(1, parse_args([]))  # folds made before --paste keep their settings
-    assert "--paste 2 --paste-synthetic 1.0" in leaveout_command(1, cfg)
+    assert "--paste 2 --paste-made 1.0" in leaveout_command(1, cfg)
 
 
 def test_train_seed_reaches_both_stages_and_the_settings(tmp_path):
     from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
 
-    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--train-seed", "3"])
+    cfg = parse_args(["--paste", "2", "--paste-made", "1", "--train-seed", "3"])
     steps = model_steps(tmp_path / "fold-1", "model", 1, cfg)
     assert train.parse_args(steps[0][1]).seed == rescore.parse_args(steps[2][1]).seed == 3
     assert fold_settings(1, cfg)["train_seed"] == 3 and "--train-seed 3 " in leaveout_command(1, cfg)
-    plain = parse_args(["--paste", "2", "--paste-synthetic", "1"])
+    plain = parse_args(["--paste", "2", "--paste-made", "1"])
     assert "train_seed" not in fold_settings(1, plain)
     assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
     assert rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1]).size_cue
@@ -97,7 +97,7 @@ def test_train_seed_reaches_both_stages_and_the_settings(tmp_path):
 def test_no_size_cue_reaches_the_rescorer_only(tmp_path):
     from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
 
-    cfg = parse_args(["--paste", "2", "--paste-synthetic", "1", "--no-size-cue"])
+    cfg = parse_args(["--paste", "2", "--paste-made", "1", "--no-size-cue"])
     for kind in ("model", "reference"):
         steps = model_steps(tmp_path / "fold-3", kind, 3, cfg)
         assert "--no-size-cue" not in steps[0][1] and not rescore.parse_args(steps[2][1]).size_cue
@@ -183,7 +183,7 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
         "2",
         "--paste",
         "2",
-        "--paste-synthetic",
+        "--paste-made",
         "1",
     ]
     assert main([*args, "--publish", str(pub)]) == 0
@@ -213,7 +213,7 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
     assert "Bottle, Tire withheld" in card and "`leaveout-f1-ref+leaveout-f1-ref-rescore`" in card
     assert (
         f"sonar-leave-out --fold 1 --data {tiny_data} --out {out} --epochs 1 --rescore-epochs 1 --hold 2 "
-        "--paste 2 --paste-synthetic 1.0" in card
+        "--paste 2 --paste-made 1.0" in card
     )
     assert "with 0-2 objects pasted into every training frame of both stages" in card
     assert json.loads((fd / "run.json").read_text())["settings"]["paste"] == 2
