@@ -2,13 +2,19 @@
 :class:`LeaveOutConfig` (frozen, its fields exactly the command line's destinations), :func:`parse_args`
 (the command line, 1:1), and the two ways a configuration is written down again: the command line that
 makes a fold (:func:`leaveout_command`, on each fold's card) and the settings a fold's ``run.json``
-records (:func:`fold_settings`, checked before a fold is reused). The protocol is trainer/eval/leaveout.py."""
+records (:func:`fold_settings`, checked before a fold is reused). The protocol is trainer/eval/leaveout.py.
+
+The defaults are the recipe of the published folds (models/leave-out/fold-N/, their cards list its
+commands; tests/trainer/eval/test_leaveout_recipe.py checks them): the first stage of ``fast-hard-v2``
+(step 1 of runtime/models/MODEL_CARD.md) from scratch, 0-2 made objects pasted into every training frame
+of both stages, and the bundled ``fast``'s rescorer (8,16,16 channels, hidden 64, 8 jittered boxes,
+no size cue)."""
 
 from __future__ import annotations
 
 import argparse
 import shlex
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 from ...runtime.argtypes import int_at_least, positive_int
 from ...runtime.errors import ConfigError
@@ -27,13 +33,12 @@ RESCORER = ("--rerank", "100", "--pre-nms", "20000")
 # (docs/RESULTS.md 10b); blocked is what the trial picked for the published folds' models (retrained
 # with it, their rescorers come out weight for weight).
 RESCORER += ("--layout", "blocked")
-# The rescorer's size (and jittered boxes) by recipe: fast-hard-v2's, or the bundled fast's
-# (runtime/models/MODEL_CARD.md, fast-rescore-s8pj8n).
+# The rescorer's size (and jittered boxes) by recipe: the bundled fast's (runtime/models/MODEL_CARD.md,
+# fast-rescore-s8pj8n), or fast-hard-v2's smaller one (the comparison the card gives).
 RESCORER_RECIPES = {
-    "fast-hard-v2": ("--channels", "8,12,12"),
     "fast": ("--channels", "8,16,16", "--hidden", "64", "--jitter", "8"),
+    "fast-hard-v2": ("--channels", "8,12,12"),
 }
-DEFAULT_RESCORER_RECIPE = "fast-hard-v2"  # every fold made before --rescorer-recipe had it
 FINAL_EXPORT = ("--default-rescore", "100", "--default-nms", "0.5", "--default-top-k", "100")
 FINAL_EXPORT += ("--default-pre-nms", "20000")
 EPOCHS, RESCORE_EPOCHS, HOLD = 16, 8, 100
@@ -58,11 +63,13 @@ class LeaveOutConfig:
     score_only: bool = False
     force: bool = False
     publish: str | None = None
-    paste: int = 0  # both stages: 0..N made objects pasted into each training frame (trainer/copypaste.py)
-    paste_made: float = 0.0  # share of those that are made (--paste-made): 1 where any are
+    paste: int = 2  # both stages: 0..N made objects pasted into each training frame (trainer/copypaste.py)
+    paste_made: float = 1.0  # share of those that are made (--paste-made): 1 where any are
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
-    size_cue: bool = True  # False: the rescorer without the box's size (sonar-train-rescore --no-size-cue)
-    rescorer_recipe: str = DEFAULT_RESCORER_RECIPE  # the rescorer's size: a key of RESCORER_RECIPES
+    size_cue: bool = (
+        False  # True: the rescorer with the box's size too (no sonar-train-rescore --no-size-cue)
+    )
+    rescorer_recipe: str = "fast"  # the rescorer's size: a key of RESCORER_RECIPES
 
     def __post_init__(self):
         check_paste(self.paste, self.paste_made)
@@ -106,17 +113,18 @@ def parse_args(argv=None) -> LeaveOutConfig:
     )
     p.add_argument("--threads", type=positive_int, default=d.threads)
     p.add_argument(
-        "--no-size-cue",
-        dest="size_cue",
-        action="store_false",
-        help="the rescorer without the box's log width and height (sonar-train-rescore --no-size-cue)",
+        "--size-cue",
+        action=argparse.BooleanOptionalAction,
+        default=d.size_cue,
+        help="the rescorer with the box's log width and height, or (default) without "
+        "(sonar-train-rescore --no-size-cue)",
     )
     p.add_argument(
         "--rescorer-recipe",
         choices=sorted(RESCORER_RECIPES),
         default=d.rescorer_recipe,
-        help="the rescorer's size: fast-hard-v2's (8,12,12) or the bundled fast's (8,16,16, hidden 64, "
-        "8 jittered boxes)",
+        help="the rescorer's size: the bundled fast's (default: 8,16,16, hidden 64, 8 jittered boxes) or "
+        "fast-hard-v2's (8,12,12)",
     )
     add_paste_arguments(p, d.paste, d.paste_made, "both stages: ")
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
@@ -152,22 +160,17 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
     for name in names:
         if getattr(cfg, name) != getattr(d, name):
             argv += ["--" + name.replace("_", "-"), str(getattr(cfg, name))]
-    if not cfg.size_cue:
-        argv += ["--no-size-cue"]
+    if cfg.size_cue != d.size_cue:
+        argv += ["--size-cue" if cfg.size_cue else "--no-size-cue"]
     if cfg.rescorer_recipe != d.rescorer_recipe:
         argv += ["--rescorer-recipe", cfg.rescorer_recipe]
     return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
 
 
+SETTINGS = ("train_split", "epochs", "rescore_epochs", "hold", "seed", "train_seed", "paste", "paste_made")
+SETTINGS += ("size_cue", "rescorer_recipe")  # what makes a fold's models; the rest is where and how fast
+
+
 def fold_settings(k: int, cfg: LeaveOutConfig) -> dict:
-    keep = ("train_split", "epochs", "rescore_epochs", "hold", "seed")
-    out = {"withheld": list(FOLDS[k - 1]), **{n: v for n, v in asdict(cfg).items() if n in keep}}
-    if cfg.paste:  # absent otherwise, so folds made before --paste existed keep their settings
-        out.update(paste=cfg.paste, paste_made=cfg.paste_made)
-    if cfg.train_seed:  # absent for seed 0, so folds made before --train-seed keep their settings
-        out.update(train_seed=cfg.train_seed)
-    if not cfg.size_cue:  # absent with the size cue, as before --no-size-cue
-        out.update(size_cue=False)
-    if cfg.rescorer_recipe != DEFAULT_RESCORER_RECIPE:  # absent for every fold made before it
-        out.update(rescorer_recipe=cfg.rescorer_recipe)
-    return out
+    """What a fold's run.json records of the recipe that made it: the withheld classes and SETTINGS."""
+    return {"withheld": list(FOLDS[k - 1]), **{n: getattr(cfg, n) for n in SETTINGS}}

@@ -21,7 +21,6 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..errors import DataError
-from .leaveout_config import DEFAULT_RESCORER_RECIPE
 from .metrics import NEVER, first_hit, recall_at_k
 
 IOUS = (0.5, 0.7)
@@ -221,11 +220,11 @@ def _paste_words(settings: dict) -> str:
 
 
 def _rescorer_words(settings: dict) -> str:
-    """How the fold's rescorer differs from fast-hard-v2's (nothing when it does not)."""
+    """How the fold's rescorer differs from fast-hard-v2's (nothing when its settings do not say)."""
     words = []
-    if settings.get("rescorer_recipe", DEFAULT_RESCORER_RECIPE) == "fast":
+    if settings.get("rescorer_recipe") == "fast":
         words.append("of the bundled `fast`'s size (8,16,16 channels, hidden 64, 8 jittered boxes)")
-    if not settings.get("size_cue", True):
+    if settings.get("size_cue") is False:
         words.append("without the size cue")
     return (", its rescorer " + " and ".join(words)) if words else ""
 

@@ -3,7 +3,6 @@
 import csv
 import json
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +25,8 @@ from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k  # noqa:
 BUNDLED = Path(runtime_pkg.__file__).parent / "models"
 
 
-def test_steps_are_the_bundled_recipe(tmp_path):
-    """Without overrides the four steps are the fast model's (runtime/models/MODEL_CARD.md)."""
+def test_steps_are_the_published_recipe(tmp_path):
+    """Without overrides the four steps are the published folds' (their cards; test_leaveout_recipe.py)."""
     cfg = parse_args([])
     assert (cfg.epochs, cfg.rescore_epochs, cfg.hold, cfg.folds) == (16, 8, 100, ())
     steps = model_steps(tmp_path / "fold-2", "reference", 2, cfg)
@@ -42,69 +41,55 @@ def test_steps_are_the_bundled_recipe(tmp_path):
     )
     assert (t.epochs, t.patience, t.lr, t.seed, t.model_id) == (16, 6, 0.001, 0, "leaveout-f2-ref")
     assert t.train_split == str(tmp_path / "fold-2" / "reference" / "train.txt") and t.data is None
+    assert (t.paste, t.paste_made) == (2, 1.0)
     e1 = export_cli.parse_args(steps[1][1])
     assert e1.checkpoint.endswith("stage1/last.pt") and e1.default_pre_nms == 20000
     r = rescore.parse_args(steps[2][1])
-    assert (r.channels, r.epochs, r.rerank, r.pre_nms, r.layout, r.model) == (
-        (8, 12, 12),
+    assert (r.channels, r.hidden, r.jitter, r.epochs, r.rerank, r.pre_nms, r.layout) == (
+        (8, 16, 16),
+        64,
+        8,
         8,
         100,
         20000,
         "blocked",
-        str(tmp_path / "fold-2" / "reference" / "stage1.onnx"),
     )
+    assert (r.paste, r.paste_made, r.size_cue, r.seed) == (2, 1.0, False, 0)
+    assert r.model == str(tmp_path / "fold-2" / "reference" / "stage1.onnx")
     e2 = export_cli.parse_args(steps[3][1])
-    assert e2.output == str(tmp_path / "fold-2" / "reference.onnx") and e2.rescorer.endswith(
-        "rescore/best.pt"
-    )
+    assert e2.output == str(tmp_path / "fold-2" / "reference.onnx")
+    assert e2.rescorer.endswith("rescore/best.pt") and e2.check
     assert (e2.default_rescore, e2.default_nms, e2.default_top_k, e2.default_pre_nms) == (
         100,
         0.5,
         100,
         20000,
     )
-    assert e2.check
-    assert (t.paste, t.paste_made) == (0, 0.0)
 
 
-def test_paste_reaches_the_first_stage_and_the_settings(tmp_path):
-    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
+def test_settings_and_command_name_every_recipe_choice(tmp_path):
+    from sonar_proposals.trainer.eval.leaveout_config import SETTINGS, fold_settings, leaveout_command
 
-    cfg = parse_args(["--paste", "2", "--paste-made", "1"])
-    first = train.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[0][1])
-    assert (first.paste, first.paste_made) == (2, 1.0)
-    second = rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, cfg)[2][1])
-    assert (second.paste, second.paste_made) == (2, 1.0)
-    assert fold_settings(1, cfg)["paste"] == 2 and fold_settings(1, cfg)["paste_made"] == 1.0
-    assert "paste" not in fold_settings(1, parse_args([]))  # folds made before --paste keep their settings
-    assert "--paste 2 --paste-made 1.0" in leaveout_command(1, cfg)
-
-
-def test_train_seed_reaches_both_stages_and_the_settings(tmp_path):
-    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
-
-    cfg = parse_args(["--paste", "2", "--paste-made", "1", "--train-seed", "3"])
-    steps = model_steps(tmp_path / "fold-1", "model", 1, cfg)
-    assert train.parse_args(steps[0][1]).seed == rescore.parse_args(steps[2][1]).seed == 3
-    assert fold_settings(1, cfg)["train_seed"] == 3 and "--train-seed 3 " in leaveout_command(1, cfg)
-    plain = parse_args(["--paste", "2", "--paste-made", "1"])
-    assert "train_seed" not in fold_settings(1, plain)
-    assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
-    assert rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1]).size_cue
-    assert "size_cue" not in fold_settings(1, plain) and "--no-size-cue" not in leaveout_command(1, plain)
-
-
-def test_no_size_cue_reaches_the_rescorer_only(tmp_path):
-    from sonar_proposals.trainer.eval.leaveout_config import fold_settings, leaveout_command
-
-    cfg = parse_args(["--paste", "2", "--paste-made", "1", "--no-size-cue"])
+    plain = parse_args([])
+    assert fold_settings(1, plain) == {
+        "withheld": ["Bottle", "Tire"],
+        **dict(zip(SETTINGS, ("train", 16, 8, 100, 0, 0, 2, 1.0, False, "fast"))),
+    }
+    assert leaveout_command(1, plain) == "sonar-leave-out --fold 1  # runs these:"
+    cfg = parse_args(["--paste", "0", "--train-seed", "3", "--size-cue", "--rescorer-recipe", "fast-hard-v2"])
+    settings = fold_settings(1, cfg)
+    assert (settings["paste"], settings["train_seed"], settings["size_cue"]) == (0, 3, True)
+    assert settings["rescorer_recipe"] == "fast-hard-v2"
+    assert leaveout_command(1, cfg) == (
+        "sonar-leave-out --fold 1 --train-seed 3 --paste 0 --size-cue --rescorer-recipe fast-hard-v2  # runs these:"
+    )
     for kind in ("model", "reference"):
-        steps = model_steps(tmp_path / "fold-3", kind, 3, cfg)
-        assert "--no-size-cue" not in steps[0][1] and not rescore.parse_args(steps[2][1]).size_cue
-    assert fold_settings(3, cfg)["size_cue"] is False
-    assert leaveout_command(3, cfg).startswith(
-        "sonar-leave-out --fold 3 "
-    ) and "--no-size-cue" in leaveout_command(3, cfg)
+        steps = model_steps(tmp_path / "fold-1", kind, 1, cfg)
+        first, second = train.parse_args(steps[0][1]), rescore.parse_args(steps[2][1])
+        assert (first.paste, first.seed) == (second.paste, second.seed) == (0, 3)
+        assert "--size-cue" not in steps[0][1] and "--no-size-cue" not in steps[0][1]
+        assert second.size_cue and (second.channels, second.hidden, second.jitter) == ((8, 12, 12), 16, 0)
+    assert "--seed" not in model_steps(tmp_path / "fold-1", "model", 1, plain)[0][1]
 
 
 def test_errors_are_one_line_exit_2(tiny_data, tmp_path, capsys):
@@ -168,24 +153,8 @@ def test_scoring_a_bundled_model_matches_the_metrics(tiny_data, tmp_path):
 
 def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, capsys):
     out, pub = tmp_path / "lo", tmp_path / "models"
-    args = [
-        "--data",
-        str(tiny_data),
-        "--out",
-        str(out),
-        "--fold",
-        "1",
-        "--epochs",
-        "1",
-        "--rescore-epochs",
-        "1",
-        "--hold",
-        "2",
-        "--paste",
-        "2",
-        "--paste-made",
-        "1",
-    ]
+    args = ["--data", str(tiny_data), "--out", str(out), "--fold", "1", "--epochs", "1"]
+    args += ["--rescore-epochs", "1", "--hold", "2"]  # and the published recipe: pasted objects, ...
     assert main([*args, "--publish", str(pub)]) == 0
     fd = out / "fold-1"
     fold = json.loads((fd / "fold.json").read_text())
@@ -213,9 +182,10 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
     assert "Bottle, Tire withheld" in card and "`leaveout-f1-ref+leaveout-f1-ref-rescore`" in card
     assert (
         f"sonar-leave-out --fold 1 --data {tiny_data} --out {out} --epochs 1 --rescore-epochs 1 --hold 2 "
-        "--paste 2 --paste-made 1.0" in card
+        " # runs these:" in card
     )
     assert "with 0-2 objects pasted into every training frame of both stages" in card
+    assert "--paste 2 --paste-made 1.0 --no-size-cue --epochs 1" in card  # the rescorer's step
     assert json.loads((fd / "run.json").read_text())["settings"]["paste"] == 2
     table = (out / "leaveout.md").read_text()
     assert "| 1 | Bottle, Tire | 6 |" in table and "| mean |" in table
@@ -228,38 +198,29 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
         "Hook",
         "Wall",
     }
-    # Again: nothing is retrained; other settings without --force are refused.
-    stamp = (fd / "model.onnx").stat().st_mtime_ns
-    t0 = time.perf_counter()
-    assert main(args) == 0
-    assert time.perf_counter() - t0 < 10 and (fd / "model.onnx").stat().st_mtime_ns == stamp
+    # Again: no step runs (each announces itself on stderr), nothing is written again, nor when run.json
+    # records the made share by its earlier name; other settings without --force are refused.
+    made = [fd / "model.onnx", fd / "ranks.csv", fd / "model" / "stage1" / "last.pt", fd / "run.json"]
+    stamps = [p.stat().st_mtime_ns for p in made]
     capsys.readouterr()
-    assert main([*args[:-5], "3", *args[-4:]]) == 2  # --hold 3
+    assert main(args) == 0
+    assert "fold 1 " not in capsys.readouterr().err and [p.stat().st_mtime_ns for p in made] == stamps
+    info = json.loads((fd / "run.json").read_text())
+    info["settings"]["paste_synthetic"] = info["settings"].pop("paste_made")
+    (fd / "run.json").write_text(json.dumps(info))
+    assert main(args) == 0 and "fold 1 " not in capsys.readouterr().err
+    assert (fd / "model.onnx").stat().st_mtime_ns == stamps[0]
+    assert main([*args[:-1], "3"]) == 2  # --hold 3
     assert "fold-1/run.json: made with other settings" in capsys.readouterr().err
-    assert main(args[:-4]) == 2  # without the pasting
+    assert main([*args, "--paste", "0"]) == 2  # without the pasting
     assert "fold-1/run.json: made with other settings" in capsys.readouterr().err
 
 
-def test_rescorer_recipe_fast_is_the_bundled_rescorers_size(tmp_path):
-    """--rescorer-recipe fast: the bundled fast's rescorer (runtime/models/MODEL_CARD.md, fast-rescore-s8pj8n:
-    --channels 8,16,16 --hidden 64 --jitter 8) for both models; recorded in the settings and the command."""
+def test_bad_rescorer_recipe_and_paste_are_refused():
     from sonar_proposals.runtime.errors import ConfigError
-    from sonar_proposals.trainer.eval.leaveout_config import LeaveOutConfig, fold_settings, leaveout_command
+    from sonar_proposals.trainer.eval.leaveout_config import LeaveOutConfig
 
-    plain = parse_args([])
-    default = rescore.parse_args(model_steps(tmp_path / "fold-1", "model", 1, plain)[2][1])
-    cfg = parse_args(["--rescorer-recipe", "fast", "--no-size-cue"])
-    for kind in ("model", "reference"):
-        steps = model_steps(tmp_path / "fold-1", kind, 1, cfg)
-        r = rescore.parse_args(steps[2][1])
-        assert (r.channels, r.hidden, r.jitter, r.rerank, r.pre_nms) == ((8, 16, 16), 64, 8, 100, 20000)
-        assert not r.size_cue and train.parse_args(steps[0][1]) == train.parse_args(
-            model_steps(tmp_path / "fold-1", kind, 1, plain)[0][1]
-        )  # the first stage is unchanged
-    assert (default.hidden, default.jitter) != (64, 8)
-    assert fold_settings(1, cfg)["rescorer_recipe"] == "fast" and "rescorer_recipe" not in fold_settings(
-        1, plain
-    )
-    assert leaveout_command(1, cfg).endswith("--no-size-cue --rescorer-recipe fast  # runs these:")
-    with pytest.raises(ConfigError, match="--rescorer-recipe 'big': one of fast-hard-v2, fast"):
+    with pytest.raises(ConfigError, match="--rescorer-recipe 'big': one of fast, fast-hard-v2"):
         LeaveOutConfig(rescorer_recipe="big")
+    with pytest.raises(ConfigError, match="made objects are the only ones pasted"):
+        parse_args(["--paste-made", "0.5"])
