@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..runtime.errors import ImageError
+from ..runtime.errors import ConfigError, ImageError
+from ..runtime.listfile import read_stems
 from ..runtime.png import read_png
 from ..runtime.synth import synth_frame
 from .errors import DataError
@@ -65,15 +66,15 @@ def resolve_root(path: str | os.PathLike | None) -> Path:
 
 
 def read_split(root: Path, split: str) -> list[str]:
-    """Names listed in ``splits/<split>.txt`` (or a path to any list file)."""
+    """Names listed in ``splits/<split>.txt`` (or a path to any list file), read as every tool reads a
+    list file (runtime/listfile.py: one name a line, ``#`` comments and blank lines skipped)."""
     path = Path(split)
     if not path.is_file():
         path = root / "splits" / f"{split}.txt"
     try:
-        lines = path.read_text().split()
-    except OSError as exc:
-        raise DataError(f"{path}: cannot read split ({exc.strerror or exc})") from None
-    return [Path(n).stem for n in lines if n]
+        return read_stems(path)
+    except ConfigError as exc:
+        raise DataError(str(exc)) from None
 
 
 def read_boxes(path: Path) -> tuple[np.ndarray, tuple[str, ...]]:

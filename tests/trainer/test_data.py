@@ -32,17 +32,21 @@ def test_reads_boxes_as_xyxy(tmp_path):
     assert read_split(root, "val") == ["f1"]
 
 
+def _box(x: str, w: str) -> str:
+    """A box file with one Can at (``x``, 1), ``w`` wide and 3 tall."""
+    bndbox = f"<bndbox><x>{x}</x><y>1</y><w>{w}</w><h>3</h></bndbox>"
+    return f"<annotation><object><name>Can</name>{bndbox}</object></annotation>"
+
+
 @pytest.mark.parametrize(
     "xml, match",
     [
         ("<annotation><object>", r"f1\.xml: cannot parse box file"),
         ("<annotation><object><name>Can</name></object></annotation>", "no name or no bndbox"),
-        ("<annotation><object><name>Can</name><bndbox><x>a</x><y>1</y><w>2</w><h>3</h></bndbox></object></annotation>",
-         "needs numeric x, y, w, h"),
-        ("<annotation><object><name>Can</name><bndbox><x>1</x><y>1</y><w>0</w><h>3</h></bndbox></object></annotation>",
-         "non-positive or non-finite size"),
+        (_box("a", "2"), "needs numeric x, y, w, h"),
+        (_box("1", "0"), "non-positive or non-finite size"),
     ],
-)  # fmt: skip
+)
 def test_malformed_xml_names_the_file(tmp_path, xml, match):
     root = _layout(tmp_path, xml)
     with pytest.raises(DataError, match=match):
@@ -56,8 +60,28 @@ def test_missing_image_and_folder(tmp_path):
         load_sample(root, "f1")
     with pytest.raises(DataError, match="not a data folder"):
         resolve_root(tmp_path / "nowhere")
-    with pytest.raises(DataError, match="cannot read split"):
+    with pytest.raises(DataError, match=r"splits/test\.txt: cannot read list file"):
         read_split(root, "test")
+
+
+def test_a_split_is_read_as_every_list_file(tmp_path):
+    """runtime/listfile.py's rules, as sonar-detect and sonar-replay read --list: comments, blank lines
+    and a trailing .png."""
+    root = _layout(tmp_path)
+    (root / "splits" / "mine.txt").write_text("# the frames I label\n\nf1\n  f2.png  \n# f3\nf1\n")
+    assert read_split(root, "mine") == ["f1", "f2", "f1"]
+    assert read_split(root, str(root / "splits" / "mine.txt")) == ["f1", "f2", "f1"]
+
+
+def test_sonar_train_reads_a_commented_list(tmp_path):
+    """training_frames: how sonar-train and sonar-train-rescore read --train-split and --val-split."""
+    pytest.importorskip("tqdm")
+    from sonar_proposals.trainer.data import training_frames
+
+    root = _layout(tmp_path)
+    (tmp_path / "list.txt").write_text("# one frame\nf1\n")
+    train, val, desc = training_frames(str(root), str(tmp_path / "list.txt"), "val")
+    assert len(train) == len(val) == 1 and desc["train_frames"] == 1
 
 
 def test_corrupt_image_names_the_file(tmp_path):
