@@ -32,7 +32,9 @@ def test_training_on_synthetic_frames_lowers_val_loss(tmp_path):
     assert (tmp_path / "run" / "history.csv").read_text().startswith("epoch,train_loss,val_loss")
 
 
-def test_resume_continues_from_last_epoch(tmp_path, capsys):
+def test_resume_continues_from_last_epoch_as_if_never_stopped(tmp_path, capsys):
+    """Stopped after epoch 1 and resumed, a run ends with the weights of one that ran both epochs at
+    once: last.pt restores the optimiser and both generators."""
     out = str(tmp_path / "r")
     assert main(SMALL + ["--epochs", "1", "--out", out]) == 0
     capsys.readouterr()
@@ -41,6 +43,10 @@ def test_resume_continues_from_last_epoch(tmp_path, capsys):
     assert "resumed from" in cap.err and "at epoch 1" in cap.err
     res = json.loads(cap.out.strip().splitlines()[-1])
     assert res["epochs"] == 2
+    assert main(SMALL + ["--epochs", "2", "--out", str(tmp_path / "straight")]) == 0
+    resumed = load_checkpoint(tmp_path / "r" / "last.pt")[0].state_dict()
+    straight = load_checkpoint(tmp_path / "straight" / "last.pt")[0].state_dict()
+    assert all(torch.equal(resumed[k], straight[k]) for k in straight)
 
 
 def test_bad_data_folder_is_one_line_exit_2(tmp_path, capsys):
