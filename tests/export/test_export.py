@@ -29,8 +29,8 @@ def _checkpoint(tmp_path, arch):
         for p in model.parameters():
             p.mul_(3.0 if arch == "tiny" else 1.5)
     path = tmp_path / f"{arch}.pt"
-    save_checkpoint(path, model, CONFIGS[arch], WIN, {"mean": 40.0, "std": 25.0}, {"source": "test"},
-                    {"val_loss": 0.1}, f"test-{arch}")  # fmt: skip
+    norm, training, metrics = {"mean": 40.0, "std": 25.0}, {"source": "test"}, {"val_loss": 0.1}
+    save_checkpoint(path, model, CONFIGS[arch], WIN, norm, training, metrics, f"test-{arch}")
     return path
 
 
@@ -169,8 +169,8 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
     bundled = BUNDLED_MODEL.with_name(f"{name}.onnx")
     assert ckpt.is_file() and bundled.is_file()
     defaults = read_metadata(bundled).defaults
-    names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms",
-             "rescore": "--default-rescore", "max_side": "--default-max-side"}  # fmt: skip
+    names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms"}
+    names.update(rescore="--default-rescore", max_side="--default-max-side")
     flags = [f"{names[k]}={v}" for k, v in defaults.items()]
     if "rescorer" in read_metadata(bundled).metadata:
         flags.append(f"--rescorer={files('sonar_proposals.trainer') / 'models' / f'{name}.rescore.pt'}")

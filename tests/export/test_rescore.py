@@ -213,12 +213,14 @@ def test_bundled_fast_model_and_rescorer_fit_200_kb():
     assert fast.model_id == "fast-s8p-v1+fast-rescore-s8pj8n"
 
 
-@pytest.mark.parametrize(
-    "change, match",
-    [({"size": 0}, "crop size 0 / context 1.5 out of range"),
-     ({"context": 0.0}, "crop size 8 / context 0.0 out of range"),
-     ({"size": 16}, "rescorer does not run on 16x16 crops")],
-)  # fmt: skip
+WRONG_CROPS = [
+    ({"size": 0}, "crop size 0 / context 1.5 out of range"),
+    ({"context": 0.0}, "crop size 8 / context 0.0 out of range"),
+    ({"size": 16}, "rescorer does not run on 16x16 crops"),
+]
+
+
+@pytest.mark.parametrize("change, match", WRONG_CROPS)
 def test_rescorer_with_wrong_crop_metadata_fails_at_load(tmp_path, change, match):
     import onnx
 

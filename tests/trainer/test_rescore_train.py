@@ -11,6 +11,12 @@ from sonar_proposals.export.rescore_network import load_rescorer  # noqa: E402
 from sonar_proposals.trainer.rescore_train import main, rerank_recall  # noqa: E402
 
 
+def _small(frames: int, epochs: int, per_frame: int, channels: str, out) -> list[str]:
+    """A rescorer of 8x8 crops, hidden 4, on ``frames`` synthetic frames."""
+    args = ["--synthetic", str(frames), "--epochs", str(epochs), "--per-frame", str(per_frame)]
+    return args + ["--size", "8", "--channels", channels, "--hidden", "4", "--out", str(out)]
+
+
 def test_rerank_recall_by_hand():
     gt = [np.array([[0, 0, 10, 10]], np.float32)]
     props = [np.array([[50, 50, 60, 60], [0, 0, 10, 10], [20, 20, 30, 30]], np.float32)]
@@ -23,9 +29,7 @@ def test_rerank_recall_by_hand():
 
 def test_training_on_synthetic_frames_writes_a_loadable_rescorer(tmp_path, capsys):
     out = tmp_path / "rs"
-    args = ["--synthetic", "8", "--epochs", "2", "--per-frame", "20", "--size", "8", "--channels", "4,4",
-            "--hidden", "4", "--out", str(out)]  # fmt: skip
-    assert main(args) == 0
+    assert main(_small(8, 2, 20, "4,4", out)) == 0
     cap = capsys.readouterr()
     res = json.loads(cap.out.strip().splitlines()[-1])
     assert res["epochs"] == 2 and "first stage val recall" in cap.err
@@ -39,9 +43,7 @@ def test_the_proposal_models_kernels_are_named_and_recorded(tmp_path, capsys):
     proposals: a run names the ones it used, and --layout fixes them."""
     for layout in ("plain", "blocked"):
         out = tmp_path / layout
-        args = ["--synthetic", "4", "--epochs", "1", "--per-frame", "10", "--size", "8", "--channels", "4",
-                "--hidden", "4", "--layout", layout, "--out", str(out)]  # fmt: skip
-        assert main(args) == 0
+        assert main([*_small(4, 1, 10, "4", out), "--layout", layout]) == 0
         assert f"({layout} kernels)" in capsys.readouterr().err
         _, blob = load_rescorer(out / "best.pt")
         assert (
@@ -60,9 +62,7 @@ def test_missing_model_is_one_line_exit_2(tmp_path, capsys):
 
 def test_jitter_adds_delta_only_samples(tmp_path, capsys):
     out = tmp_path / "rs"
-    args = ["--synthetic", "6", "--epochs", "1", "--per-frame", "10", "--size", "8", "--channels", "4",
-            "--hidden", "4", "--jitter", "3", "--out", str(out)]  # fmt: skip
-    assert main(args) == 0
+    assert main([*_small(6, 1, 10, "4", out), "--jitter", "3"]) == 0
     err = capsys.readouterr().err
     m = [w for w in err.split(",") if "jittered boxes" in w]
     assert m and int(m[0].split("+")[1].split()[0]) > 0  # "... N train proposals + M jittered boxes"
@@ -75,9 +75,7 @@ def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
 
     for flags, blind in (([], False), (["--no-size-cue"], True)):
         out = tmp_path / f"rs{blind}"
-        args = ["--synthetic", "8", "--epochs", "2", "--per-frame", "20", "--size", "8", "--channels", "4,4",
-                "--hidden", "4", "--out", str(out), *flags]  # fmt: skip
-        assert main(args) == 0
+        assert main([*_small(8, 2, 20, "4,4", out), *flags]) == 0
         net, blob = load_rescorer(out / "last.pt")
         assert blob["training"]["config"]["size_cue"] is not blind
         w = net.fc.weight.detach()[:, -3:]  # the extras: log w, log h, first-stage logit
