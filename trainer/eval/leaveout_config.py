@@ -29,9 +29,9 @@ FIRST_STAGE += ("--patience", "6", "--hard-cells", "64")
 STAGE1_EXPORT = ("--default-pre-nms", "20000", "--no-check")  # the same weights are checked at the end
 RESCORER = ("--rerank", "100", "--pre-nms", "20000")
 # The first stage's kernels while the rescorer learns its proposals, fixed: with a timed trial at load
-# (--layout auto) the kernels, and so some proposals and the rescorer, depend on the machine's load
-# (docs/RESULTS.md 10b); blocked is what the trial picked for the published folds' models (retrained
-# with it, their rescorers come out weight for weight).
+# (--layout auto) the kernels, and so some proposals and the rescorer, depend on the machine's load;
+# blocked is what the trial picked for the published folds' withheld models (retrained with it, their
+# rescorers come out weight for weight; the references' were not retrained so).
 RESCORER += ("--layout", "blocked")
 # The rescorer's size (and jittered boxes) by recipe: the bundled fast's (runtime/models/MODEL_CARD.md,
 # fast-rescore-s8pj8n), or fast-hard-v2's smaller one (the comparison the card gives).

@@ -4,7 +4,7 @@ are, word for word, the commands each card says made its models, but one: the re
 model's kernels while the rescorer learns (``--layout blocked``, trainer/eval/leaveout_config.py
 RESCORER), where the cards' commands left them to a timed trial at load. Blocked is what that trial
 picked for the folds' withheld models: retrained with it, their rescorers come out weight for weight
-(docs/RESULTS.md, section 10b); the references' were not retrained so."""
+(the references' were not retrained so)."""
 
 from __future__ import annotations
 
