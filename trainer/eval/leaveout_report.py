@@ -21,8 +21,6 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..errors import DataError
-from ..made import BASIC_SHAPES
-from .leaveout_config import DEFAULT_RESCORER_RECIPE
 from .metrics import NEVER, first_hit, recall_at_k
 
 IOUS = (0.5, 0.7)
@@ -214,26 +212,20 @@ def _paste_words(settings: dict) -> str:
     n = settings.get("paste", 0)
     if not n:
         return ""
-    made = settings.get("paste_synthetic", 0.0)
-    shapes = settings.get("paste_shapes", list(BASIC_SHAPES))
-    what = "ellipses and bars" if shapes == list(BASIC_SHAPES) else ", ".join(shapes)
+    made = settings.get("paste_made", 0.0)
     return (
         f" with 0-{n} objects pasted into every training frame of both stages, {made:.0%} of them made "
-        f"(generic {what} with a shadow, trainer/copypaste.py)"
+        "(generic ellipses and bars with a shadow, trainer/copypaste.py)"
     )
 
 
 def _rescorer_words(settings: dict) -> str:
-    """How the fold's rescorer differs from fast-hard-v2's (nothing when it does not)."""
+    """How the fold's rescorer differs from fast-hard-v2's (nothing when its settings do not say)."""
     words = []
-    if settings.get("rescorer_recipe", DEFAULT_RESCORER_RECIPE) == "fast":
+    if settings.get("rescorer_recipe") == "fast":
         words.append("of the bundled `fast`'s size (8,16,16 channels, hidden 64, 8 jittered boxes)")
-    if not settings.get("size_cue", True):
+    if settings.get("size_cue") is False:
         words.append("without the size cue")
-    if settings.get("mask_weight", 0.0):
-        words.append(
-            f"learning the object pixels of its crops from the masks (weight {settings['mask_weight']:g})"
-        )
     return (", its rescorer " + " and ".join(words)) if words else ""
 
 
