@@ -131,7 +131,10 @@ def open_source(cfg: DetectConfig) -> FrameSource:
     return PngFrames(image_paths(folder, cfg.list))
 
 
-def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=None) -> str:
+def coco_proposals(boxes, scores, geometry=None) -> tuple[list[list[float]], list[list[float]] | None]:
+    """One frame's proposals as sonar-detect writes them: ``[x, y, w, h, score]`` (COCO, 0.01 px,
+    score to 1e-5) and, where ``geometry`` is known, ``[range_m, bearing_deg]`` of each box centre
+    (1 mm, 0.001 deg), else None. sonar-batch stores the same values."""
     props = [
         [
             round(float(b[0]), 2),
@@ -142,10 +145,17 @@ def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=N
         ]
         for b, s in zip(boxes, scores)
     ]
+    if geometry is None:
+        return props, None
+    rng, bearing = geometry.boxes_range_bearing(boxes)
+    return props, [[round(float(r), 3), round(float(b), 3)] for r, b in zip(rng, bearing)]
+
+
+def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=None) -> str:
+    props, range_bearing = coco_proposals(boxes, scores, geometry)
     rec = {"image": stem, "width": width, "height": height, "proposals": props}
-    if geometry is not None:
-        rng, bearing = geometry.boxes_range_bearing(boxes)
-        rec["range_bearing"] = [[round(float(r), 3), round(float(b), 3)] for r, b in zip(rng, bearing)]
+    if range_bearing is not None:
+        rec["range_bearing"] = range_bearing
     return json.dumps(rec)
 
 

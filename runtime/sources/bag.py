@@ -36,7 +36,7 @@ from ..ros2.messages import image_from_msg, sonar_image_from_msg
 from ..ros2.msgtypes import IMAGE, PROJECTED_SONAR_IMAGE, typestore
 from .projected import projected_fan
 
-__all__ = ["SUPPORTED_TYPES", "INSTALL_HINT", "BagFrame", "Bag", "open_bag", "bag_stem"]
+__all__ = ["SUPPORTED_TYPES", "INSTALL_HINT", "BagFrame", "RawMessage", "Bag", "open_bag", "bag_stem"]
 
 SUPPORTED_TYPES = (IMAGE, PROJECTED_SONAR_IMAGE)
 """Message types a topic may have."""
@@ -52,6 +52,18 @@ class BagFrame:
     stamp_ns: int
     image: np.ndarray
     geometry: FanGeometry | None
+
+
+@dataclass(frozen=True, eq=False)
+class RawMessage:
+    """One undecoded message of a topic (:meth:`Bag.raw_messages`), for :meth:`Bag.decode`."""
+
+    topic: str
+    msgtype: str
+    index: int
+    conn: Any
+    received_ns: int
+    raw: bytes
 
 
 def bag_stem(path: str | Path) -> str:
@@ -115,8 +127,20 @@ class Bag:
             )
         return msgtype
 
-    def frames(self, topic: str) -> Iterator[BagFrame]:
-        """The messages of ``topic`` as frames, in the bag's order (SourceError as described above)."""
+    def message_count(self, topic: str) -> int:
+        """How many messages of ``topic`` the bag's index or metadata lists."""
+        self.check_topic(topic)
+        return sum(int(c.msgcount) for c in self._reader.connections if c.topic == topic)
+
+    def frames(self, topic: str, start: int = 0) -> Iterator[BagFrame]:
+        """The messages of ``topic`` as frames, in the bag's order, from message ``start`` on (the
+        ones before it are read but not decoded); SourceError as described above."""
+        for item in self.raw_messages(topic, start):
+            yield self.decode(item)
+
+    def raw_messages(self, topic: str, start: int = 0) -> Iterator[RawMessage]:
+        """The undecoded messages of ``topic`` from message ``start`` on; SourceError naming the
+        message where the file itself cannot be read (nothing after it can be)."""
         msgtype = self.check_topic(topic)
         conns = [c for c in self._reader.connections if c.topic == topic]
         index = 0
@@ -134,16 +158,22 @@ class Bag:
                 ) from None
             if item is None:
                 return
-            conn, received_ns, raw = item
-            where = f"{self.path}: {topic} message {index}"
-            try:
-                msg = self._reader.deserialize(raw, conn.msgtype)
-            except self._errors as exc:
-                raise SourceError(f"{where}: corrupt {msgtype}: {first_line(exc)}") from None
-            except Exception as exc:  # noqa: BLE001 - bytes the stored definition cannot decode
-                raise SourceError(f"{where}: corrupt {msgtype}: {_corrupt(exc)}") from None
-            yield _frame(msg, msgtype, index, int(received_ns), where)
+            if index >= start:
+                conn, received_ns, raw = item
+                yield RawMessage(topic, msgtype, index, conn, int(received_ns), raw)
             index += 1
+
+    def decode(self, m: RawMessage) -> BagFrame:
+        """A raw message as a frame; SourceError naming it when it cannot be decoded (the messages
+        after it can still be read)."""
+        where = f"{self.path}: {m.topic} message {m.index}"
+        try:
+            msg = self._reader.deserialize(m.raw, m.conn.msgtype)
+        except self._errors as exc:
+            raise SourceError(f"{where}: corrupt {m.msgtype}: {first_line(exc)}") from None
+        except Exception as exc:  # noqa: BLE001 - bytes the stored definition cannot decode
+            raise SourceError(f"{where}: corrupt {m.msgtype}: {_corrupt(exc)}") from None
+        return _frame(msg, m.msgtype, m.index, m.received_ns, where)
 
     def close(self) -> None:
         self._reader.close()

@@ -14,10 +14,18 @@ names it); the source goes on, except where ``fatal`` is set (a truncated or cor
 one is the last. Problems found on opening (no such file, not a recording, unknown topic) raise
 :class:`~sonar_proposals.runtime.errors.SourceError` from the constructor, before any frame.
 ``recorded`` says the stamps are capture times a replay can be paced by.
+
+The recordings and PNG lists also have ``len()`` (their frame count, a truncated ARIS file's partial
+last frame included) and ``read_range(start, stop)``: frames ``start .. stop - 1`` without reading the
+ones before (an ARIS frame is found by its offset, a bag's earlier messages are read but not decoded),
+each bad frame an error frame of its own: ARIS frames have a fixed size and a bag message that cannot
+be decoded does not hide the next, so only a bag file that cannot be read further ends the range
+early (with a fatal error frame). Frames that precede the first error are the same as iteration's.
 """
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,6 +76,10 @@ class FrameSource:
     def __iter__(self) -> Iterator[SourceFrame]:
         raise NotImplementedError
 
+    def read_range(self, start: int, stop: int) -> Iterator[SourceFrame]:
+        """Frames ``start .. stop - 1`` (here: iterated from the first; sources that can seek do)."""
+        yield from itertools.islice(self, start, stop)
+
 
 class PngFrames(FrameSource):
     """PNG files in the given order, decoded by runtime/png.py (``preload``: all of them now)."""
@@ -88,6 +100,16 @@ class PngFrames(FrameSource):
             yield from self._frames
         else:
             for p in self.paths:
+                yield self._read(p)
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def read_range(self, start: int, stop: int) -> Iterator[SourceFrame]:
+        if self._frames is not None:
+            yield from self._frames[start:stop]
+        else:
+            for p in self.paths[start:stop]:
                 yield self._read(p)
 
 
@@ -142,7 +164,8 @@ class ArisFrames(FrameSource):
                 aris_bearings_deg(f.first_header)
             except SourceError as exc:
                 raise SourceError(f"{self.path}: {exc}") from None
-            self.frame_count = len(f)
+            self.frame_count = len(f)  # complete frames
+            self.truncated = f.truncated
 
     def __iter__(self) -> Iterator[SourceFrame]:
         index = 0
@@ -152,13 +175,30 @@ class ArisFrames(FrameSource):
                     fan = aris_fan(frame)
                     yield SourceFrame(f"{self.stem}#{index}", fan.image, fan.geometry, fan.stamp_ns)
                     index += 1
-        except SourceError as exc:  # the reader's own errors name the file; a frame's header may not
-            named = str(exc).startswith(f"{self.path}: ")
-            msg = str(exc) if named else f"{self.path}: frame {index}: {exc}"
-            yield SourceFrame(f"{self.stem}#{index}", None, error=msg, fatal=True)
-        except ConfigError as exc:  # a frame's fan cannot be drawn (e.g. wider than a Frame may be)
+        except (SourceError, ConfigError) as exc:
+            yield self._error(index, exc, fatal=True)
+
+    def __len__(self) -> int:
+        return self.frame_count + (1 if self.truncated else 0)
+
+    def read_range(self, start: int, stop: int) -> Iterator[SourceFrame]:
+        with open_aris(self.path) as f:
+            for index in range(max(start, 0), min(stop, len(self))):
+                try:
+                    fan = aris_fan(f.read_frame(index))
+                except (SourceError, ConfigError) as exc:
+                    yield self._error(index, exc, fatal=False)
+                    continue
+                yield SourceFrame(f"{self.stem}#{index}", fan.image, fan.geometry, fan.stamp_ns)
+
+    def _error(self, index: int, exc: SourceError | ConfigError, fatal: bool) -> SourceFrame:
+        if isinstance(exc, ConfigError):  # a frame's fan cannot be drawn (e.g. wider than a Frame may be)
             msg = f"{self.path}: frame {index}: no fan image: {exc}"
-            yield SourceFrame(f"{self.stem}#{index}", None, error=msg, fatal=True)
+        elif str(exc).startswith(f"{self.path}: "):  # the reader's own errors name the file
+            msg = str(exc)
+        else:  # a frame's header may not
+            msg = f"{self.path}: frame {index}: {exc}"
+        return SourceFrame(f"{self.stem}#{index}", None, error=msg, fatal=fatal)
 
 
 class BagFrames(FrameSource):
@@ -171,6 +211,7 @@ class BagFrames(FrameSource):
         self.stem = bag_stem(self.path)
         with open_bag(self.path) as bag:
             self.msgtype = bag.check_topic(topic)
+            self.message_count = bag.message_count(topic)
 
     def __iter__(self) -> Iterator[SourceFrame]:
         index = 0
@@ -179,6 +220,27 @@ class BagFrames(FrameSource):
                 for bf in bag.frames(self.topic):
                     index = bf.index
                     yield SourceFrame(f"{self.stem}#{bf.index}", bf.image, bf.geometry, bf.stamp_ns)
+                    index += 1
+        except SourceError as exc:
+            yield SourceFrame(f"{self.stem}#{index}", None, error=str(exc), fatal=True)
+
+    def __len__(self) -> int:
+        return self.message_count
+
+    def read_range(self, start: int, stop: int) -> Iterator[SourceFrame]:
+        index = start
+        try:
+            with open_bag(self.path) as bag:
+                for m in bag.raw_messages(self.topic, start):
+                    if m.index >= stop:
+                        return
+                    index = m.index
+                    try:
+                        bf = bag.decode(m)
+                    except SourceError as exc:
+                        yield SourceFrame(f"{self.stem}#{index}", None, error=str(exc))
+                    else:
+                        yield SourceFrame(f"{self.stem}#{index}", bf.image, bf.geometry, bf.stamp_ns)
                     index += 1
         except SourceError as exc:
             yield SourceFrame(f"{self.stem}#{index}", None, error=str(exc), fatal=True)
