@@ -119,12 +119,13 @@ def run(cfg: BatchConfig) -> int:
         f"{len(recordings)} recordings, {total} frames in {len(todo) + len(finished)} chunks of {cfg.chunk}: "
         f"{len(todo)} to run, {len(finished)} skipped (finished before) ({work.model_id})"
     )
-    counts = {"frames": 0, "errors": 0, "failed": 0, "proposals": 0}
+    counts = {"frames": 0, "errors": 0, "failed": 0, "proposals": 0, "connected": 0}
     previous = signal.signal(signal.SIGTERM, _interrupt)
     t_run = time.perf_counter()  # from the cluster's being ready
     try:
         if todo:
             with open_client(cfg) as client:
+                counts["connected"] = 1
                 link = dashboard(client)
                 if link:
                     say(f"dashboard {link}")
@@ -152,6 +153,9 @@ def run(cfg: BatchConfig) -> int:
         say(f"interrupted: {counts['frames']} frames written this run; the same command goes on from there")
         return 130
     except BatchError as exc:
+        if not counts["connected"]:  # no cluster: nothing was sent
+            say(f"error: {exc}")
+            return 2
         say(f"error: {exc}; {counts['frames']} frames written this run, the same command goes on from there")
         return 1
     finally:

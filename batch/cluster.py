@@ -1,7 +1,7 @@
 """Where the chunks run: a local cluster of ``--workers`` processes, or an existing one.
 
 Without ``--scheduler``: a :class:`distributed.LocalCluster` of processes with one thread each
-(onnxruntime runs one thread per engine, as sonar-detect's pool). With ``--scheduler ADDR``: a
+(onnxruntime runs one thread per engine, as sonar-detect's pool). With ``--scheduler ADDR`` (or ``--scheduler-file FILE``): a
 client of that cluster, whatever runs it (``dask scheduler`` / ``dask worker``, dask-jobqueue on
 SLURM, dask-kubernetes); its workers need this package installed and the inputs, the model file and
 ``--out`` at the same paths. Tasks are submitted a few per worker at a time (memory bounded on the
@@ -35,11 +35,15 @@ TASKS_PER_WORKER = 3  # in flight per worker thread: one running, the next ones 
 @contextmanager
 def open_client(cfg: BatchConfig) -> Iterator[Client]:
     """A client of ``cfg.scheduler``, or of a new local cluster (closed on exit)."""
-    if cfg.scheduler:
+    if cfg.scheduler or cfg.scheduler_file:
+        where = f"--scheduler {cfg.scheduler}" if cfg.scheduler else f"--scheduler-file {cfg.scheduler_file}"
         try:
-            client = Client(cfg.scheduler, timeout=CONNECT_TIMEOUT)
-        except (OSError, TimeoutError) as exc:
-            raise ClusterError(f"--scheduler {cfg.scheduler}: cannot connect ({first_line(exc)})") from None
+            if cfg.scheduler:
+                client = Client(cfg.scheduler, timeout=CONNECT_TIMEOUT)
+            else:
+                client = Client(scheduler_file=cfg.scheduler_file, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise ClusterError(f"{where}: cannot connect ({first_line(exc)})") from None
         try:
             yield client
         finally:

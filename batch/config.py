@@ -30,6 +30,7 @@ class BatchConfig:
     chunk: int = DEFAULT_CHUNK
     workers: int | None = None  # local cluster processes (None: the machine's cores)
     scheduler: str | None = None  # an existing cluster's scheduler address (tcp://HOST:PORT)
+    scheduler_file: str | None = None  # or the file its scheduler wrote (dask scheduler --scheduler-file)
     force: bool = False  # start again where DIR holds results of other settings
 
     def __post_init__(self) -> None:
@@ -39,6 +40,8 @@ class BatchConfig:
             raise ConfigError(f"chunk must be 1..{MAX_CHUNK}, got {self.chunk}")
         if self.workers is not None and not 1 <= self.workers <= MAX_WORKERS:
             raise ConfigError(f"workers must be 1..{MAX_WORKERS}, got {self.workers}")
+        if sum(x is not None for x in (self.workers, self.scheduler, self.scheduler_file)) > 1:
+            raise ConfigError("--workers, --scheduler and --scheduler-file exclude one another")
 
     @property
     def local_workers(self) -> int:
@@ -101,6 +104,11 @@ def parse_args(argv=None) -> BatchConfig:
     where.add_argument(
         "--scheduler", type=scheduler_address, metavar="ADDR", help="an existing cluster (tcp://HOST:PORT)"
     )
+    where.add_argument(
+        "--scheduler-file",
+        metavar="FILE",
+        help="an existing cluster: the file `dask scheduler --scheduler-file` wrote",
+    )
     p.add_argument("--force", action="store_true", help="DIR holds results of other settings: delete them")
     a = p.parse_args(argv)
     if a.chunk > MAX_CHUNK:
@@ -121,5 +129,6 @@ def parse_args(argv=None) -> BatchConfig:
         chunk=a.chunk,
         workers=a.workers,
         scheduler=a.scheduler,
+        scheduler_file=a.scheduler_file,
         force=a.force,
     )

@@ -154,6 +154,8 @@ class Store:
                 )
             for d in (self.proposals, self.frames):
                 shutil.rmtree(d, ignore_errors=True)
+        if old == settings:
+            return
         tmp = self.settings_path.with_name(f".{SETTINGS_FILE}.{uuid.uuid4().hex}.tmp")
         tmp.write_text(json.dumps(settings, indent=2, sort_keys=True) + "\n")
         os.replace(tmp, self.settings_path)
