@@ -16,7 +16,7 @@ for pkg in (P, R):
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.synth import synth_frame
 Engine().propose(synth_frame(0).image)  # a whole frame through the bundled model
-heavy = sorted(m for m in ("torch", "cv2", "matplotlib", "tqdm", "onnx") if m in sys.modules)
+heavy = sorted(m for m in ("torch", "cv2", "matplotlib", "tqdm", "onnx", "dask", "distributed", "pyarrow") if m in sys.modules)
 top = sorted({m.split(".")[0] for m in sys.modules if not m.startswith("_")})
 print(json.dumps({"heavy": heavy, "top": top, "mods": mods}))
 """

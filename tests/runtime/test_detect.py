@@ -222,3 +222,17 @@ def test_precision_picks_the_file_and_the_summary_names_it(tmp_path, capsys):
     assert lines["fp32"] != lines["int8"]  # two different computations ran
     assert main(["--images", str(d), "--precision", "int8"]) == 2  # fast has no int8 variant
     assert "fast.int8.onnx: int8 variant not found" in capsys.readouterr().err
+
+
+def test_coco_proposals_are_sonar_detects_values():
+    from sonar_proposals.runtime.detect import coco_proposals, proposals_json
+
+    boxes = np.array([[1.004, 2.0, 11.0, 22.5], [0.0, 0.0, 4.0, 4.0]], np.float32)
+    scores = np.array([0.123456, 0.5], np.float32)
+    props, rb = coco_proposals(boxes, scores)
+    assert props == [[1.0, 2.0, 10.0, 20.5, 0.12346], [0.0, 0.0, 4.0, 4.0, 0.5]] and rb is None
+    g = FanGeometry(2.0, 2.0, 0.5)  # apex at (2, 2), half a metre a pixel
+    _, rb = coco_proposals(boxes[1:], scores[1:], g)
+    assert rb == [[0.0, 0.0]]  # the second box's centre is the apex
+    line = json.loads(proposals_json("f", 10, 20, boxes, scores, g))
+    assert line["proposals"] == props and line["range_bearing"][1] == [0.0, 0.0]

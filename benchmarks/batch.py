@@ -1,0 +1,222 @@
+"""sonar-batch's figures: 1 against 2 workers, the batch path's overhead over the engine alone, and a
+large archive's peak memory per worker and resume time.
+
+    python benchmarks/batch.py [--frames 600] [--chunk 256] [--big 100000 [--with-val]] [--work DIR]
+
+The archives are made from ``../shared/ref/aris/sample.aris`` (6 real ARIS 1200 frames): one .aris of
+``--unit`` frames (the sample's frames repeated, header as recorded) and as many hard links to it as
+the archive needs (distinct paths, so distinct recordings to sonar-batch), plus, for ``--big
+--with-val``, the watertank val frames as a PNG folder of symbolic links.
+
+1. scaling: ``sonar-batch --workers 1`` and ``--workers 2`` on ``--frames`` frames, in the order 1, 2,
+   2, 1 (``--scaling-runs`` pairs; fresh output each time); frames/s from its summary line (timed from the cluster's start to the
+   last chunk written), the best of each, and the ratio.
+2. overhead: the engine alone on the same frames in this process (frames read from the .aris and
+   proposed, as sonar-detect does, without writing) against the 1-worker batch rate.
+   With it, the time for 1,000 hours of ARIS 3000 recordings (15 Hz) on 20 nodes of 16 cores, on paper:
+   the 1-worker rate per core times 320 (and the same for 320x480 frames, the watertank val frames'
+   engine rate with the overhead measured here).
+3. ``--big N`` (0: skip): one run on N frames with 2 workers, the peak RSS of each worker process and
+   of the client (psutil, sampled every 0.2 s), then the same command again (everything finished:
+   the resume), its wall time against the first run's.
+
+Every sonar-batch run is the real command (a subprocess); the machine's other load is not controlled,
+so run it on idle cores for absolute figures (ratios from one interleaved run stay meaningful).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.png import read_png
+from sonar_proposals.runtime.sources.aris import FILE_HEADER_SIZE, open_aris
+from sonar_proposals.runtime.sources.frames import ArisFrames
+
+SAMPLE = Path("../shared/ref/aris/sample.aris")
+DATA = Path("../shared/data/watertank")
+HOURS, ARIS3000_HZ, CLUSTER_CORES = 1000, 15, 20 * 16
+RATE = re.compile(r"this run (\d+) frames, \d+ proposals, ([\d.]+) frames/s")
+
+
+def repeat_aris(src: Path, dst: Path, frames: int) -> Path:
+    """An .aris of ``frames`` frames: ``src``'s file header and its frames again and again."""
+    with open_aris(src) as f:
+        size, count = f.frame_size, len(f)
+    data = src.read_bytes()
+    body = data[FILE_HEADER_SIZE : FILE_HEADER_SIZE + size * count]
+    with open(dst, "wb") as out:
+        out.write(data[:FILE_HEADER_SIZE])
+        for i in range(frames):
+            out.write(body[(i % count) * size : (i % count + 1) * size])
+    return dst
+
+
+def archive(root: Path, frames: int, unit: int, pngs: bool = False) -> tuple[list[str], int]:
+    """``root/`` with hard links to one .aris of ``unit`` frames, and (``pngs``) ``root-val/`` with the
+    val PNGs: (the INPUTs, frames)."""
+    root.mkdir(parents=True)
+    base = repeat_aris(SAMPLE, root.parent / f"{root.name}-unit.aris", min(unit, frames))
+    n, total = 0, 0
+    while total < frames:
+        os.link(base, root / f"rec-{n:05d}.aris")
+        total += min(unit, frames)
+        n += 1
+    inputs = [str(root)]
+    if pngs and (DATA / "splits" / "val.txt").is_file():
+        folder = root.parent / f"{root.name}-val"
+        folder.mkdir()
+        for name in (DATA / "splits" / "val.txt").read_text().split():
+            (folder / f"{name}.png").symlink_to((DATA / "images" / f"{name}.png").resolve())
+            total += 1
+        inputs.append(str(folder))
+    return inputs, total
+
+
+def sonar_batch(args: list[str], sample_rss: bool = False) -> dict:
+    """Run the real command; its wall time, summary rate and (``sample_rss``) peak RSS per process."""
+    cmd = [sys.executable, "-m", "sonar_proposals.batch.cli", *args]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    peaks: dict[int, int] = {}
+    client = psutil.Process(proc.pid)
+    while proc.poll() is None:
+        if sample_rss:
+            try:
+                for p in [client, *client.children(recursive=True)]:
+                    peaks[p.pid] = max(peaks.get(p.pid, 0), p.memory_info().rss)
+            except psutil.Error:
+                pass
+        time.sleep(0.2)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read() if proc.stderr else ""
+    if proc.returncode not in (0, 1):
+        raise SystemExit(f"sonar-batch failed ({proc.returncode}):\n{err}")
+    m = RATE.search(err)
+    client_peak = peaks.pop(proc.pid, 0)
+    workers = sorted((v for v in peaks.values() if v > 100 << 20), reverse=True)  # not the resource tracker
+    return {
+        "wall": wall,
+        "frames": int(m.group(1)) if m else 0,
+        "rate": float(m.group(2)) if m else 0.0,
+        "client_mib": client_peak / 2**20,
+        "workers_mib": [w / 2**20 for w in workers],
+        "summary": err.strip().splitlines()[-1] if err.strip() else "",
+    }
+
+
+def engine_alone(model: str, rec: Path, frames: int) -> float:
+    """Frames/s of one engine reading ``frames`` frames of ``rec`` and proposing (no writing)."""
+    engine = Engine(model, threads=1)
+    cfg = engine.default_config()
+    src = ArisFrames(rec)
+    for f in src.read_range(0, 2):  # warm
+        engine.propose(f.image, cfg)
+    t = time.perf_counter()
+    n = 0
+    for f in src.read_range(0, frames):
+        engine.propose(f.image, cfg)
+        n += 1
+    return n / (time.perf_counter() - t)
+
+
+def engine_alone_png(model: str, frames: int) -> float | None:
+    """Frames/s of one engine on the first ``frames`` watertank val frames (320x480), None without them."""
+    val = DATA / "splits" / "val.txt"
+    if not val.is_file():
+        return None
+    paths = [DATA / "images" / f"{n}.png" for n in val.read_text().split()[:frames]]
+    engine = Engine(model, threads=1)
+    cfg = engine.default_config()
+    images = [read_png(p) for p in paths]
+    engine.propose(images[0], cfg)
+    t = time.perf_counter()
+    for img in images:
+        engine.propose(img, cfg)
+    return len(images) / (time.perf_counter() - t)
+
+
+def on_paper(rate_per_core: float, what: str) -> None:
+    frames = HOURS * ARIS3000_HZ * 3600
+    secs = frames / (rate_per_core * CLUSTER_CORES)
+    print(
+        f"  on paper, {HOURS:,} h of ARIS 3000 at {ARIS3000_HZ} Hz ({frames / 1e6:.0f} M frames) on "
+        f"{CLUSTER_CORES} cores at {rate_per_core:.1f} frames/s per core ({what}): {secs / 3600:.1f} h"
+    )
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=600, help="frames of the scaling and overhead runs")
+    p.add_argument("--chunk", type=int, default=256)
+    p.add_argument("--unit", type=int, default=1000, help="frames of the .aris the archives link to")
+    p.add_argument("--big", type=int, default=0, help="frames of the large archive (0: skip it)")
+    p.add_argument("--with-val", action="store_true", help="--big also gets the watertank val PNGs")
+    p.add_argument("--scaling-runs", type=int, default=2, help="runs of each worker count (1, 2, 2, 1, ...)")
+    p.add_argument("--model", default="fast")
+    p.add_argument("--work", help="scratch folder (default: a temporary one, deleted)")
+    a = p.parse_args(argv)
+    work = Path(a.work) if a.work else Path(tempfile.mkdtemp(prefix="batch-bench-"))
+    try:
+        folder, n = archive(work / "small", a.frames, a.unit)
+        common = ["--model", a.model, "--chunk", str(a.chunk)]
+        runs: dict[int, list[dict]] = {1: [], 2: []}
+        order = [(1, 2) if i % 2 == 0 else (2, 1) for i in range(a.scaling_runs)]
+        for i, w in enumerate(w for pair in order for w in pair):
+            out = work / f"out-{i}"
+            runs[w].append(sonar_batch([*folder, "--out", str(out), "--workers", str(w), *common]))
+            shutil.rmtree(out)
+        best = {w: max(r["rate"] for r in rs) for w, rs in runs.items()}
+        print(f"archive: {n} frames ({folder}), chunk {a.chunk}, model {a.model}")
+        for w in (1, 2):
+            rates = ", ".join(f"{r['rate']:.1f}" for r in runs[w])
+            print(f"  {w} worker(s): {best[w]:.1f} frames/s (runs: {rates})")
+        print(f"  2 workers / 1 worker: {best[2] / best[1]:.2f}x")
+        alone = engine_alone(a.model, next(Path(folder[0]).glob("*.aris")), min(n, a.unit))
+        print(
+            f"engine alone (read + propose, one core): {alone:.1f} frames/s, {1000 / alone:.2f} ms per frame"
+        )
+        print(
+            f"  batch at 1 worker: {1000 / best[1]:.2f} ms per frame: overhead {alone / best[1] - 1:+.1%} "
+            "over the engine alone"
+        )
+        on_paper(best[1], "the 1-worker batch rate, ARIS 1200 frames")
+        png = engine_alone_png(a.model, 50)
+        if png is not None:
+            scaled = png * best[1] / alone  # the same batch overhead on 320x480 frames
+            print(f"engine alone on 320x480 val frames: {png:.1f} frames/s")
+            on_paper(scaled, "320x480 frames with the batch overhead measured above")
+        if a.big:
+            big, nb = archive(work / "big", a.big, a.unit, pngs=a.with_val)
+            out = work / "out-big"
+            args = [*big, "--out", str(out), "--workers", "2", *common]
+            first = sonar_batch(args, sample_rss=True)
+            print(
+                f"large archive: {nb} frames, 2 workers: {first['wall']:.1f} s, {first['rate']:.1f} frames/s"
+            )
+            print(
+                f"  peak RSS per worker: {', '.join(f'{m:.0f}' for m in first['workers_mib'])} MiB; "
+                f"client {first['client_mib']:.0f} MiB"
+            )
+            print(f"  {first['summary']}")
+            again = sonar_batch(args)
+            print(
+                f"  resume (all finished): {again['wall']:.1f} s = {again['wall'] / first['wall']:.1%} "
+                f"of the first run\n  {again['summary']}"
+            )
+    finally:
+        if not a.work:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
