@@ -22,5 +22,7 @@ def test_batch_benchmark_smoke(tmp_path):
     text = out.stdout
     for what in ("1 worker(s):", "2 worker(s):", "engine alone", "overhead", "peak RSS per worker", "resume"):
         assert what in text, text
-    help_out = subprocess.run([sys.executable, "benchmarks/batch.py", "--help"], cwd=ROOT, capture_output=True)
+    help_out = subprocess.run(
+        [sys.executable, "benchmarks/batch.py", "--help"], cwd=ROOT, capture_output=True
+    )
     assert help_out.returncode == 0 and b"--big" in help_out.stdout
