@@ -119,7 +119,7 @@ def run(cfg: BatchConfig) -> int:
         f"{len(recordings)} recordings, {total} frames in {len(todo) + len(finished)} chunks of {cfg.chunk}: "
         f"{len(todo)} to run, {len(finished)} skipped (finished before) ({work.model_id})"
     )
-    counts = {"frames": 0, "errors": 0, "failed": 0, "proposals": 0, "connected": 0}
+    counts = {"frames": 0, "errors": 0, "failed": 0, "proposals": 0, "connected": 0, "seconds": 0.0}
     previous = signal.signal(signal.SIGTERM, _interrupt)
     t_run = time.perf_counter()  # from the cluster's being ready
     try:
@@ -136,6 +136,7 @@ def run(cfg: BatchConfig) -> int:
                     counts["frames"] += r.frames
                     counts["errors"] += r.errors
                     counts["proposals"] += r.proposals
+                    counts["seconds"] += r.seconds
                     if r.first_error:
                         more = f" (+{r.errors - 1} more frames of this chunk)" if r.errors > 1 else ""
                         say(f"{r.first_error}{more}")
@@ -163,11 +164,14 @@ def run(cfg: BatchConfig) -> int:
     secs = time.perf_counter() - t_run
     before = sum(store.chunk_errors(c.recording.name, c.start) for c in finished)
     errors = counts["errors"] + before
-    rate = counts["frames"] / secs if counts["frames"] and secs > 0 else 0.0
+    n = counts["frames"]
+    rate = n / secs if n and secs > 0 else 0.0
+    worker_ms = 1000 * counts["seconds"] / n if n else 0.0
     say(
         f"{total} frames, {errors} failed ({before} in skipped chunks), {counts['failed']} chunks failed, "
-        f"{unopened} recordings unreadable; this run {counts['frames']} frames, {counts['proposals']} "
-        f"proposals, {rate:.1f} frames/s, {time.perf_counter() - t0:.1f} s in all; results in {store.out}"
+        f"{unopened} recordings unreadable; this run {n} frames, {counts['proposals']} proposals, "
+        f"{rate:.1f} frames/s, {worker_ms:.1f} ms per frame on the workers, "
+        f"{time.perf_counter() - t0:.1f} s in all; results in {store.out}"
     )
     return 1 if errors or counts["failed"] or unopened else 0
 

@@ -45,7 +45,9 @@ from sonar_proposals.runtime.sources.frames import ArisFrames
 SAMPLE = Path("../shared/ref/aris/sample.aris")
 DATA = Path("../shared/data/watertank")
 HOURS, ARIS3000_HZ, CLUSTER_CORES = 1000, 15, 20 * 16
-RATE = re.compile(r"this run (\d+) frames, \d+ proposals, ([\d.]+) frames/s")
+RATE = re.compile(
+    r"this run (\d+) frames, \d+ proposals, ([\d.]+) frames/s, ([\d.]+) ms per frame on the workers"
+)
 
 
 def repeat_aris(src: Path, dst: Path, frames: int) -> Path:
@@ -66,11 +68,10 @@ def archive(root: Path, frames: int, unit: int, pngs: bool = False) -> tuple[lis
     val PNGs: (the INPUTs, frames)."""
     root.mkdir(parents=True)
     base = repeat_aris(SAMPLE, root.parent / f"{root.name}-unit.aris", min(unit, frames))
-    n, total = 0, 0
-    while total < frames:
+    total = 0
+    for n in range(-(-frames // unit)):  # whole units: the archive is rounded up
         os.link(base, root / f"rec-{n:05d}.aris")
         total += min(unit, frames)
-        n += 1
     inputs = [str(root)]
     if pngs and (DATA / "splits" / "val.txt").is_file():
         folder = root.parent / f"{root.name}-val"
@@ -108,6 +109,7 @@ def sonar_batch(args: list[str], sample_rss: bool = False) -> dict:
         "wall": wall,
         "frames": int(m.group(1)) if m else 0,
         "rate": float(m.group(2)) if m else 0.0,
+        "worker_ms": float(m.group(3)) if m else 0.0,
         "client_mib": client_peak / 2**20,
         "workers_mib": [w / 2**20 for w in workers],
         "summary": err.strip().splitlines()[-1] if err.strip() else "",
@@ -170,29 +172,37 @@ def main(argv=None) -> None:
         folder, n = archive(work / "small", a.frames, a.unit)
         common = ["--model", a.model, "--chunk", str(a.chunk)]
         runs: dict[int, list[dict]] = {1: [], 2: []}
+        alone: list[float] = []
+        first_aris = next(Path(folder[0]).glob("*.aris"))
         order = [(1, 2) if i % 2 == 0 else (2, 1) for i in range(a.scaling_runs)]
         for i, w in enumerate(w for pair in order for w in pair):
+            if w == 1:  # the engine alone just before each 1-worker run, in this process
+                alone.append(engine_alone(a.model, first_aris, min(n, a.unit)))
             out = work / f"out-{i}"
             runs[w].append(sonar_batch([*folder, "--out", str(out), "--workers", str(w), *common]))
             shutil.rmtree(out)
         best = {w: max(r["rate"] for r in rs) for w, rs in runs.items()}
-        print(f"archive: {n} frames ({folder}), chunk {a.chunk}, model {a.model}")
+        print(
+            f"archive: {n} frames ({len(list(Path(folder[0]).glob('*.aris')))} links), chunk {a.chunk}, model {a.model}"
+        )
         for w in (1, 2):
             rates = ", ".join(f"{r['rate']:.1f}" for r in runs[w])
             print(f"  {w} worker(s): {best[w]:.1f} frames/s (runs: {rates})")
         print(f"  2 workers / 1 worker: {best[2] / best[1]:.2f}x")
-        alone = engine_alone(a.model, next(Path(folder[0]).glob("*.aris")), min(n, a.unit))
+        fastest = max(alone)
+        worker_ms = min(r["worker_ms"] for r in runs[1])
         print(
-            f"engine alone (read + propose, one core): {alone:.1f} frames/s, {1000 / alone:.2f} ms per frame"
+            f"engine alone (read + propose, one core): {fastest:.1f} frames/s, {1000 / fastest:.2f} ms per frame "
+            f"(runs: {', '.join(f'{x:.1f}' for x in alone)})"
         )
         print(
-            f"  batch at 1 worker: {1000 / best[1]:.2f} ms per frame: overhead {alone / best[1] - 1:+.1%} "
-            "over the engine alone"
+            f"  batch at 1 worker: {1000 / best[1]:.2f} ms per frame end to end: overhead {fastest / best[1] - 1:+.1%}; "
+            f"on the worker (read, propose, rows, Parquet) {worker_ms:.2f} ms: {worker_ms * fastest / 1000 - 1:+.1%}"
         )
         on_paper(best[1], "the 1-worker batch rate, ARIS 1200 frames")
         png = engine_alone_png(a.model, 50)
         if png is not None:
-            scaled = png * best[1] / alone  # the same batch overhead on 320x480 frames
+            scaled = png * best[1] / fastest  # the same batch overhead on 320x480 frames
             print(f"engine alone on 320x480 val frames: {png:.1f} frames/s")
             on_paper(scaled, "320x480 frames with the batch overhead measured above")
         if a.big:

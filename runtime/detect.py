@@ -25,6 +25,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from .argtypes import add_precision_argument, non_negative_int, positive_int, top_k, unit_float
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .engine import Engine, ProposalConfig
@@ -135,20 +137,17 @@ def coco_proposals(boxes, scores, geometry=None) -> tuple[list[list[float]], lis
     """One frame's proposals as sonar-detect writes them: ``[x, y, w, h, score]`` (COCO, 0.01 px,
     score to 1e-5) and, where ``geometry`` is known, ``[range_m, bearing_deg]`` of each box centre
     (1 mm, 0.001 deg), else None. sonar-batch stores the same values."""
+    b = np.asarray(boxes)
+    xy, wh = b[:, :2].tolist(), (b[:, 2:4] - b[:, :2]).tolist()  # w, h in the boxes' own dtype (float32)
     props = [
-        [
-            round(float(b[0]), 2),
-            round(float(b[1]), 2),
-            round(float(b[2] - b[0]), 2),
-            round(float(b[3] - b[1]), 2),
-            round(float(s), 5),
-        ]
-        for b, s in zip(boxes, scores)
+        [round(x, 2), round(y, 2), round(w, 2), round(h, 2), round(s, 5)]
+        for (x, y), (w, h), s in zip(xy, wh, np.asarray(scores).tolist())
     ]
     if geometry is None:
         return props, None
     rng, bearing = geometry.boxes_range_bearing(boxes)
-    return props, [[round(float(r), 3), round(float(b), 3)] for r, b in zip(rng, bearing)]
+    pairs = zip(np.asarray(rng).tolist(), np.asarray(bearing).tolist())
+    return props, [[round(r, 3), round(d, 3)] for r, d in pairs]
 
 
 def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=None) -> str:
