@@ -143,3 +143,19 @@ def test_usage_errors_exit_2_before_any_work(aris_sample, tmp_path, capfd):
         err = capfd.readouterr().err.strip().splitlines()
         assert what in err[-1] and err[-1].startswith("sonar-batch: error: "), err
     assert not (out / "proposals").exists()  # nothing was computed
+
+
+@pytest.mark.data
+def test_val_frames_match_sonar_detect(data_root, tmp_path):
+    folder = tmp_path / "val"
+    folder.mkdir()
+    names = (data_root / "splits" / "val.txt").read_text().split()[:3]
+    for name in names:
+        (folder / f"{name}.png").symlink_to(data_root / "images" / f"{name}.png")
+    out = tmp_path / "out"
+    assert cli.main([str(folder), "--out", str(out), "--workers", "1"]) == 0
+    want = sonar_detect(["--images", str(folder)], tmp_path)
+    frames, props = read(out, "frames"), by_frame(read(out, "proposals"))
+    assert sorted(f["name"] for f in frames) == sorted(names)
+    for f in frames:
+        assert_same_as_detect(props[(str(folder), f["frame"])], f, want[f["name"]])
