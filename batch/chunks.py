@@ -48,7 +48,7 @@ class ChunkResult:
     errors: int
     proposals: int
     first_error: str | None
-    seconds: float  # reading, proposing and writing (the worker's own time)
+    seconds: float  # reading, proposing and writing (the worker's own time, the model's load not counted)
 
 
 _ENGINES: dict[tuple, Engine] = {}
@@ -138,8 +138,8 @@ def _missing_name(rec: Recording, index: int) -> str:
 
 def run_chunk(chunk: Chunk, s: WorkSettings) -> ChunkResult:
     """Propose every frame of ``chunk`` and write its two files (the task a worker runs)."""
-    t0 = time.perf_counter()
     engine = worker_engine(s)
+    t0 = time.perf_counter()  # the model's load (once per worker) not counted
     rec = chunk.recording
     rows = _Rows(rec.name, engine.model_id)
     index, why = chunk.start, None

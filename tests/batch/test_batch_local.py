@@ -40,6 +40,7 @@ def archive_run(aris_sample, tmp_path_factory):
     for name in ("a", "b", "c"):
         repeat_aris(aris_sample, archive / f"{name}.aris", 6)
     damage_frame(archive / "b.aris", 3)
+    (archive / "d.aris").write_bytes(b"")  # not a recording at all: one row for it
     sample_bag(aris_sample, archive / "bag")
     pngs = synthetic_pngs(root / "pngs")
     out = root / "out"
@@ -56,8 +57,10 @@ def test_archive_with_a_corrupt_recording_a_bag_and_pngs_matches_sonar_detect(
     archive = root / "archive"
     frames, props = read(out, "frames"), by_frame(read(out, "proposals"))
     keys = [(f["recording"], f["frame"]) for f in frames]
-    assert len(keys) == len(set(keys)) == 3 * 6 + 6 + 3  # every frame exactly once
+    assert len(keys) == len(set(keys)) == 3 * 6 + 6 + 3 + 1  # every frame exactly once
     rows = {k: f for k, f in zip(keys, frames)}
+    empty = rows[(str(archive / "d.aris"), -1)]
+    assert empty["name"] == "d" and "not an ARIS file: 0 bytes" in empty["error"]
 
     for name in ("a", "c"):
         rec = str(archive / f"{name}.aris")
@@ -97,7 +100,11 @@ def test_second_run_recomputes_nothing_and_changes_nothing(archive_run, capfd):
     capfd.readouterr()
     assert cli.main(argv) == 1  # the dataset still holds the damaged frame's error
     err = capfd.readouterr().err
-    assert "0 to run, 9 skipped" in err and "1 failed (1 in skipped chunks)" in err
+    assert (
+        "0 to run, 9 skipped" in err
+        and "1 failed (1 in skipped chunks)" in err
+        and "1 recordings unreadable" in err
+    )
     assert _files(out) == before  # same bytes, same files, not rewritten
 
 
