@@ -113,9 +113,12 @@ class Store:
         return _error_count(self.frames / recording_dir(rec_name) / chunk_file(start))
 
     def write_unopened(self, rec_name: str, stem: str, error: str) -> None:
+        path = self.frames / recording_dir(rec_name) / UNOPENED
+        if path.is_file() and pq.read_table(path, columns=["error"]).column(0).to_pylist() == [error]:
+            return  # written by an earlier run: left as it is
         row = {"recording": [rec_name], "frame": [-1], "name": [stem], "stamp_ns": [0]}
         row |= {"width": [None], "height": [None], "proposals": [0], "error": [error]}
-        _write_atomic(pa.table(row, schema=FRAMES_SCHEMA), self.frames / recording_dir(rec_name) / UNOPENED)
+        _write_atomic(pa.table(row, schema=FRAMES_SCHEMA), path)
 
     def clear_unopened(self, rec_name: str) -> None:
         (self.frames / recording_dir(rec_name) / UNOPENED).unlink(missing_ok=True)
