@@ -3,6 +3,7 @@
     sonar-detect --images DIR [--list FILE]    # PNG files, named by their stem
     sonar-detect --aris FILE.aris               # frames named <file stem>#<frame index>
     sonar-detect --bag PATH --topic TOPIC       # messages named <bag stem>#<message index>
+    sonar-detect --mcap FILE.mcap [--topic T]   # a sonar-view recording: <file stem>#<frame index>
 
 One line per frame, best proposal first::
 
@@ -50,6 +51,7 @@ class DetectConfig:
     bag: str | None = None
     topic: str | None = None
     precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
+    mcap: str | None = None  # a sonar-view recording (runtime/sources/mcap.py)
 
 
 def parse_args(argv=None) -> DetectConfig:
@@ -60,7 +62,10 @@ def parse_args(argv=None) -> DetectConfig:
     src.add_argument(
         "--bag", metavar="PATH", help="ROS 1 .bag, ROS 2 bag folder, .db3 or .mcap (with --topic)"
     )
-    p.add_argument("--topic", help="with --bag: the topic (sensor_msgs/msg/Image or ProjectedSonarImage)")
+    src.add_argument("--mcap", metavar="FILE", help="a sonar-view recording (.mcap; --topic picks the image)")
+    p.add_argument(
+        "--topic", help="with --bag: the topic (Image or ProjectedSonarImage); with --mcap: the image topic"
+    )
     p.add_argument("--list", help="file of image names (stems), one a line; default: every *.png")
     p.add_argument("--model", help="exported ONNX model (default: the bundled one, or $SONAR_MODEL)")
     p.add_argument(
@@ -93,7 +98,7 @@ def parse_args(argv=None) -> DetectConfig:
     a = p.parse_args(argv)
     if a.list is not None and a.images is None:
         p.error("--list needs --images")
-    if (a.topic is None) != (a.bag is None):
+    if a.bag is not None and a.topic is None or a.topic is not None and a.bag is None and a.mcap is None:
         p.error("--bag and --topic go together")
     return DetectConfig(
         a.images,
@@ -110,6 +115,7 @@ def parse_args(argv=None) -> DetectConfig:
         a.bag,
         a.topic,
         a.precision,
+        a.mcap,
     )
 
 
@@ -125,6 +131,10 @@ def open_source(cfg: DetectConfig) -> FrameSource:
         return ArisFrames(cfg.aris)
     if cfg.bag is not None:
         return BagFrames(cfg.bag, cfg.topic or "")
+    if cfg.mcap is not None:
+        from .sources.mcap import McapFrames
+
+        return McapFrames(cfg.mcap, cfg.topic)
     folder = Path(cfg.images or "")
     if not folder.is_dir():
         raise SourceError(f"{folder}: not a folder")

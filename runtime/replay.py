@@ -4,6 +4,7 @@
     sonar-replay --synthetic N [--size WxH] ...
     sonar-replay --aris FILE.aris [--rate HZ] ...
     sonar-replay --bag PATH --topic TOPIC [--rate HZ] ...
+    sonar-replay --mcap FILE.mcap [--topic /sonar/ID/image] ...   # a sonar-view recording
 
 Frames come from runtime/sources/frames.py. PNG files are taken sorted by name (or in the order of
 the stems in ``--list``) and decoded with runtime/png.py, all before the first frame is sent
@@ -61,7 +62,10 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument(
         "--bag", metavar="PATH", type=Path, help="ROS 1 .bag, ROS 2 bag folder, .db3 or .mcap (with --topic)"
     )
-    p.add_argument("--topic", help="with --bag: the topic (sensor_msgs/msg/Image or ProjectedSonarImage)")
+    src.add_argument("--mcap", metavar="FILE", type=Path, help="a sonar-view recording (.mcap)")
+    p.add_argument(
+        "--topic", help="with --bag: the topic (Image or ProjectedSonarImage); with --mcap: the image topic"
+    )
     p.add_argument("--list", metavar="FILE", type=Path, help="with --images: only these stems, in this order")
     p.add_argument("--lazy", action="store_true", help="decode each PNG just before sending it")
     p.add_argument(
@@ -127,6 +131,10 @@ def open_source(args: argparse.Namespace) -> FrameSource:
         return ArisFrames(args.aris)
     if args.bag is not None:
         return BagFrames(args.bag, args.topic)
+    if args.mcap is not None:
+        from .sources.mcap import McapFrames
+
+        return McapFrames(args.mcap, args.topic)
     return png_source(args.images, args.list, args.lazy, _warn)
 
 
@@ -165,7 +173,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.list is not None and args.images is None:
         parser.error("--list needs --images")
-    if (args.topic is None) != (args.bag is None):
+    if (
+        args.bag is not None
+        and args.topic is None
+        or args.topic is not None
+        and args.bag is args.mcap is None
+    ):
         parser.error("--bag and --topic go together")
     say = (lambda _m: None) if args.quiet else (lambda m: print(m, flush=True))
     try:

@@ -1,0 +1,96 @@
+"""Pairing each ProposalSet with its frame, by sonar and seq, in bounded memory.
+
+Frames wait (at most ``PAIR_FRAMES`` per sonar, the oldest forgotten first) for the ProposalSet of
+the same sonar and seq. A ProposalSet whose frame is not there (never received, or forgotten) is
+paired with None: the page shows its boxes without the image, and ``unpaired`` counts it. Sonars
+are bounded too (``MAX_SONARS``; the one heard from least recently is forgotten). Thread-safe: Zenoh
+delivers frames and ProposalSets on its own threads.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from ..protocol import Frame, ProposalSet
+from .config import MAX_SONARS, PAIR_FRAMES
+
+
+@dataclass(frozen=True, eq=False)
+class Paired:
+    """A ProposalSet with its frame (None: not received); ``arrived_ns``: when the set arrived here."""
+
+    proposals: ProposalSet
+    frame: Frame | None
+    arrived_ns: int
+
+    @property
+    def sonar_id(self) -> str:
+        return self.proposals.sonar_id
+
+    @property
+    def seq(self) -> int:
+        return self.proposals.seq
+
+
+class Pairer:
+    """Keeps the recent frames of each sonar and pairs ProposalSets with them."""
+
+    def __init__(self, frames_per_sonar: int = PAIR_FRAMES, max_sonars: int = MAX_SONARS) -> None:
+        self._per_sonar, self._max_sonars = frames_per_sonar, max_sonars
+        self._frames: OrderedDict[str, OrderedDict[int, Frame]] = OrderedDict()
+        self._lock = threading.Lock()
+        self.frames = 0  #: frames received
+        self.proposals = 0  #: ProposalSets received
+        self.paired = 0  #: ProposalSets paired with their frame
+        self.unpaired = 0  #: ProposalSets whose frame was not there
+        self.forgotten = 0  #: frames dropped unanswered (their sonar's store was full)
+
+    def _store(self, sonar: str) -> OrderedDict[int, Frame]:
+        store = self._frames.get(sonar)
+        if store is None:
+            store = self._frames[sonar] = OrderedDict()
+            if len(self._frames) > self._max_sonars:
+                _, old = self._frames.popitem(last=False)
+                self.forgotten += len(old)
+        else:
+            self._frames.move_to_end(sonar)
+        return store
+
+    def add_frame(self, frame: Frame) -> None:
+        with self._lock:
+            self.frames += 1
+            store = self._store(frame.sonar_id)
+            store.pop(frame.seq, None)
+            store[frame.seq] = frame
+            while len(store) > self._per_sonar:
+                store.popitem(last=False)
+                self.forgotten += 1
+
+    def add_proposals(self, ps: ProposalSet, arrived_ns: int | None = None) -> Paired:
+        arrived = time.time_ns() if arrived_ns is None else arrived_ns
+        with self._lock:
+            self.proposals += 1
+            frame = self._store(ps.sonar_id).pop(ps.seq, None)
+            if frame is None:
+                self.unpaired += 1
+            else:
+                self.paired += 1
+        return Paired(ps, frame, arrived)
+
+    def waiting(self) -> int:
+        """Frames held now, all sonars together (bounded by frames_per_sonar * max_sonars)."""
+        with self._lock:
+            return sum(len(s) for s in self._frames.values())
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            return {
+                "frames": self.frames,
+                "proposals": self.proposals,
+                "paired": self.paired,
+                "unpaired": self.unpaired,
+                "forgotten": self.forgotten,
+            }
