@@ -260,8 +260,8 @@ def read_png(path: str | Path) -> np.ndarray:
     return decode_png(data, str(p))
 
 
-def encode_png(image: np.ndarray) -> bytes:
-    """Encode a uint8 (H, W) gray or (H, W, 3) RGB array as PNG bytes."""
+def encode_png(image: np.ndarray, level: int = 6) -> bytes:
+    """Encode a uint8 (H, W) gray or (H, W, 3) RGB array as PNG bytes (``level``: zlib's, 0..9)."""
     img = np.asarray(image)
     if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
         raise ImageError(f"encode_png needs uint8 (H, W) or (H, W, 3), got {img.dtype} {img.shape}")
@@ -274,7 +274,7 @@ def encode_png(image: np.ndarray) -> bytes:
         return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
 
     ihdr = struct.pack(">IIBBBBB", width, height, 8, ctype, 0, 0, 0)
-    return _SIGNATURE + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
+    return _SIGNATURE + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw, level)) + chunk(b"IEND", b"")
 
 
 def write_png(path: str | Path, image: np.ndarray) -> None:

@@ -8,13 +8,14 @@ page keeps the newest set per sonar, the channels write through.
 
 from __future__ import annotations
 
+import threading
 import time
 from importlib import resources
 from typing import Any
 
 from ..protocol import Frame, ProposalSet, Status
 from .config import ViewConfig
-from .pairing import Pairer
+from .pairing import PAIR_WAIT_S, Paired, Pairer
 
 
 def page_html() -> bytes:
@@ -34,6 +35,8 @@ class Viewer:
         self.foxglove_server: Any = None
         self.statuses = 0
         self.subscribers: list[Any] = []
+        self._stop = threading.Event()
+        self._expiry = threading.Thread(target=self._expire_loop, name="sonar-view-pairing", daemon=True)
         if cfg.foxglove is not None or cfg.record is not None:
             from .foxglove import FoxgloveChannels
 
@@ -53,6 +56,7 @@ class Viewer:
     def start(self) -> list[str]:
         """Start the servers; returns the lines that say where they are."""
         lines = []
+        self._expiry.start()
         if self.page is not None:
             port = self.page.start()
             lines.append(f"page at http://{self.cfg.http_host}:{port}/")
@@ -71,17 +75,26 @@ class Viewer:
         return lines
 
     def on_frame(self, frame: Frame) -> None:
-        self.pairer.add_frame(frame)
+        paired = self.pairer.add_frame(frame)
         if self.channels is not None:
             self.channels.log_frame(frame, time.time_ns())
+        if paired is not None:
+            self._show([paired])
 
     def on_proposals(self, ps: ProposalSet) -> None:
         now = time.time_ns()
-        paired = self.pairer.add_proposals(ps, now)
-        if self.page is not None:
-            self.page.publish(paired)
         if self.channels is not None:
             self.channels.log_proposals(ps, now)
+        self._show(self.pairer.add_proposals(ps, now))
+
+    def _show(self, items: list[Paired]) -> None:
+        if self.page is not None:
+            for item in items:
+                self.page.publish(item)
+
+    def _expire_loop(self) -> None:
+        while not self._stop.wait(PAIR_WAIT_S / 4):
+            self._show(self.pairer.expire())
 
     def on_status(self, status: Status) -> None:
         self.statuses += 1
@@ -102,6 +115,9 @@ class Viewer:
         return c
 
     def close(self) -> None:
+        self._stop.set()
+        if self._expiry.is_alive():
+            self._expiry.join(2.0)
         if self.page is not None:
             self.page.stop()
         if self.foxglove_server is not None:

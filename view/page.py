@@ -43,7 +43,7 @@ class _Slot:
     encoded: bytes | None = None
 
 
-@dataclass
+@dataclass(eq=False)  # hashed by identity: pages are kept in a set
 class _Page:
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     selected: str | None = None

@@ -1,8 +1,10 @@
 """Pairing each ProposalSet with its frame, by sonar and seq, in bounded memory.
 
 Frames wait (at most ``PAIR_FRAMES`` per sonar, the oldest forgotten first) for the ProposalSet of
-the same sonar and seq. A ProposalSet whose frame is not there (never received, or forgotten) is
-paired with None: the page shows its boxes without the image, and ``unpaired`` counts it. Sonars
+the same sonar and seq. A ProposalSet that comes before its frame (they travel on different keys,
+from different publishers) waits for it up to ``PAIR_WAIT_S`` (at most ``PAIR_FRAMES`` sets per
+sonar); one whose frame does not come (never received, or forgotten) is then paired with None: the
+page shows its boxes without the image, and ``unpaired`` counts it. Sonars
 are bounded too (``MAX_SONARS``; the one heard from least recently is forgotten). Thread-safe: Zenoh
 delivers frames and ProposalSets on its own threads.
 """
@@ -16,6 +18,8 @@ from dataclasses import dataclass
 
 from ..protocol import Frame, ProposalSet
 from .config import MAX_SONARS, PAIR_FRAMES
+
+PAIR_WAIT_S = 0.25  # how long a ProposalSet waits for a frame that has not come yet
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +45,7 @@ class Pairer:
     def __init__(self, frames_per_sonar: int = PAIR_FRAMES, max_sonars: int = MAX_SONARS) -> None:
         self._per_sonar, self._max_sonars = frames_per_sonar, max_sonars
         self._frames: OrderedDict[str, OrderedDict[int, Frame]] = OrderedDict()
+        self._early: OrderedDict[tuple[str, int], Paired] = OrderedDict()  # sets waiting for their frame
         self._lock = threading.Lock()
         self.frames = 0  #: frames received
         self.proposals = 0  #: ProposalSets received
@@ -59,31 +64,59 @@ class Pairer:
             self._frames.move_to_end(sonar)
         return store
 
-    def add_frame(self, frame: Frame) -> None:
+    def add_frame(self, frame: Frame) -> Paired | None:
+        """Keep ``frame``; returns its ProposalSet, now paired, where that came first."""
         with self._lock:
             self.frames += 1
+            early = self._early.pop((frame.sonar_id, frame.seq), None)
+            if early is not None:
+                self.paired += 1
+                return Paired(early.proposals, frame, early.arrived_ns)
             store = self._store(frame.sonar_id)
             store.pop(frame.seq, None)
             store[frame.seq] = frame
             while len(store) > self._per_sonar:
                 store.popitem(last=False)
                 self.forgotten += 1
+        return None
 
-    def add_proposals(self, ps: ProposalSet, arrived_ns: int | None = None) -> Paired:
+    def add_proposals(self, ps: ProposalSet, arrived_ns: int | None = None) -> list[Paired]:
+        """``ps`` paired with its frame, or nothing while it waits for it; plus the sets whose wait
+        is over (unpaired), oldest first."""
         arrived = time.time_ns() if arrived_ns is None else arrived_ns
         with self._lock:
             self.proposals += 1
             frame = self._store(ps.sonar_id).pop(ps.seq, None)
+            out = self._expire_locked(arrived, keep=len(self._early) >= self._per_sonar * 4)
             if frame is None:
-                self.unpaired += 1
+                self._early[(ps.sonar_id, ps.seq)] = Paired(ps, None, arrived)
             else:
                 self.paired += 1
-        return Paired(ps, frame, arrived)
+                out.append(Paired(ps, frame, arrived))
+        return out
+
+    def expire(self, now_ns: int | None = None) -> list[Paired]:
+        """The sets that waited ``PAIR_WAIT_S`` for a frame in vain (unpaired), oldest first."""
+        with self._lock:
+            return self._expire_locked(time.time_ns() if now_ns is None else now_ns)
+
+    def _expire_locked(self, now: int, keep: bool = False) -> list[Paired]:
+        out = []
+        limit = now - int(PAIR_WAIT_S * 1e9)
+        while self._early:
+            key, item = next(iter(self._early.items()))
+            if item.arrived_ns > limit and not keep:
+                break
+            keep = False  # full: the oldest goes now, whatever its age
+            del self._early[key]
+            self.unpaired += 1
+            out.append(item)
+        return out
 
     def waiting(self) -> int:
         """Frames held now, all sonars together (bounded by frames_per_sonar * max_sonars)."""
         with self._lock:
-            return sum(len(s) for s in self._frames.values())
+            return sum(len(s) for s in self._frames.values()) + len(self._early)
 
     def counters(self) -> dict[str, int]:
         with self._lock:

@@ -20,6 +20,8 @@ import numpy as np
 from ..runtime.png import encode_png
 from .pairing import Paired
 
+PNG_LEVEL = 1  # zlib level of the page's PNG: 9 ms against 13 ms at level 6 for a 320x480 fan, 2 % larger
+
 
 def display_u8(image: np.ndarray) -> np.ndarray:
     """A gray uint8 copy of a frame's image for display (see the module's text)."""
@@ -84,7 +86,7 @@ def page_message(item: Paired, show: int, max_side: int) -> bytes:
     png, factor = b"", 1
     if item.frame is not None:
         small, factor = page_image(item.frame.image, max_side)
-        png = encode_png(small)
+        png = encode_png(small, PNG_LEVEL)
     head = json.dumps(header(item, show, factor, bool(png))).encode()
     return struct.pack("<I", len(head)) + head + png
 
