@@ -274,9 +274,10 @@ class PageServer:
                     await asyncio.wait_for(page.wake.wait(), max(0.001, wait_until - time.monotonic()))
                 except asyncio.TimeoutError:
                     pass
-        except ConnectionClosed as exc:
-            if exc.rcvd is None:  # gone without a closing handshake
-                self.disconnects += 1
+        except ConnectionClosed:
+            pass
         finally:
             reader.cancel()
+            if ws.protocol.close_rcvd is None:  # gone without a closing handshake (mid-frame, say)
+                self.disconnects += 1
             self._pages.discard(page)
