@@ -78,8 +78,7 @@ class Viewer:
         paired = self.pairer.add_frame(frame)
         if self.channels is not None:
             self.channels.log_frame(frame, time.time_ns())
-        if paired is not None:
-            self._show([paired])
+        self._show(paired)
 
     def on_proposals(self, ps: ProposalSet) -> None:
         now = time.time_ns()

@@ -2,9 +2,9 @@
 
 Frames wait (at most ``PAIR_FRAMES`` per sonar, the oldest forgotten first) for the ProposalSet of
 the same sonar and seq. A ProposalSet that comes before its frame (they travel on different keys,
-from different publishers) waits for it up to ``PAIR_WAIT_S`` (at most ``PAIR_FRAMES`` sets per
-sonar); one whose frame does not come (never received, or forgotten) is then paired with None: the
-page shows its boxes without the image, and ``unpaired`` counts it. Sonars
+from different publishers) waits for it, until a newer frame of its sonar comes (frames of one sonar
+come in order) or ``PAIR_WAIT_S`` has passed; then it is paired with None (its frame was never
+received, or forgotten): the page shows its boxes without the image, and ``unpaired`` counts it. Sonars
 are bounded too (``MAX_SONARS``; the one heard from least recently is forgotten). Thread-safe: Zenoh
 delivers frames and ProposalSets on its own threads.
 """
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from ..protocol import Frame, ProposalSet
 from .config import MAX_SONARS, PAIR_FRAMES
 
-PAIR_WAIT_S = 0.25  # how long a ProposalSet waits for a frame that has not come yet
+PAIR_WAIT_S = 1.0  # how long a ProposalSet waits at most for a frame that has not come yet
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,21 +64,27 @@ class Pairer:
             self._frames.move_to_end(sonar)
         return store
 
-    def add_frame(self, frame: Frame) -> Paired | None:
-        """Keep ``frame``; returns its ProposalSet, now paired, where that came first."""
+    def add_frame(self, frame: Frame) -> list[Paired]:
+        """Keep ``frame``; returns its ProposalSet, now paired, where that came first, after the
+        sets of older seqs of its sonar still waiting (their frames will not come: unpaired)."""
         with self._lock:
             self.frames += 1
+            out = []
+            for key in [k for k in self._early if k[0] == frame.sonar_id and k[1] < frame.seq]:
+                self.unpaired += 1
+                out.append(self._early.pop(key))
             early = self._early.pop((frame.sonar_id, frame.seq), None)
             if early is not None:
                 self.paired += 1
-                return Paired(early.proposals, frame, early.arrived_ns)
+                out.append(Paired(early.proposals, frame, early.arrived_ns))
+                return out
             store = self._store(frame.sonar_id)
             store.pop(frame.seq, None)
             store[frame.seq] = frame
             while len(store) > self._per_sonar:
                 store.popitem(last=False)
                 self.forgotten += 1
-        return None
+        return out
 
     def add_proposals(self, ps: ProposalSet, arrived_ns: int | None = None) -> list[Paired]:
         """``ps`` paired with its frame, or nothing while it waits for it; plus the sets whose wait

@@ -7,8 +7,9 @@ it the recording must hold one. RawImage is decoded here (a few protobuf fields,
 vehicle install has no protobuf); the ``mcap`` package reads the file, imported only when a
 recording is opened (one line naming the ``view`` extra when it is missing).
 
-The file is read with the stream reader, so a recording cut by a crash gives every frame up to its
-last finished chunk, then one fatal error line. Frames are named ``<file stem>#<index>`` (the
+The frames are read with the stream reader, so a recording cut by a crash gives every frame up to its
+last finished chunk, then one fatal error line (its topics are then found by a first pass over it;
+a whole file's are in its summary). Frames are named ``<file stem>#<index>`` (the
 index among the chosen channel's messages).
 """
 
@@ -149,8 +150,21 @@ class McapFrames(FrameSource):
             raise SourceError(f"{self.path}: {first_line(exc) or type(exc).__name__}") from None
 
     def _image_topics(self) -> list[str]:
-        from mcap.records import Channel, Message, Schema
+        """The image topics: from the summary where the file has one, else (a cut file) a whole pass."""
+        from mcap.reader import make_reader
+        from mcap.records import Channel, Schema
 
+        try:
+            with open(self.path, "rb") as f:
+                summary = make_reader(f).get_summary()
+        except OSError as exc:
+            raise SourceError(f"{self.path}: cannot read ({exc.strerror or exc})") from None
+        except Exception:  # noqa: BLE001 - no summary to be read (a cut file): the pass below
+            summary = None
+        if summary is not None:
+            names = {i: sc.name for i, sc in summary.schemas.items()}
+            chans = sorted(summary.channels.values(), key=lambda c: c.id)
+            return [c.topic for c in chans if names.get(c.schema_id) == IMAGE_SCHEMA]
         schemas: dict[int, str] = {}
         topics: list[str] = []
         try:
@@ -160,8 +174,6 @@ class McapFrames(FrameSource):
                 elif isinstance(rec, Channel) and schemas.get(rec.schema_id) == IMAGE_SCHEMA:
                     if rec.topic not in topics:
                         topics.append(rec.topic)
-                elif isinstance(rec, Message) and topics:
-                    break  # the writer declares every channel before the first message logged on it
         except SourceError:
             if not topics:
                 raise

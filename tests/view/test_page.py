@@ -24,18 +24,20 @@ pytestmark = pytest.mark.zenoh
 WIDE = (2048, 8192)  # H, W: the widest frame the protocol allows, 16 Mpx
 
 
-def next_frame(ws, sonar: str, timeout: float = 20.0) -> tuple[dict, bytes]:
-    """The next page message of ``sonar`` (after selecting it), acknowledged as drawn."""
-    ws.send(json.dumps({"op": "select", "sonar": sonar}))
+def frames_of(ws, sonars: list[str], timeout: float = 20.0) -> dict[str, tuple[dict, bytes]]:
+    """The first page message of each of ``sonars`` (selecting each in turn), each acknowledged as drawn."""
+    got: dict[str, tuple[dict, bytes]] = {}
     deadline = time.monotonic() + timeout
-    while True:
-        assert time.monotonic() < deadline, f"no frame of {sonar}"
+    while len(got) < len(sonars):
+        todo = [s for s in sonars if s not in got]
+        ws.send(json.dumps({"op": "select", "sonar": todo[0]}))
+        assert time.monotonic() < deadline, f"no frame of {todo}"
         msg = ws.recv(timeout=timeout)
         if isinstance(msg, bytes):
             head, png = split_message(msg)
             ws.send(json.dumps({"op": "drawn", "seq": head["seq"]}))
-            if head["sonar"] == sonar:
-                return head, png
+            got.setdefault(head["sonar"], (head, png))
+    return got
 
 
 def test_set_without_frame_and_a_frame_of_8192_px(view_spawn, view_hub, tmp_path):
@@ -51,10 +53,11 @@ def test_set_without_frame_and_a_frame_of_8192_px(view_spawn, view_hub, tmp_path
     boxes = np.array([[8000, 2000, 8190, 2046], [0, 0, 10, 10]], np.float32)
     view_hub.proposals.publish(ProposalSet(1, 9, "wide", "m", 0, boxes, np.array([0.9, 0.5], np.float32)))
     with connect(view.url.replace("http", "ws") + "ws", max_size=None) as ws:
-        head, png = next_frame(ws, "lonely")
+        got = frames_of(ws, ["lonely", "wide"])
+        head, png = got["lonely"]
         assert (head["seq"], head["has_frame"], head["has_image"], png) == (7, False, False, b"")
         assert head["boxes"] == proposal_set("lonely", 7).boxes[:3].astype(np.float64).tolist()
-        head, png = next_frame(ws, "wide")
+        head, png = got["wide"]
         small = decode_png(png)
         assert (head["width"], head["height"], head["scale"], head["pixel_type"]) == (
             8192,
@@ -115,6 +118,6 @@ def test_page_leaving_mid_frame(view_spawn, view_hub):
     with connect(view.url.replace("http", "ws") + "ws", max_size=None) as ws:  # the next page is served
         pub.publish(image(5, WIDE, np.uint16), seq=5)
         view_hub.proposals.publish(proposal_set("wide", 5))
-        head, png = next_frame(ws, "wide")
+        head, png = frames_of(ws, ["wide"])["wide"]
         assert head["seq"] in (1, 5) and decode_png(png).shape == (256, 1024)
     assert view.proc.alive()
