@@ -14,8 +14,9 @@ Every process is real and on 127.0.0.1; this script's Zenoh peer is the one the 
   the viewer's VmRSS and CPU share every 10 % of the run, and how many frames it received.
 - ``service``: ``sonar-proposald --threads 1`` fed frames faster than it can process them; its
   processed frames per second (from its Status) for ``--seconds`` each: without a viewer, with
-  ``sonar-view`` subscribed, with it recording and its page open in Chromium, and without again (all
-  on this machine's cores: the last phase measures sharing them as much as the viewer's effect).
+  ``sonar-view`` subscribed, with it recording and its page open in Chromium, and without again. The
+  service is pinned to the CPU after ``--cpu``, sonar-view and Chromium to ``--cpu`` (other
+  processes of the machine still run on both).
 
 Prints figures only; nothing is asserted.
 """
@@ -60,6 +61,26 @@ def cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def tree_cpu_s(pid: int) -> float:
+    """CPU seconds of ``pid`` and its descendants (Chromium is a dozen processes)."""
+    parents: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parents[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    todo, total = [pid], 0.0
+    while todo:
+        p = todo.pop()
+        try:
+            total += cpu_s(p)
+        except OSError:
+            pass
+        todo += [c for c, pp in parents.items() if pp == p]
+    return total
 
 
 class Hub:
@@ -112,16 +133,16 @@ class Hub:
         self.session.close()
 
 
-def start(args: list[str], out: Path) -> subprocess.Popen:
-    return subprocess.Popen(args, stdout=open(out, "wb"), stderr=subprocess.STDOUT)
+def start(args: list[str], out: Path, cpu: int | None = None) -> subprocess.Popen:
+    """A process (``cpu``: pinned to that CPU, it and what it starts)."""
+    pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
+    return subprocess.Popen(args, stdout=open(out, "wb"), stderr=subprocess.STDOUT, preexec_fn=pin)
 
 
 def start_view(hub: Hub, tmp: Path, cpu: int | None, *extra: str) -> tuple[subprocess.Popen, str]:
     argv = [sys.executable, "-m", "sonar_proposals.view.cli", "-e", hub.endpoint, "--no-multicast-scouting"]
     log = tmp / "view.out"
-    p = start(argv + ["--http", "0", *extra], log)
-    if cpu is not None:
-        os.sched_setaffinity(p.pid, {cpu})
+    p = start(argv + ["--http", "0", *extra], log, cpu)
     deadline = time.monotonic() + 30
     while "page at " not in log.read_text():
         if p.poll() is not None or time.monotonic() > deadline:
@@ -148,12 +169,12 @@ def stop(p: subprocess.Popen) -> None:
             p.wait(5)
 
 
-def open_page(url: str) -> Browser | None:
+def open_page(url: str, cpu: int | None = None) -> Browser | None:
     exe = find_chromium()
     if exe is None:
         print("  (no chromium: the page is not open)")
         return None
-    b = Browser(exe)
+    b = Browser(exe, cpu=cpu)
     b.navigate(url)
     b.wait_for("window.sonarView && sonarView.connected", 30)
     return b
@@ -166,16 +187,18 @@ def part_latency(hub: Hub, tmp: Path, seconds: float, cpu: int | None) -> None:
         if browser is None:
             return
         hub.run(["s0"], 1.0, 2.0)  # warm-up, not counted
-        browser.evaluate("sonarView.latencies.length = 0")
+        browser.evaluate("sonarView.latencies.length = 0; sonarView.transit.length = 0")
         sent = hub.run(["s0"], RATE, seconds)
         time.sleep(0.5)
         lat = np.array(browser.evaluate("sonarView.latencies"), np.float64)
+        transit = np.array(browser.evaluate("sonarView.transit"), np.float64)
         st = stats(url)
         p50, p99 = np.percentile(lat, [50, 99]) if len(lat) else (float("nan"),) * 2
         print(
             f"latency: {sent} sets at {RATE:g} Hz over {seconds:g} s, {len(lat)} drawn, "
             f"{st['skipped']} skipped for the page; arrival to drawn p50 {p50:.1f} ms, p99 {p99:.1f} ms, "
-            f"max {lat.max() if len(lat) else float('nan'):.1f} ms (sonar-view on CPU {cpu})"
+            f"max {lat.max() if len(lat) else float('nan'):.1f} ms (sonar-view on CPU {cpu}); of which "
+            f"arrival to the page's message received p50 {np.percentile(transit, 50) if len(transit) else 0:.1f} ms"
         )
     finally:
         if browser is not None:
@@ -223,12 +246,21 @@ def part_sonars(hub: Hub, tmp: Path, seconds: float, cpu: int | None) -> None:
         stop(view)
 
 
-def service_rate(hub: Hub, svc_pid_status: list, seconds: float) -> float:
-    first = svc_pid_status[-1]
+def service_rate(hub: Hub, statuses: list, seconds: float, pids: dict[str, int]) -> str:
+    """The service's processed frames per second while frames are offered at 60 Hz, and the CPU share
+    (% of a core) of each process in ``pids`` (with its children) meanwhile."""
+    first, c0 = statuses[-1], {k: tree_cpu_s(p) for k, p in pids.items()}
     t0 = time.monotonic()
     hub.run(["s0"], 60.0, seconds, with_set=False)
-    last = svc_pid_status[-1]
-    return (last.processed - first.processed) / (time.monotonic() - t0)
+    dt = time.monotonic() - t0
+    rate = (statuses[-1].processed - first.processed) / dt
+    arrived = (statuses[-1].frames_in - first.frames_in) / dt
+    used = {k: tree_cpu_s(p) - c0[k] for k, p in pids.items()}
+    cpu = ", ".join(f"{k} {100 * u / dt:.0f} %" for k, u in used.items())
+    per_frame = 1000 * used["service"] / max(1, statuses[-1].processed - first.processed)
+    return (
+        f"{rate:5.1f} of {arrived:4.1f} received, service CPU {per_frame:5.1f} ms a processed frame ({cpu})"
+    )
 
 
 def part_service(hub: Hub, tmp: Path, seconds: float, cpu: int | None) -> None:
@@ -237,9 +269,9 @@ def part_service(hub: Hub, tmp: Path, seconds: float, cpu: int | None) -> None:
     statuses: list = []
     sub = StatusSubscriber(hub.session, callback=statuses.append)
     argv = [sys.executable, "-m", "sonar_proposals.runtime.service", "-e", hub.endpoint]
-    svc = start(
-        argv + ["--no-multicast-scouting", "--threads", "1", "--status-period", "0.5"], tmp / "svc.out"
-    )
+    svc_cpu = None if cpu is None else (cpu + 1) % (os.cpu_count() or 1)
+    svc_args = ["--no-multicast-scouting", "--threads", "1", "--status-period", "0.5"]
+    svc = start(argv + svc_args, tmp / "svc.out", svc_cpu)
     try:
         deadline = time.monotonic() + 60
         while not statuses:
@@ -247,26 +279,39 @@ def part_service(hub: Hub, tmp: Path, seconds: float, cpu: int | None) -> None:
                 raise RuntimeError((tmp / "svc.out").read_text()[-2000:])
             time.sleep(0.1)
         hub.run(["s0"], 60.0, 3.0, with_set=False)  # warm-up
-        rates = [service_rate(hub, statuses, seconds)]
+        pids = {"service": svc.pid}
+        rates = [service_rate(hub, statuses, seconds, pids)]
         view, url = start_view(hub, tmp, cpu)
         try:
-            rates.append(service_rate(hub, statuses, seconds))  # subscribed, nothing shown
+            rates.append(service_rate(hub, statuses, seconds, dict(pids, viewer=view.pid)))
         finally:
             stop(view)
         view, url = start_view(hub, tmp, cpu, "--record", str(tmp / "svc.mcap"))
-        browser = open_page(url)
+        browser = open_page(url, cpu)
         try:
-            rates.append(service_rate(hub, statuses, seconds))
+            with_page = dict(pids, viewer=view.pid)
+            if browser is not None:
+                with_page["chromium"] = browser.pid
+            rates.append(service_rate(hub, statuses, seconds, with_page))
         finally:
             if browser is not None:
                 browser.close()
             stop(view)
-        rates.append(service_rate(hub, statuses, seconds))
+        rates.append(service_rate(hub, statuses, seconds, pids))
         print(
-            f"service: frames offered at 60 Hz, processed per second: {rates[0]:.1f} without a viewer, "
-            f"{rates[1]:.1f} with sonar-view subscribed (no page open), {rates[2]:.1f} with sonar-view "
-            f"recording and the page open in Chromium, {rates[3]:.1f} without again"
+            f"service: frames offered at 60 Hz; processed per second (CPU, % of a core); service on CPU {svc_cpu}, "
         )
+        print(f"  sonar-view and Chromium on CPU {cpu}")
+        for name, r in zip(
+            (
+                "without a viewer",
+                "sonar-view subscribed, no page",
+                "sonar-view recording, page open",
+                "without again",
+            ),
+            rates,
+        ):
+            print(f"  {name:34s} {r}")
     finally:
         sub.close()
         stop(svc)

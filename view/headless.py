@@ -48,17 +48,22 @@ def find_chromium() -> str | None:
 class Browser:
     """One headless Chromium with one page; ``close()`` stops it (its own process, by pid)."""
 
-    def __init__(self, executable: str | None = None, size: tuple[int, int] = (1280, 800)) -> None:
+    def __init__(
+        self, executable: str | None = None, size: tuple[int, int] = (1280, 800), cpu: int | None = None
+    ) -> None:
+        """Start Chromium (``cpu``: pinned, with every process it starts, to that CPU)."""
         exe = executable or find_chromium()
         if exe is None:
             raise FileNotFoundError("no chromium on PATH")
         self._profile = tempfile.mkdtemp(prefix="sonar-view-chromium-")
         args = [exe, *FLAGS, f"--user-data-dir={self._profile}", f"--window-size={size[0]},{size[1]}"]
+        pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
         self._proc = subprocess.Popen(
-            args + ["about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            args + ["about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=pin
         )
         self._id = 0
         self._ws: Any = None
+        self._conn: Any = None
         try:
             port = self._port(30.0)
             self._ws = self._connect(port, 30.0)
@@ -86,10 +91,15 @@ class Browser:
             with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=5) as r:
                 pages = [t for t in json.load(r) if t.get("type") == "page"]
             if pages:
-                return connect(pages[0]["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
+                self._conn = connect(pages[0]["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
+                return self._conn.__enter__()  # the connection, as ``with connect(...) as ws`` gives it
             if time.monotonic() > deadline:
                 raise TimeoutError("chromium has no page target")
             time.sleep(0.05)
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
 
     def call(self, method: str, **params: Any) -> dict[str, Any]:
         """One DevTools command; returns its result (events meanwhile are dropped)."""
@@ -132,7 +142,7 @@ class Browser:
     def close(self) -> None:
         if self._ws is not None:
             try:
-                self._ws.close()
+                self._conn.__exit__(None, None, None)
             except Exception:  # noqa: BLE001 - the browser may be gone already
                 pass
         if self._proc.poll() is None:
