@@ -22,6 +22,7 @@ from ..errors import ImageError
 from .checks import frame_problem
 from .config import ServiceConfig
 from .logs import KindLimiter, log_event
+from .notify import HEARTBEAT_S, Heartbeat
 from .share import Sharing
 from .slots import LatestSlots, PendingFrame, Stats
 
@@ -85,6 +86,7 @@ class Service:
         self.in_hand: dict[int, PendingFrame] = {}  # frames the workers hold, by id (guarded by publish_lock)
         self.abandoned = False  # shutdown gave up on the frames in hand: publish none of them
         self.ros: Any = None  # the RosBridge under --ros2 (set by main.run): answers frames from ROS
+        self.heartbeat = Heartbeat()  # the workers' liveness, for systemd's watchdog (notify.py)
 
     # ------------------------------------------------------------------ zenoh side (callback threads)
 
@@ -163,9 +165,14 @@ class Service:
         """Take frames and answer them with ``engine`` (default: the first) until stopped or closed."""
         limit = self.cfg.max_frames
         while limit is None or self.stats.processed < limit:
-            item = self.slots.take(on_take=self._hold)  # held before shutdown can close the slots
+            self.heartbeat.beat()  # alive: it has taken a frame, or waited HEARTBEAT_S for one (notify.py)
+            item = self.slots.take(
+                HEARTBEAT_S, on_take=self._hold
+            )  # held before shutdown can close the slots
             if item is None:
-                return
+                if self.slots.closed:
+                    return
+                continue
             try:
                 self.process(item, publisher, engine)
             except Exception as exc:  # noqa: BLE001 - e.g. stdout closed under --demo; keep serving

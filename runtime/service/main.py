@@ -25,6 +25,7 @@ from .app import Service
 from .config import ServiceConfig, parse_config
 from .demo import demo_loop
 from .logs import log_event, setup_logging
+from .notify import Notifier, StatusNotifying, Watchdog, watchdog_interval
 from .ros import RosBridge, RosOptions
 
 logger = logging.getLogger(__name__)
@@ -98,7 +99,9 @@ def run(svc: Service) -> int:
             log_event(logger, logging.INFO, "stop", "stopped before the Zenoh session opened")
             return 0
         proposals = ProposalPublisher(session, cfg.prefix, svc.service_id)  # attachment: who answered
-        statuses = StatusPublisher(session, cfg.prefix)
+        notifier, interval = Notifier.from_env(), watchdog_interval()  # systemd (notify.py)
+        watchdog = Watchdog(notifier, svc.heartbeat, interval) if notifier.enabled and interval else None
+        statuses = StatusNotifying(StatusPublisher(session, cfg.prefix), notifier, watchdog)
         share = start_sharing(svc, session)
         workers = [
             threading.Thread(
@@ -132,7 +135,13 @@ def run(svc: Service) -> int:
             precision=svc.engines[0].info.precision,
             zid=str(session.zid()),
         )
+        notifier.ready(msg)
+        if watchdog is not None:
+            watchdog.start()
         status_loop(svc, session, statuses)
+        notifier.stopping()
+        if watchdog is not None:
+            watchdog.stop()  # systemd stops watching once the unit stops
         return shutdown(svc, session, subs + share, workers, statuses, proposals, demo, ros)
     finally:
         svc.stop.set()  # however run ends, the demo thread stops (the workers are daemon threads)

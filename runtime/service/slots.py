@@ -109,6 +109,11 @@ class LatestSlots:
                 on_take(item)
             return item
 
+    @property
+    def closed(self) -> bool:
+        with self._cond:
+            return self._closed
+
     def close(self) -> int:
         """Refuse further frames, wake ``take``; returns the number of pending frames discarded."""
         with self._cond:
