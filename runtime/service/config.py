@@ -21,6 +21,7 @@ from ..errors import ConfigError
 from ..loader import PRECISIONS
 from ..pool import MAX_WORKERS
 from ..ros2.names import validate_domain, validate_namespace, validate_node_name, validate_topic
+from .config_file import parse_with_config_file
 
 DEFAULT_STATUS_PERIOD = 1.0
 DEFAULT_DEMO_RATE = 5.0
@@ -77,6 +78,7 @@ class ServiceConfig:
     ros_namespace: str = "/"
     ros_sonar_id: str | None = None  # None: the input topic, '/' as '.'
     ros_geometry: FanGeometry | None = None
+    config_file: str | None = None  # --config-file: the TOML file the other fields may come from
 
     def __post_init__(self) -> None:
         """Check what the command line checks, for configs built in code (ConfigError naming the field)."""
@@ -245,6 +247,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="demo frame rate",
     )
     b.add_argument("--max-frames", type=positive_int, metavar="N", help="exit after N processed frames")
+    b.add_argument(
+        "--config-file",
+        metavar="FILE.toml",
+        help="settings from a TOML file, keys the long flag names (top-k = 50); flags given here override it",
+    )
     add_ros_arguments(p)
     return p
 
@@ -309,5 +316,11 @@ def add_ros_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_config(argv: list[str] | None = None) -> ServiceConfig:
-    """Parse the command line (argparse exits 2 on bad flags)."""
-    return ServiceConfig.from_args(build_parser().parse_args(argv))
+    """Parse the command line (argparse exits 2 on bad flags) and the ``--config-file`` it names
+    (runtime/service/config_file.py: ConfigError, one line, for a bad file)."""
+    kinds = {
+        f.name: "list" if isinstance(f.default, tuple) else "flag" if isinstance(f.default, bool) else "value"
+        for f in fields(ServiceConfig)
+        if f.name != "config_file"
+    }
+    return ServiceConfig.from_args(parse_with_config_file(build_parser, argv, kinds))

@@ -284,7 +284,11 @@ def load_engines(cfg: ServiceConfig) -> list[Engine]:
 def main(argv: list[str] | None = None) -> int:
     import zenoh
 
-    cfg = parse_config(argv)
+    try:
+        cfg = parse_config(argv)
+    except SonarRuntimeError as exc:  # a bad --config-file (argparse itself exits 2 on bad flags)
+        print(f"sonar-proposald: error: {exc}", file=sys.stderr)
+        return 2
     setup_logging(cfg.log_format, cfg.log_level)
     try:
         zenoh_config(cfg)  # reject a bad --cfg / --config before anything else

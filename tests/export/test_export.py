@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from sonar_proposals.runtime.engine import Engine  # noqa: E402
 from sonar_proposals.runtime.loader import BUNDLED_MODEL, read_metadata  # noqa: E402
 from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
 
+CHECKPOINTS = Path(__file__).resolve().parents[2] / "trainer" / "models"  # in the repo, not the wheel
 WIN = WindowConfig.grid(sizes=(24, 40), aspects=(0.5, 1.0, 2.0))
 CONFIGS = {
     "tiny": ModelConfig(arch="tiny", num_outputs=WIN.num_shapes, channels=(8, 8, 8, 6)),
@@ -162,10 +164,8 @@ def test_bad_checkpoints_exit_2_with_one_line(tmp_path, capsys, content, match):
 
 @pytest.mark.parametrize("name", ["tiny", "fast"])
 def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
-    """export-onnx on the shipped checkpoint gives the shipped ONNX model (same metadata, same maps)."""
-    from importlib.resources import files
-
-    ckpt = files("sonar_proposals.trainer") / "models" / f"{name}.pt"
+    """export-onnx on the repo's checkpoint gives the shipped ONNX model (same metadata, same maps)."""
+    ckpt = CHECKPOINTS / f"{name}.pt"
     bundled = BUNDLED_MODEL.with_name(f"{name}.onnx")
     assert ckpt.is_file() and bundled.is_file()
     defaults = read_metadata(bundled).defaults
@@ -173,7 +173,7 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
              "rescore": "--default-rescore", "max_side": "--default-max-side"}  # fmt: skip
     flags = [f"{names[k]}={v}" for k, v in defaults.items()]
     if "rescorer" in read_metadata(bundled).metadata:
-        flags.append(f"--rescorer={files('sonar_proposals.trainer') / 'models' / f'{name}.rescore.pt'}")
+        flags.append(f"--rescorer={CHECKPOINTS / f'{name}.rescore.pt'}")
     assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check", *flags]) == 0
     a = Engine(bundled, precision="fp32", layout="blocked")  # the file itself (tiny has an int8 variant)
     b = Engine(tmp_path / "re.onnx", layout="blocked")  # same kernels
