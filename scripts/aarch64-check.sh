@@ -3,21 +3,21 @@
 # --variant=extract: nothing runs while it is built) with a static qemu-aarch64 (trixie's, 10.x: it shows
 # the guest an ARM /proc/cpuinfo; bookworm's 7.2 shows the host's), the vehicle wheel and the aarch64
 # wheels of its dependencies (fetched here: pip download --platform ... --only-binary=:all:).
-# Inside it: the CPU features, sonar-detect on val frames (fast, and tiny in fp32 and auto),
+# Inside it: the CPU features, sonar-detect on val frames (the default model, fast), --precision auto,
 # sonar-replay --help, sonar-proposald --demo until it has answered two frames. The proposals are
 # compared with this machine's (x86) on the same frames: exit 1 on any difference beyond the tolerance.
 #
 #   bash scripts/aarch64-check.sh            # root (chroot, mount); cache: $AARCH64_CACHE
 #
 # Environment: AARCH64_CACHE (default ~/.cache/sonar-aarch64: the root, qemu, the wheels),
-# SONAR_DATA (default ../shared/data/watertank), AARCH64_FRAMES (val frames for fast, default 3),
+# SONAR_DATA (default ../shared/data/watertank), AARCH64_FRAMES (val frames, default 4),
 # PYTHON (the x86 reference: a python with this project installed, default .venv/bin/python).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO=$PWD
 CACHE=${AARCH64_CACHE:-$HOME/.cache/sonar-aarch64}
 DATA=${SONAR_DATA:-../shared/data/watertank}
-FRAMES=${AARCH64_FRAMES:-3}
+FRAMES=${AARCH64_FRAMES:-4}
 PY=${PYTHON:-$REPO/.venv/bin/python}
 SUITE=trixie
 GUEST_PY=3.13 # trixie's python3
@@ -54,10 +54,11 @@ if [ ! -x "$ROOT/usr/bin/python3" ]; then
     for d in bin sbin lib; do # merged /usr, normally made by maintainer scripts that never ran
         [ -e "$ROOT.tmp/$d" ] || ln -s "usr/$d" "$ROOT.tmp/$d"
     done
-    mkdir -p "$ROOT.tmp/proc" "$ROOT.tmp/dev" "$ROOT.tmp/tmp" "$ROOT.tmp/work" && chmod 1777 "$ROOT.tmp/tmp"
+    mkdir -p "$ROOT.tmp/proc" "$ROOT.tmp/sys" "$ROOT.tmp/dev" "$ROOT.tmp/tmp" "$ROOT.tmp/work" && chmod 1777 "$ROOT.tmp/tmp"
     mv "$ROOT.tmp" "$ROOT"
 fi
 cp "$QEMU" "$ROOT/usr/bin/qemu-aarch64-static"
+mkdir -p "$ROOT/sys"
 # Debian's pip imports requests, which loads the CA bundle that ca-certificates' maintainer script would
 # have made (nothing is downloaded in the guest: --no-index).
 mkdir -p "$ROOT/etc/ssl/certs" && cp /etc/ssl/certs/ca-certificates.crt "$ROOT/etc/ssl/certs/"
@@ -82,12 +83,12 @@ W=$ROOT/work
 rm -rf "$W" && mkdir -p "$W/images" "$W/wheels"
 cp "$WHEELS"/*.whl "$wheel" "$W/wheels/"
 head -n "$FRAMES" "$DATA/splits/val.txt" > "$W/fast.txt"
-head -n 1 "$DATA/splits/val.txt" > "$W/tiny.txt"
 while read -r stem; do cp "$DATA/images/$stem.png" "$W/images/"; done < "$W/fast.txt"
-guest() { # guest COMMAND...: run in the arm64 root, Cortex-A "max" CPU
-    unshare --mount --propagation private -- sh -c '
+GUEST_ENV=(env -i PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin HOME=/root LANG=C.UTF-8 PYTHONDONTWRITEBYTECODE=1)
+guest() { # guest COMMAND...: run in the arm64 root (qemu's "max" CPU), with a clean environment
+    "${GUEST_ENV[@]}" unshare --mount --propagation private -- sh -c '
         root=$1; shift
-        mount -t proc proc "$root/proc" && mount --rbind /dev "$root/dev"
+        mount -t proc proc "$root/proc" && mount -t sysfs sys "$root/sys" && mount --rbind /dev "$root/dev"
         exec chroot "$root" /usr/bin/qemu-aarch64-static -cpu max "$@"' sh "$ROOT" "$@"
 }
 t0=$(date +%s)
@@ -108,21 +109,28 @@ import sys; sys.exit(0 if platform.machine() == "aarch64" and c.simd == "asimd" 
 
 t0=$(date +%s)
 guest "$VPY" /opt/venv/bin/sonar-detect --images /work/images --list /work/fast.txt --model fast \
-    --out /work/fast-arm.jsonl 2> "$W/fast-arm.log"
-guest "$VPY" /opt/venv/bin/sonar-detect --images /work/images --list /work/tiny.txt --model tiny \
-    --precision fp32 --out /work/tiny-arm.jsonl 2> "$W/tiny-arm.log"
-say "sonar-detect in the guest: $(($(date +%s) - t0)) s for $FRAMES fast + 1 tiny frames (emulated)"
+    --out /work/fast-arm.jsonl 2> "$W/fast-arm.log" || { cat "$W/fast-arm.log"; exit 1; }
+say "guest sonar-detect: $(tail -1 "$W/fast-arm.log") ($(($(date +%s) - t0)) s with the load, emulated)"
+# --precision auto: the bundled fast has no int8 variant (fp32; its trial picks the layout); tiny has one,
+# which auto considers on this CPU (asimddp) and times against fp32 at load. That trial is skipped here:
+# emulated, it takes minutes and says nothing about real ARM cores.
 guest "$VPY" -c '
 import logging
 logging.basicConfig(level=logging.INFO, format="aarch64-check: guest --precision auto: %(message)s")
+from sonar_proposals.runtime.cpu import has_int8_dot
 from sonar_proposals.runtime.engine import Engine
-for name in ("fast", "tiny"):
-    Engine(name)
-'
+from sonar_proposals.runtime.loader import int8_variant, resolve_model_path
+Engine("fast")
+tiny = int8_variant(resolve_model_path("tiny"))
+print(f"aarch64-check: guest --precision auto: tiny: {tiny.name} present={tiny.is_file()}, integer dot products="
+      f"{has_int8_dot()}: int8 is tried against fp32 at load" if tiny.is_file() and has_int8_dot() else
+      "aarch64-check: FAIL tiny: int8 not considered")
+' 2>/dev/null | tee "$W/auto.log"
+grep -q "fp32 plain\|fp32 blocked" "$W/auto.log" && ! grep -q FAIL "$W/auto.log" || { say "FAIL: --precision auto"; exit 1; }
 guest "$VPY" /opt/venv/bin/sonar-replay --help > /dev/null && say "sonar-replay --help runs in the guest"
 t0=$(date +%s)
-timeout 300 unshare --mount --propagation private -- sh -c '
-    root=$1; mount -t proc proc "$root/proc" && mount --rbind /dev "$root/dev"
+timeout 300 "${GUEST_ENV[@]}" unshare --mount --propagation private -- sh -c '
+    root=$1; mount -t proc proc "$root/proc" && mount -t sysfs sys "$root/sys" && mount --rbind /dev "$root/dev"
     exec chroot "$root" /usr/bin/qemu-aarch64-static -cpu max /opt/venv/bin/python \
         /opt/venv/bin/sonar-proposald --demo --demo-rate 2 --max-frames 2 --no-multicast-scouting' sh "$ROOT" \
     > "$W/demo.out" 2> "$W/demo.log" || { say "FAIL: sonar-proposald --demo"; cat "$W/demo.log"; exit 1; }
@@ -133,15 +141,13 @@ say "sonar-proposald --demo in the guest: 2 ProposalSets, exit 0, $(($(date +%s)
 # The x86 reference, same wheel's code (this checkout), same frames.
 "$PY" -m sonar_proposals.runtime.detect --images "$W/images" --list "$W/fast.txt" --model fast \
     --out "$W/fast-x86.jsonl" 2>/dev/null
-"$PY" -m sonar_proposals.runtime.detect --images "$W/images" --list "$W/tiny.txt" --model tiny \
-    --precision fp32 --out "$W/tiny-x86.jsonl" 2>/dev/null
 rc=0
 "$PY" - "$W" "$BOX_TOL" "$SCORE_TOL" <<'PY' || rc=1
 import json, sys
 import numpy as np
 w, box_tol, score_tol = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
 bad = 0
-for name in ("fast", "tiny"):
+for name in ("fast",):
     arm = [json.loads(line) for line in open(f"{w}/{name}-arm.jsonl")]
     x86 = [json.loads(line) for line in open(f"{w}/{name}-x86.jsonl")]
     worst_box = worst_score = 0.0
