@@ -115,8 +115,8 @@ say "guest sonar-detect: $(tail -1 "$W/fast-arm.log") ($(($(date +%s) - t0)) s w
 # which auto considers on this CPU (asimddp) and times against fp32 at load. That trial is skipped here:
 # emulated, it takes minutes and says nothing about real ARM cores.
 guest "$VPY" -c '
-import logging
-logging.basicConfig(level=logging.INFO, format="aarch64-check: guest --precision auto: %(message)s")
+import logging, sys
+logging.basicConfig(stream=sys.stdout, level=logging.INFO, format="aarch64-check: guest --precision auto: %(message)s")
 from sonar_proposals.runtime.cpu import has_int8_dot
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.loader import int8_variant, resolve_model_path

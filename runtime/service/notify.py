@@ -116,14 +116,15 @@ class Heartbeat:
             self._beats[threading.get_ident()] = time.monotonic()
 
     def silence(self) -> float:
-        """Seconds since the least recent beat of a live worker (0 with none)."""
+        """Seconds since the least recent worker last beat (0 before any beat)."""
         with self._lock:
             oldest = min(self._beats.values(), default=None)
         return 0.0 if oldest is None else time.monotonic() - oldest
 
 
 class Watchdog:
-    """Pings ``WATCHDOG=1`` every half ``interval`` while the workers' silence is under half of it."""
+    """Pings ``WATCHDOG=1`` every half ``interval`` while no worker has been silent longer than half of it
+    (at least two heartbeats: :data:`HEARTBEAT_S`)."""
 
     def __init__(self, notifier: Notifier, heartbeat: Heartbeat, interval: float):
         self.notifier, self.heartbeat, self.interval = notifier, heartbeat, interval
