@@ -12,8 +12,9 @@ ProposalSets.
 
 On paper: the models' multiply-accumulates per frame (export/macs.py, needs onnx: the train extra) and
 the cores' peak fp32 rate, lanes x FMA pipes x clock (:data:`CORES`). Two estimates per frame: the
-floor, MACs / peak (nothing runs faster), and this machine's measured time scaled by the ratio of the
-peaks (the share of peak reached here carried over; the non-network work scaled alike).
+floor, MACs / peak (nothing runs faster), and this machine's CPU time a frame at 10 Hz (all of the
+service's work: Zenoh, engine, publishing) scaled by the ratio of the peaks (the share of peak reached
+here carried over, the non-network work scaled alike: optimistic for cores with smaller caches).
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ def measure(model: str, images: list, seconds: float, idle: float, status_period
             busy, wall = cpu_seconds(pid) - before_cpu, time.monotonic() - t
             out[rate] = {
                 "cpu": busy / wall,
+                "cpu_ms": busy * 1000 / max(1, after.processed - before.processed),
                 "rss": proc_status(pid, "VmRSS"),
                 "processed": after.processed - before.processed,
                 "dropped": after.dropped - before.dropped,
@@ -158,14 +160,14 @@ def main(argv=None) -> None:
             )
         print(f"  VmHWM {r['hwm_mib']:.1f} MiB")
         macs = network_macs(model, h, w)
-        per_frame_here = r[RATES[-1]]["p50_ms"]  # at 10 Hz: no frame waits for another
+        per_frame_here = r[RATES[-1]]["cpu_ms"]  # CPU time a frame at 10 Hz: not inflated by other jobs
         if macs is None:
             print("  on paper: MACs not counted (export/macs.py needs onnx: pip install -e '.[train]')")
             continue
         peak_txt = f"{here_peak / 1e9:.1f} GMAC/s" if here_peak else "unknown"
         print(
             f"  on paper: {macs / 1e9:.3f} GMAC a frame (first stage + rescorer); here {per_frame_here:.1f} ms "
-            f"a frame, this core's peak {peak_txt} ({cpu.simd}: {FP32_MACS_PER_CYCLE[cpu.simd]} MAC/cycle x "
+            f"of CPU a frame (at 10 Hz, all of the service's work), this core's peak {peak_txt} ({cpu.simd}: {FP32_MACS_PER_CYCLE[cpu.simd]} MAC/cycle x "
             f"cpu MHz)"
         )
         for core in CORES:
