@@ -128,6 +128,11 @@ class LatestSlots:
             item.turn = self.in_hand.enter(item.frame.sonar_id)
             return item
 
+    @property
+    def closed(self) -> bool:
+        with self._cond:
+            return self._closed
+
     def close(self) -> int:
         """Refuse further frames, wake ``take``; returns the number of pending frames discarded."""
         with self._cond:
