@@ -74,4 +74,27 @@ DEFAULT_NMS = 0.8  # the paper's T_s
 DEFAULT_PRE_NMS = 6000
 DEFAULT_RESCORE = 0
 DEFAULT_MAX_SIDE = 768  # working size: longer frames are box-averaged to it (docs/RESULTS.md section 8)
-DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side")
+DEFAULT_FAN_ONLY = False  # drop proposals centred outside the frame's valid region (runtime/valid.py)
+DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side", "fan_only")
+
+# -- intensity normalisation (optional ``intensity`` metadata; runtime/normalize.py applies it) ------
+# A model whose metadata has no INTENSITY_KEY takes the working frame as it is (raw values on
+# MODEL_FULL_SCALE: the bundled models and the published folds). One that has it takes, per frame,
+# ``center + spread * (x - median) / (p_high - p_low)`` over the valid (in-fan) pixels (runtime/valid.py),
+# ``outside`` elsewhere. Percentiles are numpy's "linear" ones, so an offset ``x + b`` and a scale
+# ``a x`` (a > 0) of the valid pixels leave the result unchanged (up to float rounding) as long as no
+# pixel saturates. Why p10..p90: on 42 val frames (raw fan: median 66, p90 - p10 85.5 of 255) the median
+# error of the normalised fan pixels after +32 / -32 levels, x0.25, x0.5, x2 (clipped to 0..255, rounded)
+# is 0.000 / 0.001 / 0.016 / 0.011 / 0.012 of the spread; p50..p99 gives 0.000 / 0.000 / 0.011 / 0.007 /
+# 0.165 (its upper end saturates at x2), p25..p75 0.038 at x0.25 (coarse levels). x4 saturates more
+# than half of these fans (0.255): no statistic undoes that, it is left to augmentation.
+INTENSITY_KEY = "intensity"  # metadata key: JSON {"name", "version", "low", "high",
+# "center", "spread", "outside", "min_range"}
+INTENSITY_NAME = "fan-median-range"
+INTENSITY_VERSION = 1
+INTENSITY_LOW = 10.0  # percentile of the valid pixels: the range's lower end
+INTENSITY_HIGH = 90.0  # ... its upper end
+INTENSITY_CENTER = 69.0  # the median is mapped to this (model units: the train frames' median median)
+INTENSITY_SPREAD = 85.0  # p_high - p_low is mapped to this (the train frames' median p90 - p10)
+INTENSITY_OUTSIDE = 0.0  # value of the pixels outside the valid region
+INTENSITY_MIN_RANGE = 8.0  # a range below this (a flat or saturated fan) counts as this (model units)

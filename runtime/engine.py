@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..protocol.messages import MAX_HEIGHT, MAX_PIXELS, MAX_WIDTH
+from ..protocol.messages import MAX_HEIGHT, MAX_PIXELS, MAX_WIDTH, FanGeometry
 from .boxes import nms
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
@@ -45,6 +45,7 @@ from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
 from .suppress import Suppressor
+from .valid import RegionCache, block_mask, centres_inside
 
 __all__ = [
     "DEFAULT_NMS",
@@ -60,6 +61,7 @@ __all__ = [
 ]
 
 WINDOW_CACHE_BYTES = 64 << 20  # window tables kept (a 768 x 768 frame's: ~14 MB with 21 shapes)
+INSIDE_CACHE = 8  # in-region window index tables kept (one per frame size and region)
 
 
 @dataclass
@@ -187,6 +189,8 @@ class Engine:
             second if second is not None else load_second_stage(self.info, threads)
         )
         self.suppress = Suppressor()
+        self.regions = RegionCache()
+        self._inside: OrderedDict[tuple, np.ndarray] = OrderedDict()
 
     @property
     def model_id(self) -> str:
@@ -221,11 +225,19 @@ class Engine:
         side = None if cfg.max_side is None else max(cfg.max_side, *self.min_size())
         return working_factor(height, width, side)
 
-    def working(self, image: np.ndarray, config: ProposalConfig | None = None) -> tuple[np.ndarray, int]:
-        """A validated frame's working frame (float32, model units) and its downscale factor."""
+    def working(
+        self, image: np.ndarray, config: ProposalConfig | None = None, region: np.ndarray | None = None
+    ) -> tuple[np.ndarray, int]:
+        """A validated frame's working frame (float32, model units; normalised when the model names an
+        intensity normalisation, its statistics over ``region``, the frame's valid pixels, default
+        :func:`~.valid.span_mask`) and its downscale factor."""
         h, w = image.shape
         f = self.factor(h, w, config)
-        return working_frame(image, self.info.full_scale, f), f
+        x = working_frame(image, self.info.full_scale, f)
+        if self.info.intensity is not None:
+            valid = self.regions.region(image) if region is None else region
+            x = self.info.intensity.apply(x, block_mask(valid, f)[: x.shape[0], : x.shape[1]])
+        return x, f
 
     def _run(self, image: np.ndarray, config: ProposalConfig | None = None):
         """The first stage's network run alone, on the working frame (for timing, benchmarks/speed.py)."""
@@ -234,7 +246,11 @@ class Engine:
     def maps(self, image: np.ndarray) -> list[np.ndarray]:
         """Objectness maps per pyramid level of the frame at its own size (in model units, never
         downscaled), each float32 (K, rows, cols)."""
-        return self.network.maps(to_units(check_image(image), self.info.full_scale))
+        image = check_image(image)
+        x = to_units(image, self.info.full_scale)
+        if self.info.intensity is not None:
+            x = self.info.intensity.apply(x, self.regions.region(image))
+        return self.network.maps(x)
 
     def scored_windows(
         self, image: np.ndarray, config: ProposalConfig | None = None
@@ -245,18 +261,72 @@ class Engine:
         boxes, scores = self.first.scored_windows(x)
         return to_frame(boxes, f), scores
 
-    def propose(self, image: np.ndarray, config: ProposalConfig | None = None) -> Proposals:
+    def region(self, image: np.ndarray, geometry: FanGeometry | None = None) -> np.ndarray:
+        """The frame's valid region (runtime/valid.py): bool (H, W), do not write to it."""
+        return self.regions.region(check_image(image), geometry)
+
+    def propose(
+        self,
+        image: np.ndarray,
+        config: ProposalConfig | None = None,
+        geometry: FanGeometry | None = None,
+        region: np.ndarray | None = None,
+    ) -> Proposals:
+        """The frame's proposals, best first. ``geometry``: the frame's fan (its valid region is then
+        the polar hull of its non-zero pixels, and its apex says which way range runs); ``region``: a
+        bool (H, W) valid region given outright (e.g. ``FanMap.mask``). With ``config.fan_only`` no
+        proposal centred outside the valid region is returned: the windows centred outside are dropped
+        before the ranking, so the best ``top_k`` inside come back; a frame without a valid pixel gives
+        none. With ``config.range_down`` (None: as the geometry's apex says) the frame is flipped top
+        to bottom before the network and the boxes flipped back (``Proposals.range_down``)."""
         cfg = config or self.default_config()
-        x, f = self.working(check_image(image), cfg)
+        image = check_image(image)
+        h = image.shape[0]
+        down = _range_down(cfg, geometry, h)
+        need = cfg.fan_only or self.info.intensity is not None
+        valid = None
+        if need:
+            valid = region if region is not None else self.regions.region(image, geometry)
+            if valid.shape != image.shape:
+                raise ImageError(f"valid region of shape {valid.shape} for a frame of shape {image.shape}")
+            if cfg.fan_only and not valid.any():
+                return Proposals(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), down)
+        if down:
+            image, valid = image[::-1], None if valid is None else valid[::-1]
+        x, f = self.working(image, cfg, valid)
         boxes, scores = self.first.scored_windows(x)
-        idx = candidates(scores, cfg)
+        if cfg.fan_only:
+            inside = self._inside_windows(boxes, valid, f)  # type: ignore[arg-type]
+            idx = inside[candidates(scores[inside], cfg)]
+        else:
+            idx = candidates(scores, cfg)
         r = cfg.rescore if self.second is not None else 0
         if self.second is None or r == 0:
             p = _suppress(boxes[idx], scores[idx], cfg, self.suppress)
         else:  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
             kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)), self.suppress)
             p = self.second.rescore(x, kept, cfg)
-        return p if f == 1 else Proposals(to_frame(p.boxes, f), p.scores)
+        out = to_frame(p.boxes, f)
+        if cfg.fan_only and self.second is not None and r > 0:  # refined boxes may have moved out
+            keep = centres_inside(out, valid)  # type: ignore[arg-type]
+            out, p = out[keep], Proposals(p.boxes[keep], p.scores[keep])
+        if down:
+            out = _flip_boxes(out, h)
+        return Proposals(np.ascontiguousarray(out, np.float32), p.scores, down)
+
+    def _inside_windows(self, boxes: np.ndarray, valid: np.ndarray, f: int) -> np.ndarray:
+        """Indices of the windows (a cached table, working pixels) centred inside ``valid`` (frame
+        pixels), cached per (table, region) for the last :data:`INSIDE_CACHE` pairs."""
+        key = (valid.shape, f, boxes.shape[0], hash(np.packbits(valid).tobytes()))
+        hit = self._inside.get(key)
+        if hit is not None:
+            self._inside.move_to_end(key)
+            return hit
+        idx = np.flatnonzero(centres_inside(to_frame(boxes, f), valid))
+        self._inside[key] = idx
+        while len(self._inside) > INSIDE_CACHE:
+            self._inside.popitem(last=False)
+        return idx
 
     def objectness_map(self, image: np.ndarray, config: ProposalConfig | None = None) -> np.ndarray:
         """Per-pixel objectness for display: each level's best shape, upsampled bilinearly to the frame
@@ -273,6 +343,21 @@ class Engine:
             xs = w_cfg.centres(best.shape[1], lv) * np.float32(f)
             out = np.maximum(out, _bilinear(best, ys, xs, h, w))
         return out
+
+
+def _range_down(cfg: ProposalConfig, geometry: FanGeometry | None, height: int) -> bool:
+    """Whether range runs down the frame: ``cfg.range_down`` when given, else the geometry's apex lies
+    above the frame's middle row (no geometry: False)."""
+    if cfg.range_down is not None:
+        return cfg.range_down
+    return geometry is not None and float(geometry.apex_y) < height / 2.0
+
+
+def _flip_boxes(boxes: np.ndarray, height: int) -> np.ndarray:
+    """Boxes of a frame flipped top to bottom, in the unflipped frame's pixels."""
+    out = np.array(boxes, np.float32, copy=True).reshape(-1, 4)
+    out[:, 1], out[:, 3] = height - boxes[:, 3], height - boxes[:, 1]
+    return out
 
 
 def _widen(top_k: int | None, r: int) -> int | None:

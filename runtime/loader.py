@@ -35,6 +35,7 @@ from .contract import (
     FRAME_INPUT,
     FULL_SCALE_KEY,
     INPUT_KEY,
+    INTENSITY_KEY,
     METADATA_FORMAT,
     METADATA_VERSION,
     MODEL_FULL_SCALE,
@@ -44,6 +45,7 @@ from .contract import (
 )
 from .cpu import has_int8_dot
 from .errors import ConfigError, ModelError, first_line
+from .normalize import Intensity
 from .windows import WindowConfig
 
 log = logging.getLogger(__name__)
@@ -68,6 +70,7 @@ class ModelInfo:
     full_scale: float = MODEL_FULL_SCALE  # input value of a full-scale pixel (``input`` metadata)
     precision: str = "fp32"  # the variant loaded: "fp32" (the file as given) or "int8" (NAME.int8.onnx)
     layout: str = "blocked"  # onnxruntime's kernels: "blocked" (NCHWc) or "plain" (NCHW)
+    intensity: Intensity | None = None  # the input's intensity normalisation (``intensity`` metadata), if any
 
     @property
     def training(self) -> dict:
@@ -140,6 +143,17 @@ def parse_full_scale(path: Path, meta: dict) -> float:
     if not (math.isfinite(value) and value > 0):
         raise ModelError(f"{path}: input full_scale must be finite and > 0, got {value}")
     return value
+
+
+def parse_intensity(path: Path, meta: dict) -> Intensity | None:
+    """The optional ``intensity`` metadata (runtime/normalize.py); None when the model has none."""
+    text = meta.get(INTENSITY_KEY)
+    if text is None:
+        return None
+    try:
+        return Intensity.from_json(text)
+    except ConfigError as exc:
+        raise ModelError(f"{path}: {exc}") from None
 
 
 def parse_rescorer(path: Path, meta: dict) -> Path | None:
@@ -285,6 +299,7 @@ def load_model(
         parse_full_scale(p, meta),
         prec,
         lay,
+        parse_intensity(p, meta),
     )
     log.info("model %s: %s %s %s (%s)", model_id, prec, lay, p, why)
     return sess, info

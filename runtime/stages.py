@@ -18,7 +18,14 @@ from typing import Protocol
 
 import numpy as np
 
-from .contract import DEFAULT_MAX_SIDE, DEFAULT_NMS, DEFAULT_PRE_NMS, DEFAULT_RESCORE, DEFAULT_TOP_K
+from .contract import (
+    DEFAULT_FAN_ONLY,
+    DEFAULT_MAX_SIDE,
+    DEFAULT_NMS,
+    DEFAULT_PRE_NMS,
+    DEFAULT_RESCORE,
+    DEFAULT_TOP_K,
+)
 from .errors import ConfigError
 
 
@@ -30,6 +37,9 @@ class ProposalConfig:
     pre_nms: int = DEFAULT_PRE_NMS  # candidates (best first) that enter NMS when ranking
     rescore: int = DEFAULT_RESCORE  # re-rank this many of the best proposals with the second stage
     max_side: int | None = DEFAULT_MAX_SIDE  # working size: longer frames are downscaled (None: never)
+    fan_only: bool = DEFAULT_FAN_ONLY  # no proposal centred outside the valid region (runtime/valid.py)
+    range_down: bool | None = None  # range runs down the frame: flip it for the network, boxes back
+    # (None: as the frame's geometry says, its apex above the frame's middle; no geometry: not flipped)
 
     def __post_init__(self) -> None:
         if self.top_k is not None and self.top_k < 1:
@@ -42,6 +52,8 @@ class ProposalConfig:
             raise ConfigError(f"pre_nms must be >= 1, got {self.pre_nms}")
         if self.rescore < 0:
             raise ConfigError(f"rescore must be >= 0, got {self.rescore}")
+        if not isinstance(self.fan_only, bool):
+            raise ConfigError(f"fan_only must be true or false, got {self.fan_only!r}")
         if self.max_side is not None and self.max_side < 1:
             raise ConfigError(f"max_side must be >= 1, got {self.max_side}")
 
@@ -50,6 +62,9 @@ class ProposalConfig:
 class Proposals:
     boxes: np.ndarray  # (N, 4) float32 xyxy frame pixels, best first
     scores: np.ndarray  # (N,) float32 objectness
+    range_down: bool = (
+        False  # the engine flipped the frame (its range runs down the image) and the boxes back
+    )
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])

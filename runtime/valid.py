@@ -1,0 +1,178 @@
+"""The valid region of a frame: the pixels where the sonar has data (its fan). numpy only.
+
+Three ways to know it, from the most to the least exact:
+
+- **A polar fan** (:func:`fan_mask`): a geometry (runtime/sources/fan.py makes one for ARIS recordings
+  and ProjectedSonarImage beams) and the fan's range and bearing window. A pixel is inside when its
+  centre's range ``r`` and bearing ``b`` (``FanGeometry.range_bearing``) satisfy ``r_lo <= r < r_hi``
+  and ``b_lo <= b < b_hi``, the same rule as the fan lookup table (``FanMap.mask``), so the two agree
+  pixel for pixel. Cached per (geometry, shape, window).
+- **A frame with a FanGeometry and no window** (a Frame received over Zenoh, a bag's frame): the
+  polar hull of its non-zero pixels, i.e. :func:`fan_mask` over the smallest range and bearing window
+  that holds every non-zero pixel's centre (closed at both ends). Dark water inside the fan is inside
+  the hull; a fan image whose samples are all non-zero gives exactly ``FanMap.mask``.
+  :class:`RegionCache` keeps one hull per (geometry, shape) and widens it when a later frame has a
+  non-zero pixel outside it (it never shrinks), so the mask is computed once per geometry.
+- **A frame without geometry** (PNG, sensor_msgs Image): :func:`span_mask`, the pixels lying both
+  between the first and the last non-zero pixel of their row and between the first and the last
+  non-zero pixel of their column. A fan of aperture below 180 degrees with its apex outside the image
+  (or on its edge) meets every column in one interval, so dark water inside the fan (a gap in a row or
+  a column with non-zero pixels on both sides) is kept, and the black below the near arc (outside the
+  column intervals) is not. On the 249 val frames all 511 object boxes' centres lie inside it (94.0%
+  of their pixels: boxes reach past the fan's edge), and 0.001% of its pixels are zero.
+
+A frame with no non-zero pixel has an empty region (the engine then returns no proposals).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+
+import numpy as np
+
+from ..protocol.messages import FanGeometry
+
+__all__ = ["RegionCache", "block_mask", "centres_inside", "fan_mask", "polar_grid", "span_mask"]
+
+_CACHE_SIZE = 8
+_lock = threading.Lock()
+_grids: OrderedDict[tuple, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+_fans: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+
+def _geometry_key(g: FanGeometry, shape: tuple[int, int]) -> tuple:
+    return (float(g.apex_x), float(g.apex_y), float(g.metres_per_pixel), float(g.orientation_deg), *shape)
+
+
+def _cached(cache: OrderedDict, key: tuple, make):
+    with _lock:
+        hit = cache.get(key)
+        if hit is not None:
+            cache.move_to_end(key)
+            return hit
+    value = make()
+    with _lock:
+        cache[key] = value
+        while len(cache) > _CACHE_SIZE:
+            cache.popitem(last=False)
+    return value
+
+
+def polar_grid(geometry: FanGeometry, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Range (m) and bearing (deg) of every pixel centre of a ``shape`` frame: two float64 (H, W)
+    arrays, read-only, cached per (geometry, shape)."""
+
+    def make():
+        h, w = shape
+        x = np.arange(w, dtype=np.float64)[None, :] + 0.5
+        y = np.arange(h, dtype=np.float64)[:, None] + 0.5
+        r, b = geometry.range_bearing(x, y)
+        r, b = np.broadcast_to(r, shape).copy(), np.broadcast_to(b, shape).copy()
+        r.setflags(write=False)
+        b.setflags(write=False)
+        return r, b
+
+    return _cached(_grids, _geometry_key(geometry, shape), make)
+
+
+def fan_mask(
+    geometry: FanGeometry,
+    shape: tuple[int, int],
+    ranges: tuple[float, float],
+    bearings: tuple[float, float],
+    closed: bool = False,
+) -> np.ndarray:
+    """Bool (H, W), read-only: pixels whose centre lies in the polar window ``ranges`` (m) x
+    ``bearings`` (deg), half-open (``lo <= v < hi``, as ``FanMap``) or ``closed`` (``lo <= v <= hi``).
+    Cached per (geometry, shape, window)."""
+
+    def make():
+        r, b = polar_grid(geometry, shape)
+        if closed:
+            m = (r >= ranges[0]) & (r <= ranges[1]) & (b >= bearings[0]) & (b <= bearings[1])
+        else:
+            m = (r >= ranges[0]) & (r < ranges[1]) & (b >= bearings[0]) & (b < bearings[1])
+        m.setflags(write=False)
+        return m
+
+    key = (*_geometry_key(geometry, shape), *map(float, ranges), *map(float, bearings), closed)
+    return _cached(_fans, key, make)
+
+
+def _hull(nonzero: np.ndarray, geometry: FanGeometry) -> np.ndarray:
+    """The closed polar window of the non-zero pixels' centres, as a mask."""
+    if not nonzero.any():
+        return np.zeros(nonzero.shape, bool)
+    r, b = polar_grid(geometry, nonzero.shape)
+    rs, bs = r[nonzero], b[nonzero]
+    return fan_mask(geometry, nonzero.shape, (rs.min(), rs.max()), (bs.min(), bs.max()), closed=True)
+
+
+def span_mask(image: np.ndarray) -> np.ndarray:
+    """Bool (H, W): pixels between the first and last non-zero pixel of both their row and their
+    column (module docstring). All False for a frame without a non-zero pixel."""
+    nz = np.asarray(image) != 0
+    h, w = nz.shape
+    rows, cols = nz.any(axis=1), nz.any(axis=0)
+    # first and last non-zero index of each row / column (rows without one: an empty span)
+    r_lo = np.where(rows, nz.argmax(axis=1), w)
+    r_hi = np.where(rows, w - 1 - nz[:, ::-1].argmax(axis=1), -1)
+    c_lo = np.where(cols, nz.argmax(axis=0), h)
+    c_hi = np.where(cols, h - 1 - nz[::-1].argmax(axis=0), -1)
+    xs, ys = np.arange(w)[None, :], np.arange(h)[:, None]
+    return (xs >= r_lo[:, None]) & (xs <= r_hi[:, None]) & (ys >= c_lo[None, :]) & (ys <= c_hi[None, :])
+
+
+class RegionCache:
+    """The valid region of each frame an engine sees (module docstring): with a geometry, the polar
+    hull of the non-zero pixels, kept per (geometry, shape) and widened when needed; without one,
+    :func:`span_mask` of the frame. Thread-safe; at most :data:`_CACHE_SIZE` geometries kept."""
+
+    def __init__(self) -> None:
+        self._hulls: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def region(self, image: np.ndarray, geometry: FanGeometry | None = None) -> np.ndarray:
+        """Bool (H, W) valid region of ``image`` (do not write to it)."""
+        if geometry is None:
+            return span_mask(image)
+        nz = np.asarray(image) != 0
+        key = _geometry_key(geometry, nz.shape)
+        with self._lock:
+            hull = self._hulls.get(key)
+            if hull is not None:
+                self._hulls.move_to_end(key)
+        if hull is not None and not (nz & ~hull).any():
+            return hull
+        if hull is not None:
+            nz |= hull  # widen: the hull of this frame's pixels and every earlier frame's
+        hull = _hull(nz, geometry)
+        with self._lock:
+            self._hulls[key] = hull
+            while len(self._hulls) > _CACHE_SIZE:
+                self._hulls.popitem(last=False)
+        return hull
+
+
+def block_mask(mask: np.ndarray, factor: int) -> np.ndarray:
+    """The mask of a working frame box-averaged by ``factor`` (runtime/pixels.py): a working pixel is
+    valid when at least half of its ``factor`` x ``factor`` block is."""
+    if factor == 1:
+        return mask
+    h, w = mask.shape[0] // factor, mask.shape[1] // factor
+    blocks = mask[: h * factor, : w * factor].reshape(h, factor, w, factor)
+    return blocks.mean(axis=(1, 3)) >= 0.5
+
+
+def centres_inside(boxes: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Bool (N,): the centre of each box (xyxy, ``mask``'s pixels) lies on a True pixel of ``mask``
+    (a centre on a pixel boundary belongs to the pixel right of / below it; outside the frame: False)."""
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    h, w = mask.shape
+    cx = np.floor((b[:, 0] + b[:, 2]) * np.float32(0.5)).astype(np.int64)
+    cy = np.floor((b[:, 1] + b[:, 3]) * np.float32(0.5)).astype(np.int64)
+    ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+    out = np.zeros(b.shape[0], bool)
+    out[ok] = mask[cy[ok], cx[ok]]
+    return out
