@@ -18,8 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..runtime.argtypes import non_negative_int, positive_int, top_k, unit_float
-from ..runtime.contract import DEFAULT_KEYS, DEFAULTS_KEY, RESCORER_KEY
-from ..runtime.errors import SonarRuntimeError
+from ..runtime.contract import DEFAULT_KEYS, DEFAULTS_KEY, INTENSITY_KEY, RESCORER_KEY
+from ..runtime.errors import ConfigError, SonarRuntimeError
+from ..runtime.normalize import Intensity
 from .errors import CheckpointError, ExportError
 
 # Largest |difference| the exactness checks accept. float32 sums of 24 x 24 x C products come out a few
@@ -32,7 +33,14 @@ TOLERANCE = 5e-5
 DEFAULT_FIELDS = dict(
     zip(
         DEFAULT_KEYS,
-        ("default_top_k", "default_nms", "default_pre_nms", "default_rescore", "default_max_side"),
+        (
+            "default_top_k",
+            "default_nms",
+            "default_pre_nms",
+            "default_rescore",
+            "default_max_side",
+            "default_fan_only",
+        ),
         strict=True,
     )
 )
@@ -53,6 +61,8 @@ class ExportConfig:
     rescorer: str | None = None  # rescorer checkpoint (sonar-train-rescore): written as NAME.rescore.onnx
     default_rescore: int | None = None
     default_max_side: int | None = None
+    default_fan_only: bool | None = None  # stored as the model's fan_only default (absent: off)
+    intensity: str | None = None  # JSON parameters of the intensity normalisation ("{}": the contract's)
 
 
 def parse_args(argv=None) -> ExportConfig:
@@ -87,7 +97,34 @@ def parse_args(argv=None) -> ExportConfig:
         type=non_negative_int,
         help="working size stored in the model: longer frames are downscaled to it (0: never)",
     )
+    p.add_argument(
+        "--default-fan-only",
+        action="store_const",
+        const=True,
+        help="store in the model: drop proposals centred outside the frame's fan (runtime/valid.py)",
+    )
+    p.add_argument(
+        "--intensity",
+        nargs="?",
+        const="{}",
+        metavar="JSON",
+        help="store in the model: normalise each frame's intensity (runtime/normalize.py) with the "
+        "contract's parameters, or those given as a JSON object, e.g. '{\"center\": 70}'",
+    )
     return ExportConfig(**vars(p.parse_args(argv)))
+
+
+def intensity_metadata(cfg: ExportConfig) -> str | None:
+    """The ``intensity`` metadata value --intensity asks for (None: not asked)."""
+    if cfg.intensity is None:
+        return None
+    try:
+        given = json.loads(cfg.intensity)
+        if not isinstance(given, dict):
+            raise TypeError(f"a JSON {type(given).__name__}, not an object")
+        return Intensity(**given).to_json()
+    except (ValueError, TypeError, ConfigError) as exc:
+        raise ExportError(f"--intensity: invalid parameters ({exc})") from None
 
 
 def run(cfg: ExportConfig) -> int:
@@ -102,6 +139,9 @@ def run(cfg: ExportConfig) -> int:
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
     net = build_net(model, windows, blob["normalization"])
     meta = metadata(blob, windows, given_defaults(cfg))
+    norm = intensity_metadata(cfg)
+    if norm is not None:
+        meta[INTENSITY_KEY] = norm
     if cfg.rescorer:  # written first: a model never names a rescorer file that is not there
         meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out)
     elif cfg.default_rescore:
@@ -160,6 +200,9 @@ def with_rescorer(cfg: ExportConfig) -> int:
         raise ExportError(f"{src}: cannot read it ({exc})") from None
     out, meta = Path(cfg.output), dict(info.metadata)
     meta[DEFAULTS_KEY] = json.dumps(given_defaults(cfg, info.defaults))
+    norm = intensity_metadata(cfg)
+    if norm is not None:
+        meta[INTENSITY_KEY] = norm
     meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out)
     write_onnx(proto, meta, out)
     print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {info.model_id})")

@@ -50,6 +50,8 @@ class DetectConfig:
     bag: str | None = None
     topic: str | None = None
     precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
+    fan_only: bool | None = None  # None: the model's default (off unless its metadata says so)
+    range_down: bool | None = None  # None: as each frame's geometry says (no geometry: range runs up)
 
 
 def parse_args(argv=None) -> DetectConfig:
@@ -89,6 +91,18 @@ def parse_args(argv=None) -> DetectConfig:
         metavar="PX",
         help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
     )
+    p.add_argument(
+        "--fan-only",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="no proposal centred outside the frame's fan (runtime/valid.py; default: the model's, off)",
+    )
+    p.add_argument(
+        "--range-down",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="frames drawn with range running down: flipped for the network (default: as the geometry says)",
+    )
     add_precision_argument(p)
     a = p.parse_args(argv)
     if a.list is not None and a.images is None:
@@ -110,6 +124,8 @@ def parse_args(argv=None) -> DetectConfig:
         a.bag,
         a.topic,
         a.precision,
+        a.fan_only,
+        a.range_down,
     )
 
 
@@ -154,7 +170,7 @@ def detect_line(engine: Engine, frame: SourceFrame, pcfg: ProposalConfig) -> tup
     error = frame.error
     if frame.image is not None and error is None:
         try:
-            props = engine.propose(frame.image, pcfg)
+            props = engine.propose(frame.image, pcfg, frame.geometry)
         except ImageError as exc:
             error = str(exc)
     if error is not None or frame.image is None:
@@ -175,6 +191,8 @@ def run(cfg: DetectConfig) -> int:
             nms_iou=cfg.nms,
             rescore=cfg.rescore,
             max_side=cfg.max_side,
+            fan_only=cfg.fan_only,
+            range_down=cfg.range_down,
         )
     except SonarRuntimeError as exc:
         print(f"sonar-detect: error: {exc}", file=sys.stderr)

@@ -303,13 +303,20 @@ class Engine:
         r = cfg.rescore if self.second is not None else 0
         if self.second is None or r == 0:
             p = _suppress(boxes[idx], scores[idx], cfg, self.suppress)
-        else:  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
+        elif (
+            not cfg.fan_only
+        ):  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
             kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)), self.suppress)
             p = self.second.rescore(x, kept, cfg)
+        else:  # refined boxes may move out of the fan: twice as many kept, those moved out dropped, then top_k
+            wide = _widen(cfg.top_k, r)
+            kept = _suppress(
+                boxes[idx], scores[idx], replace(cfg, top_k=None if wide is None else 2 * wide), self.suppress
+            )
+            p = self.second.rescore(x, kept, replace(cfg, top_k=None))
+            keep = np.flatnonzero(centres_inside(to_frame(p.boxes, f), valid))[: cfg.top_k]  # type: ignore[arg-type]
+            p = Proposals(p.boxes[keep], p.scores[keep])
         out = to_frame(p.boxes, f)
-        if cfg.fan_only and self.second is not None and r > 0:  # refined boxes may have moved out
-            keep = centres_inside(out, valid)  # type: ignore[arg-type]
-            out, p = out[keep], Proposals(p.boxes[keep], p.scores[keep])
         if down:
             out = _flip_boxes(out, h)
         return Proposals(np.ascontiguousarray(out, np.float32), p.scores, down)

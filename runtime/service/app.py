@@ -73,6 +73,7 @@ class Service:
             pre_nms=cfg.pre_nms,
             rescore=cfg.rescore,
             max_side=cfg.max_side,
+            fan_only=cfg.fan_only,
         )
         self.stats = Stats()
         self.slots = LatestSlots()
@@ -205,7 +206,7 @@ class Service:
         f = item.frame
         t0 = time.monotonic_ns()
         try:
-            props = engine.propose(f.image, self.proposal_config)
+            props = engine.propose(f.image, self.proposal_config, f.geometry)
             boxes, scores = props.boxes[:MAX_PROPOSALS], props.scores[:MAX_PROPOSALS]
             rng, bearing = f.geometry.boxes_range_bearing(boxes) if f.geometry is not None else (None, None)
             ns = time.monotonic_ns() - t0

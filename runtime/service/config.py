@@ -53,6 +53,7 @@ class ServiceConfig:
     pre_nms: int | None = None  # None: the model's recommended value, else 6000
     rescore: int | None = None  # None: the model's recommended number of re-ranked proposals
     max_side: int | None = None  # None: the model's working size; 0: never downscale
+    fan_only: bool | None = None  # None: the model's default (off unless its metadata says so)
     threads: int = 1
     precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
     # keys
@@ -187,6 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=non_negative_int,
         metavar="PX",
         help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
+    )
+    e.add_argument(
+        "--fan-only",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="no proposal centred outside the frame's fan (runtime/valid.py; default: the model's, off)",
     )
     e.add_argument(
         "--threads",

@@ -1,0 +1,98 @@
+"""Intensity normalisation (runtime/normalize.py): hand-computed values, offset and scale invariance over
+issue 30's ranges, statistics over the valid pixels only, a frame without valid pixels."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sonar_proposals.runtime.contract import INTENSITY_CENTER, INTENSITY_SPREAD
+from sonar_proposals.runtime.errors import ConfigError
+from sonar_proposals.runtime.normalize import Intensity, percentiles
+
+
+def test_hand_computed_values():
+    x = np.arange(11, dtype=np.float32)[None, :]  # 0..10: p10 = 1, median 5, p90 = 9 (numpy's linear)
+    n = Intensity(center=69.0, spread=85.0)
+    assert n.stats(x) == (5.0, 8.0)
+    y = n.apply(x)
+    # 69 + 85 * (x - 5) / 8
+    np.testing.assert_allclose(y[0, [1, 5, 9, 0]], [26.5, 69.0, 111.5, 15.875])
+    assert percentiles(np.array([0, 10, 20, 30], np.uint8), (10.0, 50.0)) == pytest.approx((3.0, 15.0))
+
+
+def test_histogram_percentiles_equal_numpys():
+    rng = np.random.default_rng(0)
+    for values in (rng.integers(0, 256, 1001), rng.integers(0, 65536, 77).astype(np.float32), np.array([7])):
+        qs = (0.0, 10.0, 37.5, 50.0, 90.0, 100.0)
+        assert percentiles(values, qs) == tuple(np.percentile(values.astype(np.float64), qs))
+    floats = rng.normal(0.3, 0.1, 500).astype(np.float32)  # not integers: numpy's own path
+    assert percentiles(floats, (10.0, 90.0)) == tuple(np.percentile(floats.astype(np.float64), (10.0, 90.0)))
+
+
+def _fan(h=60, w=50, seed=1):
+    """A frame with a fan-shaped valid region (a triangle) of dark-water-to-bright values, black outside."""
+    rng = np.random.default_rng(seed)
+    ys, xs = np.mgrid[0:h, 0:w]
+    valid = np.abs(xs - w / 2) < (h - ys) * 0.4
+    x = np.where(valid, rng.gamma(2.0, 12.0, (h, w)), 0).astype(np.float32)
+    return x, valid
+
+
+@pytest.mark.parametrize("scale", [0.25, 0.5, 1.0, 2.0, 4.0])
+@pytest.mark.parametrize("offset", [-32.0, -10.0, 0.0, 10.0, 32.0])
+def test_offset_and_scale_do_not_change_the_valid_pixels(scale, offset):
+    """f(a x + b) == f(x) on the valid pixels, a in x0.25..x4, b in +-32 levels (+-10 dB of ARIS's 0-80 dB in
+    255 levels), for unclipped values: percentiles commute with an increasing affine map."""
+    x, valid = _fan()
+    n = Intensity()
+    ref = n.apply(x, valid)
+    got = n.apply(x * np.float32(scale) + np.float32(offset), valid)
+    np.testing.assert_allclose(got[valid], ref[valid], rtol=0, atol=1e-3)
+    assert (got[~valid] == 0).all()
+    assert abs(np.median(ref[valid]) - INTENSITY_CENTER) < 1e-3  # the median goes to center
+
+
+def test_saturation_breaks_invariance_only_where_pixels_saturate():
+    """A uint8 sensor clips at 255: x4 of a fan whose valid pixels stay below 64 keeps the result (up to
+    the 8-bit rounding); x4 of one whose upper tenth exceeds 64 saturates p90 and changes it."""
+    x, valid = _fan()
+    low = np.minimum(x, 63).round()
+    n = Intensity()
+    ref = n.apply(low, valid)
+    got = n.apply(np.clip(low * 4, 0, 255), valid)
+    np.testing.assert_allclose(got[valid], ref[valid], atol=1e-3)  # integers x4: exact
+    bright = np.where(valid, low + 40, 0)  # p90 above 64: saturates at x4
+    assert np.percentile(bright[valid] * 4, 90) > 255
+    diff = np.abs(n.apply(np.clip(bright * 4, 0, 255), valid) - n.apply(bright, valid))[valid]
+    assert diff.max() > 10
+
+
+def test_statistics_ignore_pixels_outside_the_valid_region():
+    x, valid = _fan()
+    n = Intensity()
+    ref = n.apply(x, valid)
+    lit = np.where(valid, x, 200.0).astype(np.float32)  # the black outside the fan made bright
+    got = n.apply(lit, valid)
+    np.testing.assert_array_equal(got, ref)
+    assert n.stats(x, valid) == n.stats(x[valid][None, :])
+    assert n.stats(x) != n.stats(x, valid)  # the black outside would move them
+
+
+def test_a_frame_without_valid_pixels():
+    x = np.full((8, 9), 50, np.float32)
+    none = np.zeros(x.shape, bool)
+    n = Intensity(outside=-1.0)
+    assert n.stats(x, none) == (0.0, 0.0)
+    assert (n.apply(x, none) == -1.0).all()
+    flat = n.apply(x)  # one value everywhere: range 0 counts as min_range, the median maps to center
+    assert (flat == np.float32(INTENSITY_CENTER)).all()
+
+
+def test_metadata_round_trip_and_bad_values():
+    n = Intensity(low=5.0, high=95.0, center=70.0)
+    assert Intensity.from_json(n.to_json()) == n
+    assert Intensity.from_json("{}") == Intensity()
+    assert Intensity().spread == INTENSITY_SPREAD
+    for bad in ('{"name": "other"}', '{"version": 2}', '{"low": 60}', '{"spread": 0}', "[1]", "{", '{"x": 1}'):
+        with pytest.raises(ConfigError):
+            Intensity.from_json(bad)

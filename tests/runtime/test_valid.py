@@ -1,0 +1,159 @@
+"""The valid region of each source's geometry (runtime/valid.py) against hand-computed fans, and the engine's
+fan_only: no proposal centred outside it, the best K inside kept, no valid pixel gives no proposal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sonar_proposals.protocol import FanGeometry
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.png import read_png
+from sonar_proposals.runtime.sources.aris import aris_bearings_deg, open_aris
+from sonar_proposals.runtime.sources.fan import fan_map
+from sonar_proposals.runtime.sources.projected import projected_fan
+from sonar_proposals.runtime.valid import RegionCache, block_mask, centres_inside, fan_mask, span_mask
+
+REF_ARIS = Path(__file__).resolve().parents[2].parent / "shared" / "ref" / "aris" / "sample.aris"
+
+
+def _tiny_fan():
+    # 8 beams at -7..7 deg, 2 deg apart: cells -8..8 deg (16 deg aperture); ranges 1..3 m in 10 cells
+    return fan_map(np.linspace(-7, 7, 8), unit="deg", range_start=1.0, range_stop=3.0, n_ranges=10, height=40)
+
+
+def test_fan_mask_is_the_fan_lookup_tables_and_the_hand_computed_sector():
+    fmap = _tiny_fan()
+    g, shape = fmap.geometry, fmap.shape
+    mask = fan_mask(g, shape, (1.0, 3.0), (-8.0, 8.0))
+    np.testing.assert_array_equal(mask, fmap.mask)
+    # by hand: (16 / 360) * pi * (3^2 - 1^2) m^2 = 1.1170 m^2 of 0.050243^2 m^2 pixels = 442.5 pixels
+    assert abs(int(mask.sum()) - 442.5) <= 0.02 * 442.5
+    # the centre column runs from range 3 m (row 0) to 1 m: 2 m / 0.050243 m = 39.8 rows, all 40 here
+    assert mask[:, shape[1] // 2].sum() == 40
+    assert fan_mask(g, shape, (1.0, 3.0), (-8.0, 8.0)) is mask  # cached per geometry and window
+    assert not fan_mask(g, shape, (1.0, 3.0), (40.0, 50.0)).any()  # no pixel at those bearings (the corners: 21.6)
+
+
+def test_polar_hull_of_a_fan_image_with_geometry():
+    fmap = _tiny_fan()
+    image = fmap.convert(np.full((10, 8), 9, np.uint8))  # every sample non-zero
+    cache = RegionCache()
+    np.testing.assert_array_equal(cache.region(image, fmap.geometry), fmap.mask)
+    dark = fmap.convert(np.pad(np.full((10, 6), 9, np.uint8), ((0, 0), (1, 1))))  # the outer beams are black
+    again = cache.region(dark, fmap.geometry)
+    np.testing.assert_array_equal(again, fmap.mask)  # the hull is kept per geometry, never shrinks
+    fresh = RegionCache().region(dark, fmap.geometry)  # a new cache: the hull of the lit beams only
+    assert fresh.sum() < fmap.mask.sum() and (fresh <= fmap.mask).all()
+    water = fmap.convert(np.pad(np.full((2, 8), 9, np.uint8), ((8, 0), (0, 0))))  # near side black ...
+    water[-1, 8] = 5  # ... but one echo at the near arc: the window spans both, dark water inside
+    hull = RegionCache().region(water, fmap.geometry)
+    assert hull[20].any() and hull.sum() > 0.9 * fmap.mask.sum()
+
+
+def test_projected_sonar_image_beams():
+    bearings = np.radians(np.linspace(-10.0, 10.0, 11))  # cells -11..11 deg
+    beams = np.stack([np.zeros(11), np.sin(bearings), np.cos(bearings)], axis=1)
+    ranges = np.linspace(2.0, 6.0, 21)  # cell centres 0.2 m apart: cells 1.9..6.1 m
+    image, geometry = projected_fan(np.full((21, 11), 0.5, np.float32), beams, ranges, height=60)
+    region = RegionCache().region(image, geometry)
+    expected = fan_mask(geometry, image.shape, (1.9, 6.1), (-11.0, 11.0))
+    assert (region <= expected).all() and (expected & ~region).sum() <= 2  # cell edges vs pixel centres
+    assert abs(int(expected.sum()) - (22 / 360 * np.pi * (6.1**2 - 1.9**2)) / geometry.metres_per_pixel**2) < 0.03 * expected.sum()
+
+
+@pytest.mark.skipif(not REF_ARIS.is_file(), reason="../shared/ref/aris/sample.aris not present")
+def test_aris_recording():
+    with open_aris(REF_ARIS) as f:
+        frame = next(iter(f))
+    h = frame.header
+    bearings = aris_bearings_deg(h)
+    fmap = fan_map(bearings, unit="deg", range_start=h.range_start, range_stop=h.range_stop, n_ranges=h.samples_per_beam)
+    image = fmap.convert(frame.samples)
+    region = RegionCache().region(image, fmap.geometry)
+    assert (region <= fmap.mask).all()  # never beyond the beam table's fan
+    assert region.sum() >= 0.99 * fmap.mask.sum()
+    edges = np.diff(bearings).mean() / 2
+    exact = fan_mask(fmap.geometry, image.shape, (h.range_start, h.range_stop), (bearings[0] - edges, bearings[-1] + edges))
+    assert (exact ^ fmap.mask).sum() <= 0.01 * fmap.mask.sum()
+
+
+def test_span_mask_by_hand():
+    image = np.array(
+        [
+            [0, 0, 0, 0, 0, 0, 0],
+            [0, 5, 3, 8, 4, 6, 0],
+            [0, 2, 0, 0, 0, 3, 0],  # dark water at (2, 2) and (2, 4): echoes on both sides, above and below
+            [0, 0, 7, 0, 2, 0, 0],  # (2, 3), (3, 3): below the near arc (no echo below in column 3)
+            [0, 0, 0, 0, 0, 0, 0],
+        ],
+        np.uint8,
+    )
+    expected = np.zeros(image.shape, bool)
+    expected[1, 1:6] = True
+    expected[2, [1, 2, 4, 5]] = True
+    expected[3, [2, 4]] = True
+    np.testing.assert_array_equal(span_mask(image), expected)
+    assert not span_mask(np.zeros((4, 4), np.uint8)).any()
+
+
+def test_block_mask_and_centres():
+    mask = np.zeros((4, 6), bool)
+    mask[:2, :3] = True
+    mask[2, 3] = True
+    np.testing.assert_array_equal(block_mask(mask, 2), [[True, True, False], [False, False, False]])
+    boxes = np.array([[0, 0, 2, 2], [2, 2, 6, 4], [3, 1, 5, 3], [-4, 0, -1, 1]], np.float32)  # centres (1,1) (4,3) (4,2) out
+    np.testing.assert_array_equal(centres_inside(boxes, mask), [True, False, False, False])
+
+
+@pytest.fixture(scope="module")
+def engine():
+    return Engine("fast", precision="fp32")
+
+
+def test_no_proposal_centred_outside_the_fan_on_val_frames(engine, data_root):
+    names = (data_root / "splits" / "val.txt").read_text().split()[:4]
+    cfg = engine.default_config(fan_only=True)
+    for n in names:
+        image = read_png(data_root / "images" / f"{n}.png")
+        p = engine.propose(image, cfg)
+        assert len(p) == cfg.top_k  # the best K inside, not fewer
+        assert centres_inside(p.boxes, span_mask(image)).all()
+
+
+@pytest.mark.skipif(not REF_ARIS.is_file(), reason="../shared/ref/aris/sample.aris not present")
+def test_no_proposal_centred_outside_the_fan_of_the_aris_sample(engine):
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    frames = list(ArisFrames(REF_ARIS))[:2]
+    off, on = engine.default_config(), engine.default_config(fan_only=True)
+    for f in frames:
+        region = RegionCache().region(f.image, f.geometry)
+        assert not centres_inside(engine.propose(f.image, off, f.geometry).boxes, region).all()  # today
+        p = engine.propose(f.image, on, f.geometry)
+        assert len(p) == on.top_k and centres_inside(p.boxes, region).all()
+        fan = f.geometry.boxes_range_bearing(p.boxes)[1]
+        assert np.abs(fan).max() < 7.6  # bearings within the recording's +-7.5 deg (half a pixel's slack)
+
+
+def test_no_valid_pixel_gives_no_proposals(engine):
+    frame = np.zeros((480, 320), np.uint8)
+    p = engine.propose(frame, engine.default_config(fan_only=True))
+    assert len(p) == 0 and p.boxes.shape == (0, 4) and p.boxes.dtype == np.float32
+    assert len(engine.propose(frame)) == engine.default_config().top_k  # off: as before
+
+
+def test_range_down_flips_the_frame_and_the_boxes_back(engine):
+    rng = np.random.default_rng(3)
+    frame = rng.integers(0, 120, (480, 320)).astype(np.uint8)
+    frame[300:340, 100:160] = 250
+    up = engine.propose(frame)
+    down = engine.propose(frame[::-1], engine.default_config(range_down=True))
+    assert down.range_down and not up.range_down
+    expected = up.boxes.copy()
+    expected[:, 1], expected[:, 3] = 480 - up.boxes[:, 3], 480 - up.boxes[:, 1]
+    np.testing.assert_array_equal(down.boxes, expected)
+    np.testing.assert_array_equal(down.scores, up.scores)
+    apex_top = FanGeometry(160.0, -50.0, 0.01)  # apex above the frame: range runs down, flipped
+    np.testing.assert_array_equal(engine.propose(frame[::-1], None, apex_top).boxes, expected)
