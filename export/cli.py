@@ -107,6 +107,7 @@ def parse_args(argv=None) -> ExportConfig:
         "--intensity",
         nargs="?",
         const="{}",
+        type=intensity_json,
         metavar="JSON",
         help="store in the model: normalise each frame's intensity (runtime/normalize.py) with the "
         "contract's parameters, or those given as a JSON object, e.g. '{\"center\": 70}'",
@@ -114,17 +115,20 @@ def parse_args(argv=None) -> ExportConfig:
     return ExportConfig(**vars(p.parse_args(argv)))
 
 
-def intensity_metadata(cfg: ExportConfig) -> str | None:
-    """The ``intensity`` metadata value --intensity asks for (None: not asked)."""
-    if cfg.intensity is None:
-        return None
+def intensity_json(text: str) -> str:
+    """--intensity's value: JSON parameters of an intensity normalisation, as its metadata value."""
     try:
-        given = json.loads(cfg.intensity)
+        given = json.loads(text)
         if not isinstance(given, dict):
             raise TypeError(f"a JSON {type(given).__name__}, not an object")
         return Intensity(**given).to_json()
     except (ValueError, TypeError, ConfigError) as exc:
-        raise ExportError(f"--intensity: invalid parameters ({exc})") from None
+        raise argparse.ArgumentTypeError(f"invalid parameters ({exc})") from None
+
+
+def intensity_metadata(cfg: ExportConfig) -> str | None:
+    """The ``intensity`` metadata value --intensity asks for (None: not asked)."""
+    return None if cfg.intensity is None else intensity_json(cfg.intensity)
 
 
 def run(cfg: ExportConfig) -> int:

@@ -1,0 +1,77 @@
+"""export-onnx --intensity / --default-fan-only: the keys travel in the model and the engine applies them."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+from sonar_proposals.export.checkpoint import save_checkpoint  # noqa: E402
+from sonar_proposals.export.cli import main  # noqa: E402
+from sonar_proposals.export.networks import ModelConfig, build_model  # noqa: E402
+from sonar_proposals.runtime.contract import INTENSITY_KEY  # noqa: E402
+from sonar_proposals.runtime.engine import Engine  # noqa: E402
+from sonar_proposals.runtime.normalize import Intensity  # noqa: E402
+from sonar_proposals.runtime.windows import WindowConfig  # noqa: E402
+
+WIN = WindowConfig.grid(sizes=(24, 40), aspects=(0.5, 1.0, 2.0))
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    cfg = ModelConfig(arch="tiny", num_outputs=WIN.num_shapes, channels=(8, 8, 8, 6))
+    model = build_model(cfg)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_checkpoint(path, model, cfg, WIN, {"mean": 0.0, "std": 40.0}, {}, {}, "test-intensity")
+    return path
+
+
+def _frame():
+    """A 240 x 200 frame: a fan-like triangle of values 10..60 (never saturating at x4), black outside."""
+    rng = np.random.default_rng(0)
+    ys, xs = np.mgrid[0:240, 0:200]
+    fan = np.abs(xs - 100) < (240 - ys) * 0.4
+    return np.where(fan, rng.integers(10, 61, (240, 200)), 0).astype(np.uint8)
+
+
+def test_without_the_flags_the_model_has_no_intensity_key(tmp_path, checkpoint):
+    assert main([str(checkpoint), "-o", str(tmp_path / "m.onnx"), "--no-check"]) == 0
+    e = Engine(tmp_path / "m.onnx")
+    assert INTENSITY_KEY not in e.info.metadata and e.info.intensity is None
+    assert e.default_config().fan_only is False
+
+
+def test_intensity_and_fan_only_travel_and_are_applied(tmp_path, checkpoint):
+    out = tmp_path / "n.onnx"
+    args = [str(checkpoint), "-o", str(out), "--no-check", "--intensity", '{"center": 70}', "--default-fan-only"]
+    assert main(args) == 0
+    e = Engine(out, precision="fp32")
+    assert e.info.intensity == Intensity(center=70.0)
+    assert json.loads(e.info.metadata[INTENSITY_KEY])["name"] == "fan-median-range"
+    assert e.default_config().fan_only is True and e.default_config(fan_only=False).fan_only is False
+    frame = _frame()
+    ref = e.propose(frame)
+    for changed in (frame * 4, np.where(frame > 0, frame + 20, 0), np.where(frame > 0, frame // 4 + 1, 0)):
+        got = e.propose(changed.astype(np.uint8))  # a gain x4, an offset of +20 levels (black stays black)
+        if changed.max() > 100:  # exact: the percentiles are x4 / +20 exactly (x0.25 rounds to levels)
+            np.testing.assert_allclose(got.scores, ref.scores, atol=1e-5)
+            np.testing.assert_array_equal(got.boxes, ref.boxes)
+        else:
+            assert np.abs(got.scores - ref.scores).max() < 0.05
+    assert main([str(checkpoint), "-o", str(tmp_path / "plain.onnx"), "--no-check"]) == 0
+    plain = Engine(tmp_path / "plain.onnx")
+    assert not np.allclose(plain.maps(frame * 4)[0], plain.maps(frame)[0])  # without the key: raw values
+
+
+def test_bad_intensity_parameters_exit_2(tmp_path, checkpoint, capsys):
+    for bad in ('{"low": 70}', "[1]", "{"):
+        with pytest.raises(SystemExit) as exit_:
+            main([str(checkpoint), "-o", str(tmp_path / "b.onnx"), "--no-check", "--intensity", bad])
+        assert exit_.value.code == 2
+        assert "--intensity: invalid parameters" in capsys.readouterr().err.strip().splitlines()[-1]
+    assert not (tmp_path / "b.onnx").exists()
