@@ -1,0 +1,180 @@
+"""Recall of val frames under other sonars and settings: each change of runtime/perturb.py at several
+strengths, applied to the frame and its boxes, for several models in one run.
+
+    python benchmarks/robustness.py [--model fast --model models/previous/fast-hard-v2/fast.onnx]
+        [--frames 40] [--change scale=0.5,2 --change range] [--fan-only] [--out robustness/]
+        [--data DIR | --synthetic]
+
+For each model (a file or a bundled name; default ``fast``), change and strength: recall @10 / @50 / @100
+of the changed boxes at IoU 0.5 (trainer/eval/metrics.py, pooled over the frames' boxes, as sonar-eval),
+and the share of the best 10 and 50 proposals whose centre lies outside the changed frame's valid
+region (its fan). Each model runs at its own defaults (export-onnx --default-*); ``--fan-only`` adds
+each model again with ``fan_only`` forced on (rows ``MODEL+fan-only``). The change ``range`` has two
+strengths: ``down`` (the frame flipped, given to the engine as it is) and ``flip-back`` (the same frame
+with ``range_down=True``: what the engine does when a frame's geometry puts its apex at the top).
+Writes ``robustness.csv`` (one row per model, change and strength) and ``robustness.png`` (recall @10
+and @50 against strength, one panel per change; matplotlib, the ``eval`` extra) under ``--out``, and
+prints the table. Frames: the first ``--frames`` of ``splits/val.txt`` (bench_data.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from bench_data import add_data_flags, data_root, samples, synthetic
+from sonar_proposals.runtime import perturb
+from sonar_proposals.runtime.argtypes import positive_int
+from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.errors import SonarRuntimeError
+from sonar_proposals.runtime.valid import centres_inside, span_mask
+from sonar_proposals.trainer.eval.metrics import first_hit, recall_at_k
+
+KS = (10, 50, 100)
+OUTSIDE_KS = (10, 50)
+IOU = 0.5
+# change -> (strengths, function(image, boxes, valid, strength) -> perturb.Changed); "none" is the frame as recorded
+CHANGES: dict[str, tuple[tuple, Callable]] = {
+    "none": ((0,), lambda i, b, v, s: perturb.Changed(i, b, v)),
+    "offset_db": ((-20.0, -10.0, 10.0, 20.0), perturb.offset_db),
+    "scale": ((0.25, 0.5, 2.0, 4.0), perturb.scale),
+    "gamma": ((0.4, 0.5, 2.0, 2.5), perturb.gamma),
+    "speckle": ((0.1, 0.3, 0.5), perturb.speckle),
+    "resolution": ((0.5, 0.75, 1.5, 2.0), perturb.resolution),
+    "range": (("down", "flip-back"), lambda i, b, v, s: perturb.range_down(i, b, v)),
+    "aperture_deg": ((14.0, 20.0, 60.0, 130.0), perturb.aperture),
+}
+FIELDS = ["model", "change", "strength", "frames", "boxes", *(f"recall@{k}" for k in KS)]
+FIELDS += [f"outside@{k}" for k in OUTSIDE_KS]
+
+
+def parse_change(text: str) -> tuple[str, tuple]:
+    name, _, values = text.partition("=")
+    if name not in CHANGES:
+        raise argparse.ArgumentTypeError(f"unknown change {name!r} (one of {', '.join(CHANGES)})")
+    if not values:
+        return name, CHANGES[name][0]
+    if name == "range":
+        got = tuple(values.split(","))
+        if not set(got) <= {"down", "flip-back"}:
+            raise argparse.ArgumentTypeError("range strengths are down and flip-back")
+        return name, got
+    try:
+        return name, tuple(float(v) for v in values.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: strengths must be numbers, comma-separated") from None
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap.add_argument("--model", action="append", help="ONNX file or bundled name (repeat; default: fast)")
+    ap.add_argument("--frames", type=positive_int, default=249, help="first N val frames (default: all 249)")
+    ap.add_argument(
+        "--change",
+        action="append",
+        type=parse_change,
+        metavar="NAME[=S1,S2]",
+        help=f"a change and its strengths (repeat; default: every one at its strengths): {', '.join(CHANGES)}",
+    )
+    ap.add_argument("--fan-only", action="store_true", help="also each model with fan_only forced on")
+    ap.add_argument("--out", default="robustness", help="folder for robustness.csv and robustness.png")
+    add_data_flags(ap)
+    return ap.parse_args(argv)
+
+
+def measure(engine: Engine, cfg, frames: list, change: str, strength) -> dict:
+    """One model, change and strength over the frames: recall at KS and the share outside the fan."""
+    fn = CHANGES[change][1]
+    ranks, outside, n_frames = [], {k: [] for k in OUTSIDE_KS}, 0
+    run_cfg = cfg if strength != "flip-back" else type(cfg)(**{**cfg.__dict__, "range_down": True})
+    for i, s in enumerate(frames):
+        valid = span_mask(s.image)
+        extra = {"seed": i} if change == "speckle" else {}
+        c = fn(s.image, s.boxes, valid, strength, **extra)
+        if len(c.boxes) == 0:
+            continue
+        n_frames += 1
+        p = engine.propose(c.image, run_cfg)
+        ranks.append(first_hit(c.boxes, p.boxes, IOU))
+        inside = centres_inside(p.boxes, c.valid)
+        for k in OUTSIDE_KS:
+            outside[k].append(1.0 - inside[:k].mean() if len(inside) else 0.0)
+    r = recall_at_k(np.concatenate(ranks), KS) if ranks else np.full(len(KS), np.nan)
+    row = {"change": change, "strength": strength, "frames": n_frames, "boxes": sum(len(x) for x in ranks)}
+    row.update({f"recall@{k}": float(v) for k, v in zip(KS, r)})
+    row.update({f"outside@{k}": float(np.mean(outside[k])) if outside[k] else float("nan") for k in OUTSIDE_KS})
+    return row
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    changes = [c for c in CHANGES if c != "none" and any(r["change"] == c for r in rows)]
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    cols = min(4, max(1, len(changes)))
+    nrows = max(1, -(-len(changes) // cols))
+    fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 3.2 * nrows), squeeze=False)
+    for ax, change in zip(axes.flat, changes):
+        for m in models:
+            sel = [r for r in rows if r["model"] == m and r["change"] == change]
+            xs = [str(r["strength"]) for r in sel]
+            for k, style in ((10, "-o"), (50, "--s")):
+                ax.plot(xs, [r[f"recall@{k}"] for r in sel], style, label=f"{m} @{k}")
+        ax.set_title(change)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(changes) :]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle("recall (IoU 0.5) under other sonars and settings")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    root = data_root(args)
+    frames = samples(root, "val", args.frames) if root is not None else synthetic(args.frames)
+    changes = dict(args.change) if args.change else {k: v[0] for k, v in CHANGES.items()}
+    changes = {"none": (0,), **changes}
+    try:
+        engines = [(m, Engine(m, precision="fp32")) for m in (args.model or ["fast"])]
+    except SonarRuntimeError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    runs = [(m, e, e.default_config()) for m, e in engines]
+    if args.fan_only:
+        runs += [(f"{m}+fan-only", e, e.default_config(fan_only=True)) for m, e in engines]
+    print(f"{len(frames)} frames from {'val of ' + str(root) if root else 'synthetic'}; IoU {IOU}")
+    rows = []
+    header = f"{'model':<28} {'change':<13} {'strength':>9}  " + "  ".join(f"@{k:<4}" for k in KS)
+    print(header + "  " + "  ".join(f"out@{k}" for k in OUTSIDE_KS))
+    for change, strengths in changes.items():
+        for strength in strengths:
+            for label, engine, cfg in runs:
+                row = {"model": label, **measure(engine, cfg, frames, change, strength)}
+                rows.append(row)
+                figs = "  ".join(f"{row[f'recall@{k}']:.3f}" for k in KS)
+                outs = "  ".join(f"{row[f'outside@{k}']:.3f}" for k in OUTSIDE_KS)
+                print(f"{label:<28} {change:<13} {strength!s:>9}  {figs}  {outs}", flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "robustness.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    plot(rows, out / "robustness.png")
+    print(f"wrote {out / 'robustness.csv'} and {out / 'robustness.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
