@@ -45,7 +45,7 @@ from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
 from .suppress import Suppressor
-from .valid import RegionCache, block_mask, centres_inside
+from .valid import FanTest, InsideCache, RegionCache, block_mask, flip_boxes, range_runs_down, span_mask
 
 __all__ = [
     "DEFAULT_NMS",
@@ -61,7 +61,6 @@ __all__ = [
 ]
 
 WINDOW_CACHE_BYTES = 64 << 20  # window tables kept (a 768 x 768 frame's: ~14 MB with 21 shapes)
-INSIDE_CACHE = 8  # in-region window index tables kept (one per frame size and region)
 
 
 @dataclass
@@ -190,7 +189,7 @@ class Engine:
         )
         self.suppress = Suppressor()
         self.regions = RegionCache()
-        self._inside: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._inside = InsideCache()
 
     @property
     def model_id(self) -> str:
@@ -282,11 +281,15 @@ class Engine:
         cfg = config or self.default_config()
         image = check_image(image)
         h = image.shape[0]
-        down = _range_down(cfg, geometry, h)
-        need = cfg.fan_only or self.info.intensity is not None
-        valid = None
-        if need:
-            valid = region if region is not None else self.regions.region(image, geometry)
+        down = range_runs_down(cfg.range_down, geometry, h)
+        valid, window = None, None
+        if cfg.fan_only or self.info.intensity is not None:
+            if region is not None:
+                valid = region
+            elif geometry is not None:
+                valid, window = self.regions.hull(image, geometry)
+            else:
+                valid = span_mask(image)
             if valid.shape != image.shape:
                 raise ImageError(f"valid region of shape {valid.shape} for a frame of shape {image.shape}")
             if cfg.fan_only and not valid.any():
@@ -295,8 +298,10 @@ class Engine:
             image, valid = image[::-1], None if valid is None else valid[::-1]
         x, f = self.working(image, cfg, valid)
         boxes, scores = self.first.scored_windows(x)
+        test = None
         if cfg.fan_only:
-            inside = self._inside_windows(boxes, valid, f)  # type: ignore[arg-type]
+            test = FanTest(valid, geometry, window, h if down else None)  # type: ignore[arg-type]
+            inside = self._inside.get(test, boxes, f)
             idx = inside[candidates(scores[inside], cfg)]
         else:
             idx = candidates(scores, cfg)
@@ -304,36 +309,22 @@ class Engine:
         if self.second is None or r == 0:
             p = _suppress(boxes[idx], scores[idx], cfg, self.suppress)
         elif (
-            not cfg.fan_only
+            test is None
         ):  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
             kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)), self.suppress)
             p = self.second.rescore(x, kept, cfg)
         else:  # refined boxes may move out of the fan: twice as many kept, those moved out dropped, then top_k
             wide = _widen(cfg.top_k, r)
-            kept = _suppress(
-                boxes[idx], scores[idx], replace(cfg, top_k=None if wide is None else 2 * wide), self.suppress
+            more = replace(cfg, top_k=None if wide is None else 2 * wide)
+            p = self.second.rescore(
+                x, _suppress(boxes[idx], scores[idx], more, self.suppress), replace(cfg, top_k=None)
             )
-            p = self.second.rescore(x, kept, replace(cfg, top_k=None))
-            keep = np.flatnonzero(centres_inside(to_frame(p.boxes, f), valid))[: cfg.top_k]  # type: ignore[arg-type]
+            keep = np.flatnonzero(test(to_frame(p.boxes, f)))[: cfg.top_k]
             p = Proposals(p.boxes[keep], p.scores[keep])
         out = to_frame(p.boxes, f)
         if down:
-            out = _flip_boxes(out, h)
+            out = flip_boxes(out, h)
         return Proposals(np.ascontiguousarray(out, np.float32), p.scores, down)
-
-    def _inside_windows(self, boxes: np.ndarray, valid: np.ndarray, f: int) -> np.ndarray:
-        """Indices of the windows (a cached table, working pixels) centred inside ``valid`` (frame
-        pixels), cached per (table, region) for the last :data:`INSIDE_CACHE` pairs."""
-        key = (valid.shape, f, boxes.shape[0], hash(np.packbits(valid).tobytes()))
-        hit = self._inside.get(key)
-        if hit is not None:
-            self._inside.move_to_end(key)
-            return hit
-        idx = np.flatnonzero(centres_inside(to_frame(boxes, f), valid))
-        self._inside[key] = idx
-        while len(self._inside) > INSIDE_CACHE:
-            self._inside.popitem(last=False)
-        return idx
 
     def objectness_map(self, image: np.ndarray, config: ProposalConfig | None = None) -> np.ndarray:
         """Per-pixel objectness for display: each level's best shape, upsampled bilinearly to the frame
@@ -350,21 +341,6 @@ class Engine:
             xs = w_cfg.centres(best.shape[1], lv) * np.float32(f)
             out = np.maximum(out, _bilinear(best, ys, xs, h, w))
         return out
-
-
-def _range_down(cfg: ProposalConfig, geometry: FanGeometry | None, height: int) -> bool:
-    """Whether range runs down the frame: ``cfg.range_down`` when given, else the geometry's apex lies
-    above the frame's middle row (no geometry: False)."""
-    if cfg.range_down is not None:
-        return cfg.range_down
-    return geometry is not None and float(geometry.apex_y) < height / 2.0
-
-
-def _flip_boxes(boxes: np.ndarray, height: int) -> np.ndarray:
-    """Boxes of a frame flipped top to bottom, in the unflipped frame's pixels."""
-    out = np.array(boxes, np.float32, copy=True).reshape(-1, 4)
-    out[:, 1], out[:, 3] = height - boxes[:, 3], height - boxes[:, 1]
-    return out
 
 
 def _widen(top_k: int | None, r: int) -> int | None:

@@ -74,7 +74,9 @@ def gamma(image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, g: float) -> 
     return Changed(_values(image, valid, v), boxes, valid)
 
 
-def speckle(image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, rel_std: float, seed: int = 0) -> Changed:
+def speckle(
+    image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, rel_std: float, seed: int = 0
+) -> Changed:
     rng = np.random.default_rng(seed)
     n = int(valid.sum())
     r = rng.rayleigh(1.0 / math.sqrt(math.pi / 2.0), n)  # mean 1

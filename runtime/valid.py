@@ -33,7 +33,20 @@ import numpy as np
 
 from ..protocol.messages import FanGeometry
 
-__all__ = ["RegionCache", "block_mask", "centres_inside", "fan_mask", "polar_grid", "span_mask"]
+__all__ = [
+    "FanTest",
+    "InsideCache",
+    "RegionCache",
+    "Window",
+    "block_mask",
+    "centres_inside",
+    "fan_mask",
+    "flip_boxes",
+    "in_window",
+    "polar_grid",
+    "range_runs_down",
+    "span_mask",
+]
 
 _CACHE_SIZE = 8
 _lock = threading.Lock()
@@ -100,13 +113,23 @@ def fan_mask(
     return _cached(_fans, key, make)
 
 
-def _hull(nonzero: np.ndarray, geometry: FanGeometry) -> np.ndarray:
-    """The closed polar window of the non-zero pixels' centres, as a mask."""
+Window = tuple[float, float, float, float]  # (range_lo, range_hi, bearing_lo, bearing_hi), closed
+
+
+def _hull(nonzero: np.ndarray, geometry: FanGeometry) -> tuple[np.ndarray, Window | None]:
+    """The closed polar window of the non-zero pixels' centres, as a mask, and the window itself."""
     if not nonzero.any():
-        return np.zeros(nonzero.shape, bool)
+        return np.zeros(nonzero.shape, bool), None
     r, b = polar_grid(geometry, nonzero.shape)
     rs, bs = r[nonzero], b[nonzero]
-    return fan_mask(geometry, nonzero.shape, (rs.min(), rs.max()), (bs.min(), bs.max()), closed=True)
+    w = (float(rs.min()), float(rs.max()), float(bs.min()), float(bs.max()))
+    return fan_mask(geometry, nonzero.shape, w[:2], w[2:], closed=True), w
+
+
+def in_window(geometry: FanGeometry, window: Window, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bool: points (pixel coordinates) whose range and bearing lie in the closed polar ``window``."""
+    r, b = geometry.range_bearing(x, y)
+    return (r >= window[0]) & (r <= window[1]) & (b >= window[2]) & (b <= window[3])
 
 
 def span_mask(image: np.ndarray) -> np.ndarray:
@@ -130,29 +153,31 @@ class RegionCache:
     :func:`span_mask` of the frame. Thread-safe; at most :data:`_CACHE_SIZE` geometries kept."""
 
     def __init__(self) -> None:
-        self._hulls: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._hulls: OrderedDict[tuple, tuple[np.ndarray, Window | None]] = OrderedDict()
         self._lock = threading.Lock()
 
     def region(self, image: np.ndarray, geometry: FanGeometry | None = None) -> np.ndarray:
         """Bool (H, W) valid region of ``image`` (do not write to it)."""
-        if geometry is None:
-            return span_mask(image)
+        return span_mask(image) if geometry is None else self.hull(image, geometry)[0]
+
+    def hull(self, image: np.ndarray, geometry: FanGeometry) -> tuple[np.ndarray, Window | None]:
+        """The polar hull of a frame with geometry: its mask and its window (None: no valid pixel)."""
         nz = np.asarray(image) != 0
         key = _geometry_key(geometry, nz.shape)
         with self._lock:
-            hull = self._hulls.get(key)
-            if hull is not None:
+            hit = self._hulls.get(key)
+            if hit is not None:
                 self._hulls.move_to_end(key)
-        if hull is not None and not (nz & ~hull).any():
-            return hull
-        if hull is not None:
-            nz |= hull  # widen: the hull of this frame's pixels and every earlier frame's
-        hull = _hull(nz, geometry)
+        if hit is not None and not (nz & ~hit[0]).any():
+            return hit
+        if hit is not None:
+            nz |= hit[0]  # widen: the hull of this frame's pixels and every earlier frame's
+        hit = _hull(nz, geometry)
         with self._lock:
-            self._hulls[key] = hull
+            self._hulls[key] = hit
             while len(self._hulls) > _CACHE_SIZE:
                 self._hulls.popitem(last=False)
-        return hull
+        return hit
 
 
 def block_mask(mask: np.ndarray, factor: int) -> np.ndarray:
@@ -175,4 +200,71 @@ def centres_inside(boxes: np.ndarray, mask: np.ndarray) -> np.ndarray:
     ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
     out = np.zeros(b.shape[0], bool)
     out[ok] = mask[cy[ok], cx[ok]]
+    return out
+
+
+class FanTest:
+    """Which boxes are centred inside a frame's valid region: on a True pixel of its mask or, for a
+    frame with geometry and a polar window, at a range and bearing inside that window (exact: a
+    centre inside a valid pixel but past the fan's edge is outside). ``flipped``: the frame's height
+    when the boxes are in the frame flipped top to bottom (the geometry is the unflipped frame's)."""
+
+    def __init__(
+        self,
+        mask: np.ndarray,
+        geometry: FanGeometry | None = None,
+        window: Window | None = None,
+        flipped: int | None = None,
+    ) -> None:
+        self.mask, self.geometry, self.window, self.flipped = mask, geometry, window, flipped
+        if geometry is not None and window is not None:
+            self.key: tuple = ("polar", _geometry_key(geometry, mask.shape), window, flipped)
+        else:
+            self.key = ("mask", mask.shape, hash(np.packbits(mask).tobytes()))
+
+    def __call__(self, boxes: np.ndarray) -> np.ndarray:
+        """Bool (N,) for boxes (N, 4) xyxy in the frame's pixels."""
+        if self.geometry is None or self.window is None:
+            return centres_inside(boxes, self.mask)
+        b = np.asarray(boxes, np.float64).reshape(-1, 4)
+        cx, cy = (b[:, 0] + b[:, 2]) / 2.0, (b[:, 1] + b[:, 3]) / 2.0
+        if self.flipped is not None:
+            cy = self.flipped - cy
+        return np.asarray(in_window(self.geometry, self.window, cx, cy), bool).reshape(-1)
+
+
+class InsideCache:
+    """Indices of the windows of a cached window table centred inside a region (:class:`FanTest`),
+    kept for the last ``size`` (table, region) pairs."""
+
+    def __init__(self, size: int = _CACHE_SIZE) -> None:
+        self.size = size
+        self._idx: OrderedDict[tuple, np.ndarray] = OrderedDict()
+
+    def get(self, test: FanTest, boxes: np.ndarray, factor: int) -> np.ndarray:
+        """``boxes``: the table, in working pixels (``factor``: working to frame pixels)."""
+        key = (test.key, factor, boxes.shape[0])
+        hit = self._idx.get(key)
+        if hit is not None:
+            self._idx.move_to_end(key)
+            return hit
+        idx = np.flatnonzero(test(boxes * np.float32(factor) if factor != 1 else boxes))
+        self._idx[key] = idx
+        while len(self._idx) > self.size:
+            self._idx.popitem(last=False)
+        return idx
+
+
+def range_runs_down(given: bool | None, geometry: FanGeometry | None, height: int) -> bool:
+    """Whether range runs down a frame: ``given`` when not None (``ProposalConfig.range_down``), else
+    the geometry's apex lies above the frame's middle row (no geometry: False)."""
+    if given is not None:
+        return given
+    return geometry is not None and float(geometry.apex_y) < height / 2.0
+
+
+def flip_boxes(boxes: np.ndarray, height: int) -> np.ndarray:
+    """Boxes (N, 4) of a frame flipped top to bottom, in the unflipped frame's pixels (a new array)."""
+    out = np.array(boxes, np.float32, copy=True).reshape(-1, 4)
+    out[:, 1], out[:, 3] = height - boxes[:, 3], height - boxes[:, 1]
     return out

@@ -11,7 +11,7 @@ from sonar_proposals.protocol import FanGeometry
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.png import read_png
 from sonar_proposals.runtime.sources.aris import aris_bearings_deg, open_aris
-from sonar_proposals.runtime.sources.fan import fan_map
+from sonar_proposals.runtime.sources.fan import cell_edges, fan_map
 from sonar_proposals.runtime.sources.projected import projected_fan
 from sonar_proposals.runtime.valid import RegionCache, block_mask, centres_inside, fan_mask, span_mask
 
@@ -126,15 +126,19 @@ def test_no_proposal_centred_outside_the_fan_on_val_frames(engine, data_root):
 def test_no_proposal_centred_outside_the_fan_of_the_aris_sample(engine):
     from sonar_proposals.runtime.sources.frames import ArisFrames
 
-    frames = list(ArisFrames(REF_ARIS))[:2]
+    frames = list(ArisFrames(REF_ARIS))
+    with open_aris(REF_ARIS) as f:
+        h = f.first_header
+    edge = float(np.abs(cell_edges(np.sort(aris_bearings_deg(h)), "bearings")).max())  # 7.487 deg
     off, on = engine.default_config(), engine.default_config(fan_only=True)
     for f in frames:
-        region = RegionCache().region(f.image, f.geometry)
+        region, window = RegionCache().hull(f.image, f.geometry)
         assert not centres_inside(engine.propose(f.image, off, f.geometry).boxes, region).all()  # today
         p = engine.propose(f.image, on, f.geometry)
-        assert len(p) == on.top_k and centres_inside(p.boxes, region).all()
-        fan = f.geometry.boxes_range_bearing(p.boxes)[1]
-        assert np.abs(fan).max() < 7.6  # bearings within the recording's +-7.5 deg (half a pixel's slack)
+        assert len(p) == on.top_k  # the best K inside, not fewer
+        rng, bearing = f.geometry.boxes_range_bearing(p.boxes)
+        assert (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
+        assert (bearing >= window[2] - 1e-4).all() and (bearing <= window[3] + 1e-4).all()  # the hull's window
 
 
 def test_no_valid_pixel_gives_no_proposals(engine):
