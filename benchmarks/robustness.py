@@ -70,7 +70,11 @@ def parse_change(text: str) -> tuple[str, tuple]:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n\n", 1)[1],
+    )
     ap.add_argument("--model", action="append", help="ONNX file or bundled name (repeat; default: fast)")
     ap.add_argument("--frames", type=positive_int, default=249, help="first N val frames (default: all 249)")
     ap.add_argument(
@@ -106,7 +110,9 @@ def measure(engine: Engine, cfg, frames: list, change: str, strength) -> dict:
     r = recall_at_k(np.concatenate(ranks), KS) if ranks else np.full(len(KS), np.nan)
     row = {"change": change, "strength": strength, "frames": n_frames, "boxes": sum(len(x) for x in ranks)}
     row.update({f"recall@{k}": float(v) for k, v in zip(KS, r)})
-    row.update({f"outside@{k}": float(np.mean(outside[k])) if outside[k] else float("nan") for k in OUTSIDE_KS})
+    row.update(
+        {f"outside@{k}": float(np.mean(outside[k])) if outside[k] else float("nan") for k in OUTSIDE_KS}
+    )
     return row
 
 

@@ -11,7 +11,17 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-ARGS = ("--frames", "2", "--change", "scale=0.5,2", "--change", "range", "--change", "aperture_deg=14,130", "--fan-only")
+ARGS = (
+    "--frames",
+    "2",
+    "--change",
+    "scale=0.5,2",
+    "--change",
+    "range",
+    "--change",
+    "aperture_deg=14,130",
+    "--fan-only",
+)
 
 
 def test_help_names_what_it_measures(bench):
@@ -47,9 +57,12 @@ def test_synthetic_frames(bench, tmp_path):
 def test_real_frames(bench, data_root, tmp_path):
     r = bench("robustness", "--data", str(data_root), *ARGS, "--out", str(tmp_path))
     rows = _check(r, tmp_path)
-    flip = {x["strength"]: float(x["recall@10"]) for x in rows if x["change"] == "range" and x["model"] == "fast"}
+    flip = {
+        x["strength"]: float(x["recall@10"]) for x in rows if x["change"] == "range" and x["model"] == "fast"
+    }
     none = next(float(x["recall@10"]) for x in rows if x["change"] == "none" and x["model"] == "fast")
-    assert abs(flip["flip-back"] - none) <= 0.26  # the engine's flip undoes the change (up to window alignment)
+    # the engine's flip undoes the change (up to the windows' alignment)
+    assert abs(flip["flip-back"] - none) <= 0.26
 
 
 def test_unknown_change_exits_2(bench):

@@ -48,7 +48,15 @@ def test_without_the_flags_the_model_has_no_intensity_key(tmp_path, checkpoint):
 
 def test_intensity_and_fan_only_travel_and_are_applied(tmp_path, checkpoint):
     out = tmp_path / "n.onnx"
-    args = [str(checkpoint), "-o", str(out), "--no-check", "--intensity", '{"center": 70}', "--default-fan-only"]
+    args = [
+        str(checkpoint),
+        "-o",
+        str(out),
+        "--no-check",
+        "--intensity",
+        '{"center": 70}',
+        "--default-fan-only",
+    ]
     assert main(args) == 0
     e = Engine(out, precision="fp32")
     assert e.info.intensity == Intensity(center=70.0)

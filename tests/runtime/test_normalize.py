@@ -93,6 +93,14 @@ def test_metadata_round_trip_and_bad_values():
     assert Intensity.from_json(n.to_json()) == n
     assert Intensity.from_json("{}") == Intensity()
     assert Intensity().spread == INTENSITY_SPREAD
-    for bad in ('{"name": "other"}', '{"version": 2}', '{"low": 60}', '{"spread": 0}', "[1]", "{", '{"x": 1}'):
+    for bad in (
+        '{"name": "other"}',
+        '{"version": 2}',
+        '{"low": 60}',
+        '{"spread": 0}',
+        "[1]",
+        "{",
+        '{"x": 1}',
+    ):
         with pytest.raises(ConfigError):
             Intensity.from_json(bad)

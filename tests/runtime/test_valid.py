@@ -33,7 +33,8 @@ def test_fan_mask_is_the_fan_lookup_tables_and_the_hand_computed_sector():
     # the centre column runs from range 3 m (row 0) to 1 m: 2 m / 0.050243 m = 39.8 rows, all 40 here
     assert mask[:, shape[1] // 2].sum() == 40
     assert fan_mask(g, shape, (1.0, 3.0), (-8.0, 8.0)) is mask  # cached per geometry and window
-    assert not fan_mask(g, shape, (1.0, 3.0), (40.0, 50.0)).any()  # no pixel at those bearings (the corners: 21.6)
+    # no pixel at those bearings (the corners are at 21.6 deg)
+    assert not fan_mask(g, shape, (1.0, 3.0), (40.0, 50.0)).any()
 
 
 def test_polar_hull_of_a_fan_image_with_geometry():
@@ -60,7 +61,10 @@ def test_projected_sonar_image_beams():
     region = RegionCache().region(image, geometry)
     expected = fan_mask(geometry, image.shape, (1.9, 6.1), (-11.0, 11.0))
     assert (region <= expected).all() and (expected & ~region).sum() <= 2  # cell edges vs pixel centres
-    assert abs(int(expected.sum()) - (22 / 360 * np.pi * (6.1**2 - 1.9**2)) / geometry.metres_per_pixel**2) < 0.03 * expected.sum()
+    assert (
+        abs(int(expected.sum()) - (22 / 360 * np.pi * (6.1**2 - 1.9**2)) / geometry.metres_per_pixel**2)
+        < 0.03 * expected.sum()
+    )
 
 
 @pytest.mark.skipif(not REF_ARIS.is_file(), reason="../shared/ref/aris/sample.aris not present")
@@ -69,13 +73,17 @@ def test_aris_recording():
         frame = next(iter(f))
     h = frame.header
     bearings = aris_bearings_deg(h)
-    fmap = fan_map(bearings, unit="deg", range_start=h.range_start, range_stop=h.range_stop, n_ranges=h.samples_per_beam)
+    fmap = fan_map(
+        bearings, unit="deg", range_start=h.range_start, range_stop=h.range_stop, n_ranges=h.samples_per_beam
+    )
     image = fmap.convert(frame.samples)
     region = RegionCache().region(image, fmap.geometry)
     assert (region <= fmap.mask).all()  # never beyond the beam table's fan
     assert region.sum() >= 0.99 * fmap.mask.sum()
     edges = np.diff(bearings).mean() / 2
-    exact = fan_mask(fmap.geometry, image.shape, (h.range_start, h.range_stop), (bearings[0] - edges, bearings[-1] + edges))
+    exact = fan_mask(
+        fmap.geometry, image.shape, (h.range_start, h.range_stop), (bearings[0] - edges, bearings[-1] + edges)
+    )
     assert (exact ^ fmap.mask).sum() <= 0.01 * fmap.mask.sum()
 
 
@@ -103,7 +111,8 @@ def test_block_mask_and_centres():
     mask[:2, :3] = True
     mask[2, 3] = True
     np.testing.assert_array_equal(block_mask(mask, 2), [[True, True, False], [False, False, False]])
-    boxes = np.array([[0, 0, 2, 2], [2, 2, 6, 4], [3, 1, 5, 3], [-4, 0, -1, 1]], np.float32)  # centres (1,1) (4,3) (4,2) out
+    # centres (1, 1), (4, 3), (4, 2) and one outside the frame
+    boxes = np.array([[0, 0, 2, 2], [2, 2, 6, 4], [3, 1, 5, 3], [-4, 0, -1, 1]], np.float32)
     np.testing.assert_array_equal(centres_inside(boxes, mask), [True, False, False, False])
 
 
@@ -137,8 +146,11 @@ def test_no_proposal_centred_outside_the_fan_of_the_aris_sample(engine):
         p = engine.propose(f.image, on, f.geometry)
         assert len(p) == on.top_k  # the best K inside, not fewer
         rng, bearing = f.geometry.boxes_range_bearing(p.boxes)
-        assert (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
-        assert (bearing >= window[2] - 1e-4).all() and (bearing <= window[3] + 1e-4).all()  # the hull's window
+        assert (
+            (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
+        )
+        # and inside the hull's window
+        assert (bearing >= window[2] - 1e-4).all() and (bearing <= window[3] + 1e-4).all()
 
 
 def test_no_valid_pixel_gives_no_proposals(engine):
