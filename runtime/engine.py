@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..protocol.messages import MAX_HEIGHT, MAX_PIXELS, MAX_WIDTH
+from ..protocol.messages import MAX_HEIGHT, MAX_PIXELS, MAX_WIDTH, FanGeometry
 from .boxes import nms
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
@@ -45,6 +45,7 @@ from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
 from .suppress import Suppressor
+from .valid import FanTest, InsideCache, RegionCache, block_mask, flip_boxes, range_runs_down, span_mask
 
 __all__ = [
     "DEFAULT_NMS",
@@ -187,6 +188,8 @@ class Engine:
             second if second is not None else load_second_stage(self.info, threads)
         )
         self.suppress = Suppressor()
+        self.regions = RegionCache()
+        self._inside = InsideCache()
 
     @property
     def model_id(self) -> str:
@@ -221,11 +224,19 @@ class Engine:
         side = None if cfg.max_side is None else max(cfg.max_side, *self.min_size())
         return working_factor(height, width, side)
 
-    def working(self, image: np.ndarray, config: ProposalConfig | None = None) -> tuple[np.ndarray, int]:
-        """A validated frame's working frame (float32, model units) and its downscale factor."""
+    def working(
+        self, image: np.ndarray, config: ProposalConfig | None = None, region: np.ndarray | None = None
+    ) -> tuple[np.ndarray, int]:
+        """A validated frame's working frame (float32, model units; normalised when the model names an
+        intensity normalisation, its statistics over ``region``, the frame's valid pixels, default
+        :func:`~.valid.span_mask`) and its downscale factor."""
         h, w = image.shape
         f = self.factor(h, w, config)
-        return working_frame(image, self.info.full_scale, f), f
+        x = working_frame(image, self.info.full_scale, f)
+        if self.info.intensity is not None:
+            valid = self.regions.region(image) if region is None else region
+            x = self.info.intensity.apply(x, block_mask(valid, f)[: x.shape[0], : x.shape[1]])
+        return x, f
 
     def _run(self, image: np.ndarray, config: ProposalConfig | None = None):
         """The first stage's network run alone, on the working frame (for timing, benchmarks/speed.py)."""
@@ -234,7 +245,11 @@ class Engine:
     def maps(self, image: np.ndarray) -> list[np.ndarray]:
         """Objectness maps per pyramid level of the frame at its own size (in model units, never
         downscaled), each float32 (K, rows, cols)."""
-        return self.network.maps(to_units(check_image(image), self.info.full_scale))
+        image = check_image(image)
+        x = to_units(image, self.info.full_scale)
+        if self.info.intensity is not None:
+            x = self.info.intensity.apply(x, self.regions.region(image))
+        return self.network.maps(x)
 
     def scored_windows(
         self, image: np.ndarray, config: ProposalConfig | None = None
@@ -245,18 +260,71 @@ class Engine:
         boxes, scores = self.first.scored_windows(x)
         return to_frame(boxes, f), scores
 
-    def propose(self, image: np.ndarray, config: ProposalConfig | None = None) -> Proposals:
+    def region(self, image: np.ndarray, geometry: FanGeometry | None = None) -> np.ndarray:
+        """The frame's valid region (runtime/valid.py): bool (H, W), do not write to it."""
+        return self.regions.region(check_image(image), geometry)
+
+    def propose(
+        self,
+        image: np.ndarray,
+        config: ProposalConfig | None = None,
+        geometry: FanGeometry | None = None,
+        region: np.ndarray | None = None,
+    ) -> Proposals:
+        """The frame's proposals, best first. ``geometry``: the frame's fan (its valid region is then
+        the polar hull of its non-zero pixels, and its apex says which way range runs); ``region``: a
+        bool (H, W) valid region given outright (e.g. ``FanMap.mask``). With ``config.fan_only`` no
+        proposal centred outside the valid region is returned: the windows centred outside are dropped
+        before the ranking, so the best ``top_k`` inside come back; a frame without a valid pixel gives
+        none. With ``config.range_down`` (None: as the geometry's apex says) the frame is flipped top
+        to bottom before the network and the boxes flipped back (``Proposals.range_down``)."""
         cfg = config or self.default_config()
-        x, f = self.working(check_image(image), cfg)
+        image = check_image(image)
+        h = image.shape[0]
+        down = range_runs_down(cfg.range_down, geometry, h)
+        valid, window = None, None
+        if cfg.fan_only or self.info.intensity is not None:
+            if region is not None:
+                valid = region
+            elif geometry is not None:
+                valid, window = self.regions.hull(image, geometry)
+            else:
+                valid = span_mask(image)
+            if valid.shape != image.shape:
+                raise ImageError(f"valid region of shape {valid.shape} for a frame of shape {image.shape}")
+            if cfg.fan_only and not valid.any():
+                return Proposals(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), down)
+        if down:
+            image, valid = image[::-1], None if valid is None else valid[::-1]
+        x, f = self.working(image, cfg, valid)
         boxes, scores = self.first.scored_windows(x)
-        idx = candidates(scores, cfg)
+        test = None
+        if cfg.fan_only:
+            test = FanTest(valid, geometry, window, h if down else None)  # type: ignore[arg-type]
+            inside = self._inside.get(test, boxes, f)
+            idx = inside[candidates(scores[inside], cfg)]
+        else:
+            idx = candidates(scores, cfg)
         r = cfg.rescore if self.second is not None else 0
         if self.second is None or r == 0:
             p = _suppress(boxes[idx], scores[idx], cfg, self.suppress)
-        else:  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
+        elif (
+            test is None
+        ):  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
             kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)), self.suppress)
             p = self.second.rescore(x, kept, cfg)
-        return p if f == 1 else Proposals(to_frame(p.boxes, f), p.scores)
+        else:  # refined boxes may move out of the fan: twice as many kept, those moved out dropped, then top_k
+            wide = _widen(cfg.top_k, r)
+            more = replace(cfg, top_k=None if wide is None else 2 * wide)
+            p = self.second.rescore(
+                x, _suppress(boxes[idx], scores[idx], more, self.suppress), replace(cfg, top_k=None)
+            )
+            keep = np.flatnonzero(test(to_frame(p.boxes, f)))[: cfg.top_k]
+            p = Proposals(p.boxes[keep], p.scores[keep])
+        out = to_frame(p.boxes, f)
+        if down:
+            out = flip_boxes(out, h)
+        return Proposals(np.ascontiguousarray(out, np.float32), p.scores, down)
 
     def objectness_map(self, image: np.ndarray, config: ProposalConfig | None = None) -> np.ndarray:
         """Per-pixel objectness for display: each level's best shape, upsampled bilinearly to the frame
