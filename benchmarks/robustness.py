@@ -14,7 +14,8 @@ strengths: ``down`` (the frame flipped, given to the engine as it is) and ``flip
 with ``range_down=True``: what the engine does when a frame's geometry puts its apex at the top).
 Writes ``robustness.csv`` (one row per model, change and strength) and ``robustness.png`` (recall @10
 and @50 against strength, one panel per change; matplotlib, the ``eval`` extra) under ``--out``, and
-prints the table. Frames: the first ``--frames`` of ``splits/val.txt`` (bench_data.py).
+prints the table. Frames: the first ``--frames`` of ``splits/val.txt`` (bench_data.py), or of
+``--split`` (another split or a list file, e.g. the training frames held out for choices).
 """
 
 from __future__ import annotations
@@ -76,7 +77,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         epilog=__doc__.split("\n\n", 1)[1],
     )
     ap.add_argument("--model", action="append", help="ONNX file or bundled name (repeat; default: fast)")
-    ap.add_argument("--frames", type=positive_int, default=249, help="first N val frames (default: all 249)")
+    ap.add_argument(
+        "--frames", type=positive_int, default=249, help="first N frames (default: all 249 of val)"
+    )
+    ap.add_argument("--split", default="val", help="a split of the data folder or a list file (default: val)")
     ap.add_argument(
         "--change",
         action="append",
@@ -148,7 +152,7 @@ def plot(rows: list[dict], path: Path) -> None:
 def main(argv=None) -> int:
     args = parse_args(argv)
     root = data_root(args)
-    frames = samples(root, "val", args.frames) if root is not None else synthetic(args.frames)
+    frames = samples(root, args.split, args.frames) if root is not None else synthetic(args.frames)
     changes = dict(args.change) if args.change else {k: v[0] for k, v in CHANGES.items()}
     changes = {"none": (0,), **changes}
     try:

@@ -126,9 +126,13 @@ def intensity_json(text: str) -> str:
         raise argparse.ArgumentTypeError(f"invalid parameters ({exc})") from None
 
 
-def intensity_metadata(cfg: ExportConfig) -> str | None:
-    """The ``intensity`` metadata value --intensity asks for (None: not asked)."""
-    return None if cfg.intensity is None else intensity_json(cfg.intensity)
+def intensity_metadata(cfg: ExportConfig, blob: dict | None = None) -> str | None:
+    """The ``intensity`` metadata value --intensity asks for, else the contract's where checkpoint
+    ``blob`` was trained on normalised frames (``sonar-train --intensity``); None: neither."""
+    if cfg.intensity is not None:
+        return intensity_json(cfg.intensity)
+    trained = ((blob or {}).get("training") or {}).get("config") or {}
+    return Intensity().to_json() if trained.get("intensity") else None
 
 
 def run(cfg: ExportConfig) -> int:
@@ -143,11 +147,11 @@ def run(cfg: ExportConfig) -> int:
     out = Path(cfg.output) if cfg.output else Path(cfg.checkpoint).with_suffix(".onnx")
     net = build_net(model, windows, blob["normalization"])
     meta = metadata(blob, windows, given_defaults(cfg))
-    norm = intensity_metadata(cfg)
+    norm = intensity_metadata(cfg, blob)
     if norm is not None:
         meta[INTENSITY_KEY] = norm
     if cfg.rescorer:  # written first: a model never names a rescorer file that is not there
-        meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out)
+        meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out, norm is not None)
     elif cfg.default_rescore:
         raise ExportError("--default-rescore needs --rescorer")
     export_onnx(net, windows, meta, out)
@@ -170,12 +174,20 @@ def given_defaults(cfg: ExportConfig, base: dict | None = None) -> dict:
     return {k: merged[k] for k in DEFAULT_KEYS if k in merged}
 
 
-def write_rescorer(checkpoint: str, out: Path) -> str:
+def write_rescorer(checkpoint: str, out: Path, normalised: bool) -> str:
     """Export the rescorer beside the model ``out`` (NAME.rescore.onnx), checked; returns the model's
-    metadata value that names it."""
+    metadata value that names it. ExportError where the rescorer learnt from crops normalised
+    otherwise than the model's frames (``normalised``: the model names an intensity normalisation)."""
     from .rescore_network import export_rescorer, load_rescorer
 
     rnet, rblob = load_rescorer(checkpoint)
+    learnt = (rblob.get("training") or {}).get("proposal_intensity")
+    if learnt is not None and bool(learnt) != normalised:
+        said = ("normalised", "raw") if learnt else ("raw", "normalised")
+        raise ExportError(
+            f"{checkpoint}: rescorer trained on {said[0]} crops, but this model's frames are {said[1]} "
+            "(runtime/normalize.py; the proposal model it was trained on and this one differ)"
+        )
     rpath = out.with_name(out.stem + ".rescore.onnx")
     err = export_rescorer(rblob, rnet, rpath)
     print(
@@ -207,7 +219,7 @@ def with_rescorer(cfg: ExportConfig) -> int:
     norm = intensity_metadata(cfg)
     if norm is not None:
         meta[INTENSITY_KEY] = norm
-    meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out)
+    meta[RESCORER_KEY] = write_rescorer(cfg.rescorer, out, INTENSITY_KEY in meta)
     write_onnx(proto, meta, out)
     print(f"wrote {out} ({out.stat().st_size / 1024:.1f} KiB, model id {info.model_id})")
     finish_int8(cfg, out)

@@ -21,42 +21,41 @@ from .made import made_object
 MIN_SIDE = 6  # pasted objects smaller than this (pixels, either side) are skipped
 MAX_TRIES = 20  # placements tried per object before it is skipped
 LOG_SCALE = 0.4
-# Settings' earlier names: what a checkpoint's training config or a fold's run.json made before the
-# rename records (read by current_names, the one place that knows them).
-RENAMED = {"paste_synthetic": "paste_made"}
+# The share of pasted objects that were made, not cut out of the training frames, under its two
+# earlier names: checkpoints' training configs and folds' run.json record it. Made objects are the only
+# ones since the cut-out bank went (its code is at commit 648cba9), so the share is 1 wherever anything
+# is pasted; current_settings is the one place that reads the old keys.
+MADE_SHARE_KEYS = ("paste_synthetic", "paste_made")
+CUTOUT_COMMIT = "648cba9"
 
 
-def current_names(settings: dict) -> dict:
-    """``settings`` (a checkpoint's ``training["config"]``, a fold's run.json settings) with every key
-    of :data:`RENAMED` under its current name."""
-    return {RENAMED.get(k, k): v for k, v in settings.items()}
+def current_settings(settings: dict, source) -> dict:
+    """``settings`` (a checkpoint's ``training["config"]``, a fold's run.json settings, read from file
+    ``source``) without the old made-share keys (:data:`MADE_SHARE_KEYS`); ConfigError naming ``source``
+    where one records cut-out objects (a share other than 1 with ``paste`` > 0)."""
+    paste = settings.get("paste") or 0
+    for key in MADE_SHARE_KEYS:
+        if paste and key in settings and settings[key] != 1:
+            raise ConfigError(
+                f"{source}: {key} {settings[key]} with paste {paste}: made by cut-out objects, which no "
+                f"longer exist (their code is at commit {CUTOUT_COMMIT})"
+            )
+    return {k: v for k, v in settings.items() if k not in MADE_SHARE_KEYS}
 
 
-def check_paste(count: int, made: float) -> None:
-    """ConfigError unless ``count`` (objects pasted per frame) >= 0 and ``made`` (the share of them that
-    are made) is 0..1, and 1 where anything is pasted: made objects are the only ones there are."""
-    if count < 0 or not 0.0 <= made <= 1.0:
-        raise ConfigError(f"--paste {count} --paste-made {made}: a count >= 0 and a share, 0 to 1")
-    if count and made != 1.0:
-        raise ConfigError(
-            f"--paste {count} --paste-made {made}: made objects are the only ones pasted, so the share is 1"
-        )
+def check_paste(count: int) -> None:
+    """ConfigError unless ``count`` (made objects pasted per frame, at most) is >= 0."""
+    if count < 0:
+        raise ConfigError(f"--paste {count}: a count >= 0")
 
 
-def add_paste_arguments(p, count: int, made: float, where: str = "") -> None:
-    """``--paste`` and ``--paste-made`` on parser ``p`` (defaults ``count``, ``made``; ``where``: e.g.
-    "both stages: " before their help)."""
+def add_paste_arguments(p, count: int, where: str = "") -> None:
+    """``--paste`` on parser ``p`` (default ``count``; ``where``: e.g. "both stages: " before its help)."""
     p.add_argument(
         "--paste",
         type=int,
         default=count,
         help=f"{where}paste 0..N made objects into each training frame (frames input, watertank data)",
-    )
-    p.add_argument(
-        "--paste-made",
-        type=float,
-        default=made,
-        help=f"{where}share (0-1) of pasted objects made as generic shapes with a shadow: 1",
     )
 
 

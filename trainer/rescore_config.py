@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass
 from ..runtime.errors import ConfigError
 from ..runtime.loader import LAYOUTS
 from .copypaste import check_paste
+from .sonars import check_sonars
 
 DESCRIPTION = "train the rescoring stage on a proposal model's own proposals"
 
@@ -41,14 +42,15 @@ class RescoreTrainConfig:
     reg_weight: float = 1.0
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
     paste: int = 0  # training frames: paste 0..N made objects into each first (trainer/copypaste.py)
-    paste_made: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
+    sonars: float = 0.0  # training frames: this share shown as another sonar or setting (trainer/sonars.py)
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
     model_id: str = ""
 
     def __post_init__(self):
-        check_paste(self.paste, self.paste_made)
+        check_paste(self.paste)
+        check_sonars(self.sonars)
 
 
 def parse_args(argv=None) -> RescoreTrainConfig:

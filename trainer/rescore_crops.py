@@ -3,11 +3,13 @@ proposals on each frame, cropped (runtime/crops.py), with their targets.
 
 :func:`proposal_crops` gives a :class:`CropSet`: every proposal's crop, its best IoU against the frame's
 boxes (the score's target) and its deltas towards that box; ``jitter`` jittered copies of every box
-(:func:`jittered`) that teach the deltas only; and ``paste`` made objects pasted into each training
-frame first (trainer/copypaste.py)."""
+(:func:`jittered`) that teach the deltas only; ``paste`` made objects pasted into each training
+frame first (trainer/copypaste.py), then ``sonars`` of them shown as another sonar or setting
+(trainer/sonars.py)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
@@ -19,6 +21,7 @@ from ..runtime.engine import ProposalConfig
 from .copypaste import paste
 from .patches import flip_lr
 from .rescore_config import RescoreTrainConfig
+from .sonars import change
 
 JITTER_CENTRE = 0.1  # sd of a jittered box's centre shift, as a fraction of its side
 JITTER_LOG_SIDE = 0.2  # sd of the log of a jittered box's side scale
@@ -65,13 +68,17 @@ def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress
         if rng is not None and cfg.paste > 0:
             img, boxes = paste(image.astype(np.float32), boxes, cfg.paste, rng)
             image = np.clip(np.rint(img), 0, 255).astype(np.uint8)  # the engine reads float32 as 0..1
+        if rng is not None and cfg.sonars > 0:
+            image, boxes = change(image, boxes, rng, cfg.sonars)
         views = [(image, boxes)]
         if flip:
             views.append(flip_lr(image, boxes))
         for im, gt in views:
             im = np.ascontiguousarray(im)
-            imf = im.astype(np.float32)  # the proposals' crops and the jittered boxes' crops
             p = engine.propose(im, pcfg)
+            # the proposals' crops and the jittered boxes' crops: from the frame the engine's second
+            # stage sees (normalised where the proposal model names an intensity normalisation)
+            imf = engine.working(im, replace(pcfg, max_side=None))[0]
             crops.append(crop_boxes(imf, p.boxes, cfg.size, cfg.context).astype(np.float16))
             extras.append(rescore_extras(p.boxes, p.scores))
             if gt.shape[0] and len(p):

@@ -169,7 +169,12 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
             file=sys.stderr,
         )
         metrics = {"val_loss": min(best, val), "history": history, "first_stage_recall": before}
-        training = {**desc, "proposal_model": engine.model_id, "proposal_layout": engine.info.layout}
+        training = {
+            **desc,
+            "proposal_model": engine.model_id,
+            "proposal_layout": engine.info.layout,
+            "proposal_intensity": engine.info.intensity is not None,
+        }
         training["config"] = asdict(cfg)
         if val < best:
             best = val

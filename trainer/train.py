@@ -26,10 +26,11 @@ from ..export.networks import (
 )
 from ..runtime.errors import ConfigError, SonarRuntimeError
 from ..runtime.windows import WindowConfig
-from .copypaste import check_paste
+from .copypaste import check_paste, current_settings
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .patches import build_patches
+from .sonars import check_sonars, normalise
 from .targets import sample_cells
 from .train_config import TrainConfig, parse_args
 from .train_steps import Fit, epoch_crops, epoch_frames, evaluate
@@ -89,10 +90,12 @@ def validation_set(cfg: TrainConfig, wcfg: WindowConfig, frames):
 
 
 def resume(fit: Fit, last: Path) -> Progress:
-    """Load ``last.pt``'s weights, optimiser, progress and both generators' states into ``fit``."""
+    """Load ``last.pt``'s weights, optimiser, progress and both generators' states into ``fit``
+    (ConfigError if its run pasted cut-out objects: trainer/copypaste.py current_settings)."""
     import torch
 
     blob = read_checkpoint(last)
+    current_settings(blob.get("training", {}).get("config") or {}, last)
     fit.model.load_state_dict(blob["state_dict"])
     fit.opt.load_state_dict(blob["optimizer"])
     st = blob["train_state"]
@@ -150,10 +153,15 @@ def train(cfg: TrainConfig) -> dict:
     )
     if cfg.paste and (cfg.input != "frames" or cfg.synthetic):
         raise ConfigError("--paste goes with --input frames on the watertank data")
-    check_paste(cfg.paste, cfg.paste_made)
+    check_paste(cfg.paste)
+    check_sonars(cfg.sonars)
+    if (cfg.sonars or cfg.intensity) and cfg.input != "frames":
+        raise ConfigError("--sonars and --intensity go with --input frames")
     if cfg.paste:
         print(f"copy-paste: 0-{cfg.paste} made objects pasted per training frame", file=sys.stderr)
     norm = normalization(train_frames)
+    if cfg.intensity:  # the validation frames as the runtime will feed them (trainer/sonars.py)
+        val_frames = [(normalise(im), b) for im, b in val_frames]
     val, n_val = validation_set(cfg, wcfg, val_frames)
     model = build_model(mcfg)
     last = out / "last.pt"

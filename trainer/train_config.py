@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from ..runtime.argtypes import positive_int
 from .copypaste import add_paste_arguments
+from .sonars import add_sonar_arguments
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,8 @@ class TrainConfig:
     gain: float = 0.2
     exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
     paste: int = 0  # frames input: paste 0..N made objects into each (trainer/copypaste.py)
-    paste_made: float = 0.0  # share of pasted objects made (generic shapes): 1 where any are pasted
+    sonars: float = 0.0  # frames input: this share of training frames as another sonar (trainer/sonars.py)
+    intensity: bool = False  # frames input: normalise every frame as the runtime does (trainer/sonars.py)
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -95,7 +97,8 @@ def parse_args(argv=None) -> TrainConfig:
     p.add_argument("--no-flip", dest="flip", action="store_false")
     p.add_argument("--gain", type=float, default=d.gain, help="log-gain augmentation range")
     p.add_argument("--exclude-classes", type=lambda s: tuple(x for x in s.split(",") if x), default=())
-    add_paste_arguments(p, d.paste, d.paste_made, "frames input: ")
+    add_paste_arguments(p, d.paste, "frames input: ")
+    add_sonar_arguments(p, d.sonars, "frames input: ")
     p.add_argument("--max-frames", type=int, default=d.max_frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)

@@ -14,6 +14,7 @@ from ..runtime.windows import WindowConfig, padded_levels
 from .copypaste import paste
 from .hard import hard_cells, target_maps
 from .patches import augment, build_patches
+from .sonars import change, normalise, to_uint8
 from .targets import frame_ious, sample_cells
 from .train_config import TrainConfig
 
@@ -95,7 +96,8 @@ def evaluate(fit: Fit, val) -> float:
 
 def epoch_frames(fit: Fit, frames, bar) -> tuple[float, int]:
     """One epoch of ``--input frames``: every training frame in a fresh order, augmented, with made
-    objects pasted (``--paste``), its cells sampled anew; a step every ``frames_per_step`` frames.
+    objects pasted (``--paste``), as another sonar or setting (``--sonars``, trainer/sonars.py) and
+    normalised (``--intensity``), its cells sampled anew; a step every ``frames_per_step`` frames.
     Returns the sum of squared errors and the count of targets."""
     cfg, rng, opt = fit.cfg, fit.rng, fit.opt
     fit.model.train()
@@ -105,6 +107,9 @@ def epoch_frames(fit: Fit, frames, bar) -> tuple[float, int]:
         img, boxes = augment(*frames[i], rng, cfg.flip, cfg.gain)
         if cfg.paste:
             img, boxes = paste(img, boxes, cfg.paste, rng)
+        if cfg.sonars or cfg.intensity:
+            u8, boxes = change(to_uint8(img), boxes, rng, cfg.sonars)
+            img = normalise(u8) if cfg.intensity else u8.astype(np.float32)
         h, w = img.shape
         ious = frame_ious(boxes, h, w, fit.wcfg)
         cells = sample_cells(boxes, h, w, fit.wcfg, rng, cfg.num_negatives, cfg.max_positives, per_level=ious)

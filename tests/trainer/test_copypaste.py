@@ -5,7 +5,7 @@ import pytest
 from sonar_proposals.runtime.boxes import box_iou
 from sonar_proposals.runtime.errors import ConfigError
 from sonar_proposals.runtime.synth import synth_frame
-from sonar_proposals.trainer.copypaste import _cast_shadow, check_paste, paste
+from sonar_proposals.trainer.copypaste import _cast_shadow, check_paste, current_settings, paste
 
 
 def _fan():
@@ -87,28 +87,37 @@ def test_made_objects_are_pasted_draw_for_draw_as_at_648cba9(seed):
     assert int(rng.integers(1000000)) == following
 
 
-def test_paste_settings_are_checked():
-    check_paste(0, 0.0)
-    check_paste(2, 1.0)
-    with pytest.raises(ConfigError, match="a count >= 0 and a share"):
-        check_paste(-1, 1.0)
-    with pytest.raises(ConfigError, match="made objects are the only ones pasted"):
-        check_paste(2, 0.5)
+def test_paste_count_is_checked():
+    check_paste(0)
+    check_paste(2)
+    with pytest.raises(ConfigError, match="--paste -1: a count >= 0"):
+        check_paste(-1)
 
 
-def test_the_old_name_of_the_made_share_reads_as_the_new_one():
-    """The bundled checkpoints (trained as --paste-synthetic) record paste_synthetic; current_names reads
-    it as paste_made, and keeps every other key."""
+def test_an_old_checkpoints_made_share_is_dropped():
+    """The bundled checkpoints (trained as --paste-synthetic 1) record paste_synthetic; current_settings
+    drops it (and paste_made, the name after it) where it is 1 or nothing is pasted, and keeps every
+    other key."""
     pytest.importorskip("torch")
     from pathlib import Path
 
     import sonar_proposals.trainer as trainer_pkg
     from sonar_proposals.export.checkpoint import read_checkpoint
-    from sonar_proposals.trainer.copypaste import current_names
 
-    config = read_checkpoint(Path(trainer_pkg.__file__).parent / "models" / "fast.pt")["training"]["config"]
-    assert config["paste_synthetic"] == 1.0 and "paste_made" not in config
-    now = current_names(config)
-    assert now["paste_made"] == 1.0 and now["paste"] == 2 and "paste_synthetic" not in now
-    assert len(now) == len(config)
-    assert current_names({"paste": 2, "paste_made": 1.0}) == {"paste": 2, "paste_made": 1.0}
+    path = Path(trainer_pkg.__file__).parent / "models" / "fast.pt"
+    config = read_checkpoint(path)["training"]["config"]
+    assert config["paste_synthetic"] == 1.0 and config["paste"] == 2 and "paste_made" not in config
+    now = current_settings(config, path)
+    assert now == {k: v for k, v in config.items() if k != "paste_synthetic"}
+    assert current_settings({"paste": 2, "paste_made": 1.0}, "x") == {"paste": 2}
+    assert current_settings({"paste": 0, "paste_made": 0.0, "hold": 5}, "x") == {"paste": 0, "hold": 5}
+    assert current_settings({"paste_synthetic": 0.0}, "x") == {}  # nothing pasted: no cut-outs
+
+
+@pytest.mark.parametrize("key", ["paste_synthetic", "paste_made"])
+def test_a_recorded_share_of_cut_outs_is_one_line_naming_the_file(key):
+    with pytest.raises(ConfigError) as err:
+        current_settings({"paste": 2, key: 0.5}, "runs/x/run.json")
+    msg = str(err.value)
+    assert msg.startswith(f"runs/x/run.json: {key} 0.5 with paste 2: made by cut-out objects")
+    assert "648cba9" in msg and "\n" not in msg

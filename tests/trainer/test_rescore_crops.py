@@ -24,7 +24,7 @@ def test_paste_adds_objects_to_the_training_frames_only():
     frames = [(f.image, f.boxes) for f in (synth_frame(s) for s in range(4))]
     own = sum(len(b) for _, b in frames)
     engine = Engine("fast")
-    cfg = RescoreTrainConfig(per_frame=20, paste=3, paste_made=1.0)
+    cfg = RescoreTrainConfig(per_frame=20, paste=3)
     gts = proposal_crops(engine, frames, cfg, False, rng=np.random.default_rng(0)).boxes
     assert sum(len(g) for g in gts) > own  # 0-3 made objects per frame
     assert all(len(g) >= len(b) for g, (_, b) in zip(gts, frames))

@@ -49,6 +49,25 @@ def test_resume_continues_from_last_epoch_as_if_never_stopped(tmp_path, capsys):
     assert all(torch.equal(resumed[k], straight[k]) for k in straight)
 
 
+def test_resume_reads_an_old_last_pt_unless_it_pasted_cut_outs(tmp_path, capsys):
+    """A last.pt of an earlier version records the made share (paste_synthetic): 1 resumes; another
+    share with objects pasted (cut-outs, which no longer exist) is one line naming the file."""
+    out = tmp_path / "r"
+    assert main(SMALL + ["--epochs", "1", "--out", str(out)]) == 0
+    blob = torch.load(out / "last.pt", weights_only=False)
+    assert "paste_made" not in blob["training"]["config"]
+    for share, rc in ((1.0, 0), (0.5, 2)):
+        blob["training"]["config"].update(paste=2, paste_synthetic=share)
+        torch.save(blob, out / "last.pt")
+        capsys.readouterr()
+        assert main(SMALL + ["--epochs", "1", "--out", str(out), "--resume"]) == rc
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        f"sonar-train: error: {out / 'last.pt'}: paste_synthetic 0.5 with paste 2: made by cut-out "
+        "objects, which no longer exist (their code is at commit 648cba9)"
+    )
+
+
 def test_bad_data_folder_is_one_line_exit_2(tmp_path, capsys):
     assert main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
     assert "not a data folder" in capsys.readouterr().err

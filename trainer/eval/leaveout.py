@@ -49,7 +49,7 @@ from ...runtime.engine import Engine
 from ...runtime.errors import ConfigError, SonarRuntimeError
 from .. import rescore_train as rescore_trainer
 from .. import train as first_trainer
-from ..copypaste import current_names
+from ..copypaste import current_settings
 from ..data import load_split, resolve_root
 from ..errors import CheckpointError, DataError
 from . import leaveout_report as report
@@ -91,7 +91,7 @@ def model_steps(fd: Path, kind: str, k: int, cfg: LeaveOutConfig) -> list[tuple[
     lists = ["--train-split", str(wd / "train.txt"), "--val-split", str(wd / "hold.txt")]
     common = [*(["--data", cfg.data] if cfg.data else []), *lists, "--threads", str(cfg.threads)]
     last, stage1, rs = str(wd / "stage1" / "last.pt"), str(wd / "stage1.onnx"), wd / "rescore"
-    both = ["--paste", str(cfg.paste), "--paste-made", str(cfg.paste_made)] if cfg.paste else []
+    both = ["--paste", str(cfg.paste)] if cfg.paste else []
     if cfg.train_seed:  # flags of both stages
         both += ["--seed", str(cfg.train_seed)]
     first = [
@@ -161,7 +161,7 @@ def run_fold(frames, k: int, cfg: LeaveOutConfig) -> bool:
     if cfg.force and fd.is_dir():
         shutil.rmtree(fd)  # nothing of an earlier run is reused
     if made.is_file():
-        old = current_names(_read_json(made).get("settings") or {})
+        old = current_settings(_read_json(made).get("settings") or {}, made)
         if old != settings:
             raise ConfigError(f"{made}: made with other settings ({old}); pass --force to retrain")
         if all((fd / f).is_file() for f in PUBLISHED):
@@ -200,7 +200,7 @@ def read_fold(fd: Path) -> tuple[dict, dict]:
     ):
         if any(k not in d for k in keys):
             raise DataError(f"{path}: not a fold file (needs {', '.join(keys)})")
-    return fold, {**info, "settings": current_names(info["settings"])}
+    return fold, {**info, "settings": current_settings(info["settings"], fd / "run.json")}
 
 
 def score_fold(fd: Path, samples, threads: int) -> None:

@@ -64,7 +64,6 @@ class LeaveOutConfig:
     force: bool = False
     publish: str | None = None
     paste: int = 2  # both stages: 0..N made objects pasted into each training frame (trainer/copypaste.py)
-    paste_made: float = 1.0  # share of those that are made (--paste-made): 1 where any are
     train_seed: int = 0  # both stages' --seed (weights, sampling, augmentation); --seed draws frames
     size_cue: bool = (
         False  # True: the rescorer with the box's size too (no sonar-train-rescore --no-size-cue)
@@ -72,7 +71,7 @@ class LeaveOutConfig:
     rescorer_recipe: str = "fast"  # the rescorer's size: a key of RESCORER_RECIPES
 
     def __post_init__(self):
-        check_paste(self.paste, self.paste_made)
+        check_paste(self.paste)
         if self.epochs < 1 or self.rescore_epochs < 1 or self.hold < 1 or self.threads < 1:
             raise ConfigError("--epochs, --rescore-epochs, --hold and --threads must be >= 1")
         bad = [k for k in self.folds if not 1 <= k <= len(FOLDS)]
@@ -126,7 +125,7 @@ def parse_args(argv=None) -> LeaveOutConfig:
         help="the rescorer's size: the bundled fast's (default: 8,16,16, hidden 64, 8 jittered boxes) or "
         "fast-hard-v2's (8,12,12)",
     )
-    add_paste_arguments(p, d.paste, d.paste_made, "both stages: ")
+    add_paste_arguments(p, d.paste, "both stages: ")
     p.add_argument("--score-only", action="store_true", help="score existing fold models, train nothing")
     p.add_argument("--force", action="store_true", help="retrain and rescore folds whose outputs exist")
     p.add_argument(
@@ -155,7 +154,6 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
         "train_seed",
         "threads",
         "paste",
-        "paste_made",
     )
     for name in names:
         if getattr(cfg, name) != getattr(d, name):
@@ -167,7 +165,7 @@ def leaveout_command(k: int, cfg: LeaveOutConfig) -> str:
     return "sonar-leave-out " + shlex.join(argv) + "  # runs these:"
 
 
-SETTINGS = ("train_split", "epochs", "rescore_epochs", "hold", "seed", "train_seed", "paste", "paste_made")
+SETTINGS = ("train_split", "epochs", "rescore_epochs", "hold", "seed", "train_seed", "paste")
 SETTINGS += ("size_cue", "rescorer_recipe")  # what makes a fold's models; the rest is where and how fast
 
 

@@ -212,10 +212,9 @@ def _paste_words(settings: dict) -> str:
     n = settings.get("paste", 0)
     if not n:
         return ""
-    made = settings.get("paste_made", 0.0)
     return (
-        f" with 0-{n} objects pasted into every training frame of both stages, {made:.0%} of them made "
-        "(generic ellipses and bars with a shadow, trainer/copypaste.py)"
+        f" with 0-{n} made objects (generic ellipses and bars with a shadow, trainer/copypaste.py) pasted "
+        "into every training frame of both stages"
     )
 
 

@@ -24,7 +24,7 @@ class _StubEngine:
 
         return ProposalConfig(**{k: v for k, v in overrides.items() if v is not None})
 
-    def propose(self, image, config):
+    def propose(self, image, config, geometry=None):
         if isinstance(self.outcome, Exception):
             raise self.outcome
         return self.outcome
@@ -137,7 +137,7 @@ class _GatedEngine(_StubEngine):
         super().__init__(Proposals(np.array([[0, 0, 4, 4]], np.float32), np.array([0.9], np.float32)))
         self.gates, self.finished = gates, finished
 
-    def propose(self, image, config):
+    def propose(self, image, config, geometry=None):
         seq = int(image[0, 0])
         if seq in self.gates:
             assert self.gates[seq].wait(10)

@@ -41,7 +41,7 @@ def test_steps_are_the_published_recipe(tmp_path):
     )
     assert (t.epochs, t.patience, t.lr, t.seed, t.model_id) == (16, 6, 0.001, 0, "leaveout-f2-ref")
     assert t.train_split == str(tmp_path / "fold-2" / "reference" / "train.txt") and t.data is None
-    assert (t.paste, t.paste_made) == (2, 1.0)
+    assert t.paste == 2 and not hasattr(t, "paste_made")
     e1 = export_cli.parse_args(steps[1][1])
     assert e1.checkpoint.endswith("stage1/last.pt") and e1.default_pre_nms == 20000
     r = rescore.parse_args(steps[2][1])
@@ -54,7 +54,7 @@ def test_steps_are_the_published_recipe(tmp_path):
         20000,
         "blocked",
     )
-    assert (r.paste, r.paste_made, r.size_cue, r.seed) == (2, 1.0, False, 0)
+    assert (r.paste, r.size_cue, r.seed) == (2, False, 0) and not hasattr(r, "paste_made")
     assert r.model == str(tmp_path / "fold-2" / "reference" / "stage1.onnx")
     e2 = export_cli.parse_args(steps[3][1])
     assert e2.output == str(tmp_path / "fold-2" / "reference.onnx")
@@ -73,7 +73,7 @@ def test_settings_and_command_name_every_recipe_choice(tmp_path):
     plain = parse_args([])
     assert fold_settings(1, plain) == {
         "withheld": ["Bottle", "Tire"],
-        **dict(zip(SETTINGS, ("train", 16, 8, 100, 0, 0, 2, 1.0, False, "fast"))),
+        **dict(zip(SETTINGS, ("train", 16, 8, 100, 0, 0, 2, False, "fast"))),
     }
     assert leaveout_command(1, plain) == "sonar-leave-out --fold 1  # runs these:"
     cfg = parse_args(["--paste", "0", "--train-seed", "3", "--size-cue", "--rescorer-recipe", "fast-hard-v2"])
@@ -184,8 +184,8 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
         f"sonar-leave-out --fold 1 --data {tiny_data} --out {out} --epochs 1 --rescore-epochs 1 --hold 2 "
         " # runs these:" in card
     )
-    assert "with 0-2 objects pasted into every training frame of both stages" in card
-    assert "--paste 2 --paste-made 1.0 --no-size-cue --epochs 1" in card  # the rescorer's step
+    assert "with 0-2 made objects (generic ellipses" in card
+    assert "--paste 2 --no-size-cue --epochs 1" in card and "--paste-made" not in card  # the rescorer's step
     assert json.loads((fd / "run.json").read_text())["settings"]["paste"] == 2
     table = (out / "leaveout.md").read_text()
     assert "| 1 | Bottle, Tire | 6 |" in table and "| mean |" in table
@@ -199,17 +199,26 @@ def test_smoke_run_trains_scores_publishes_and_resumes(tiny_data, tmp_path, caps
         "Wall",
     }
     # Again: no step runs (each announces itself on stderr), nothing is written again, nor when run.json
-    # records the made share by its earlier name; other settings without --force are refused.
+    # records the made share of an earlier version (1: made objects, the only ones); a share of cut-out
+    # objects is one line naming run.json; other settings without --force are refused.
     made = [fd / "model.onnx", fd / "ranks.csv", fd / "model" / "stage1" / "last.pt", fd / "run.json"]
     stamps = [p.stat().st_mtime_ns for p in made]
     capsys.readouterr()
     assert main(args) == 0
     assert "fold 1 " not in capsys.readouterr().err and [p.stat().st_mtime_ns for p in made] == stamps
     info = json.loads((fd / "run.json").read_text())
-    info["settings"]["paste_synthetic"] = info["settings"].pop("paste_made")
+    assert "paste_made" not in info["settings"]
+    for share in (1.0, 0.5):
+        info["settings"]["paste_synthetic"] = share
+        (fd / "run.json").write_text(json.dumps(info))
+        assert main(args) == (0 if share == 1 else 2)
+        err = capsys.readouterr().err
+        assert "fold 1 " not in err and (fd / "model.onnx").stat().st_mtime_ns == stamps[0]
+    assert (
+        err.count("\n") == 1 and "fold-1/run.json: paste_synthetic 0.5 with paste 2: made by cut-out" in err
+    )
+    info["settings"]["paste_synthetic"] = 1.0
     (fd / "run.json").write_text(json.dumps(info))
-    assert main(args) == 0 and "fold 1 " not in capsys.readouterr().err
-    assert (fd / "model.onnx").stat().st_mtime_ns == stamps[0]
     assert main([*args[:-1], "3"]) == 2  # --hold 3
     assert "fold-1/run.json: made with other settings" in capsys.readouterr().err
     assert main([*args, "--paste", "0"]) == 2  # without the pasting
@@ -222,5 +231,7 @@ def test_bad_rescorer_recipe_and_paste_are_refused():
 
     with pytest.raises(ConfigError, match="--rescorer-recipe 'big': one of fast, fast-hard-v2"):
         LeaveOutConfig(rescorer_recipe="big")
-    with pytest.raises(ConfigError, match="made objects are the only ones pasted"):
-        parse_args(["--paste-made", "0.5"])
+    with pytest.raises(ConfigError, match="--paste -1: a count >= 0"):
+        parse_args(["--paste", "-1"])
+    with pytest.raises(SystemExit):  # made objects are the only ones: no share to give
+        parse_args(["--paste-made", "1"])

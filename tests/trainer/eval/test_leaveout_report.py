@@ -75,8 +75,8 @@ def test_card_words_for_pasted_objects():
     from sonar_proposals.trainer.eval.leaveout_report import _paste_words
 
     assert _paste_words({"hold": 100}) == "" and _paste_words({"paste": 0}) == ""
-    words = _paste_words({"paste": 2, "paste_made": 1.0})
-    assert "0-2 objects pasted" in words and "100% of them made" in words
+    words = _paste_words({"paste": 2})
+    assert words.startswith(" with 0-2 made objects (generic ellipses") and "%" not in words
 
 
 def test_card_says_when_the_rescorer_had_no_size_cue():
@@ -85,8 +85,8 @@ def test_card_says_when_the_rescorer_had_no_size_cue():
     fold = {"fold": 3, "withheld": ["Chain"], "frames": 600}
     info = {"model": "model.onnx", "model_id": "m", "reference": "reference.onnx", "reference_id": "r"}
     info.update(removed=10, hold=100, seed=0)
-    with_cue = card(fold, {**info, "settings": {"paste": 2, "paste_made": 1.0}}, ["cmd"])
-    without = card(fold, {**info, "settings": {"paste": 2, "paste_made": 1.0, "size_cue": False}}, ["cmd"])
+    with_cue = card(fold, {**info, "settings": {"paste": 2}}, ["cmd"])
+    without = card(fold, {**info, "settings": {"paste": 2, "size_cue": False}}, ["cmd"])
     assert "without the size cue" not in with_cue and "its rescorer without the size cue" in without
     fast = card(fold, {**info, "settings": {"size_cue": False, "rescorer_recipe": "fast"}}, ["cmd"])
     assert (
