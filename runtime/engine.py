@@ -232,10 +232,13 @@ class Engine:
         :func:`~.valid.span_mask`) and its downscale factor."""
         h, w = image.shape
         f = self.factor(h, w, config)
+        norm = self.info.intensity
+        if norm is not None and f == 1 and image.dtype == np.uint8 and self.info.full_scale == 255.0:
+            return norm.apply_uint8(image, self.regions.region(image) if region is None else region), f
         x = working_frame(image, self.info.full_scale, f)
-        if self.info.intensity is not None:
+        if norm is not None:
             valid = self.regions.region(image) if region is None else region
-            x = self.info.intensity.apply(x, block_mask(valid, f)[: x.shape[0], : x.shape[1]])
+            x = norm.apply(x, block_mask(valid, f)[: x.shape[0], : x.shape[1]])
         return x, f
 
     def _run(self, image: np.ndarray, config: ProposalConfig | None = None):

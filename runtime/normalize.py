@@ -105,6 +105,37 @@ class Intensity:
             out[~valid] = np.float32(self.outside)
         return out
 
+    def apply_uint8(self, image: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """``apply(image.astype(np.float32), valid)`` for a uint8 frame (a 255-unit model's working
+        frame at its own size), bit for bit: the statistics from the histogram of the valid pixels'
+        bytes (no float copy of them), the map in place (the same float32 operations on the same
+        values)."""
+        v = image[valid]
+        if v.size == 0:
+            return np.full(image.shape, np.float32(self.outside), np.float32)
+        lo, med, hi = _from_counts(
+            np.cumsum(np.bincount(v, minlength=256)), v.size, (self.low, 50.0, self.high)
+        )
+        gain = np.float32(self.spread / max(hi - lo, self.min_range))
+        out = image.astype(np.float32)  # in place below: the same float32 operations as apply's
+        out -= np.float32(med)
+        out *= gain
+        out += np.float32(self.center)
+        out[~valid] = np.float32(self.outside)
+        return out
+
+
+def _from_counts(cum: np.ndarray, n: int, qs: tuple[float, ...]) -> tuple[float, ...]:
+    """Linear percentiles ``qs`` of ``n`` integer values whose cumulative histogram is ``cum``."""
+    out = []
+    for q in qs:
+        pos = q / 100.0 * (n - 1)
+        k = math.floor(pos)
+        a = float(np.searchsorted(cum, k, side="right"))  # the k-th value (0-based) of the sorted data
+        b = float(np.searchsorted(cum, min(k + 1, n - 1), side="right"))
+        out.append(a + (pos - k) * (b - a))
+    return tuple(out)
+
 
 def percentiles(values: np.ndarray, qs: tuple[float, ...]) -> tuple[float, ...]:
     """numpy's linear percentiles ``qs`` (0..100) of a non-empty 1-D array, as floats; from a
@@ -114,15 +145,5 @@ def percentiles(values: np.ndarray, qs: tuple[float, ...]) -> tuple[float, ...]:
     top = float(v.max())
     if v.dtype.kind in "ui" or (top < _HIST_MAX and float(v.min()) >= 0 and bool((v == np.floor(v)).all())):
         if top < _HIST_MAX and float(v.min()) >= 0:
-            cum = np.cumsum(np.bincount(v.astype(np.int64)))
-            out = []
-            for q in qs:
-                pos = q / 100.0 * (n - 1)
-                k = math.floor(pos)
-                a = float(
-                    np.searchsorted(cum, k, side="right")
-                )  # the k-th value (0-based) of the sorted data
-                b = float(np.searchsorted(cum, min(k + 1, n - 1), side="right"))
-                out.append(a + (pos - k) * (b - a))
-            return tuple(out)
+            return _from_counts(np.cumsum(np.bincount(v.astype(np.int64))), n, qs)
     return tuple(float(p) for p in np.percentile(v.astype(np.float64), qs))

@@ -138,13 +138,19 @@ def span_mask(image: np.ndarray) -> np.ndarray:
     nz = np.asarray(image) != 0
     h, w = nz.shape
     rows, cols = nz.any(axis=1), nz.any(axis=0)
-    # first and last non-zero index of each row / column (rows without one: an empty span)
-    r_lo = np.where(rows, nz.argmax(axis=1), w)
-    r_hi = np.where(rows, w - 1 - nz[:, ::-1].argmax(axis=1), -1)
-    c_lo = np.where(cols, nz.argmax(axis=0), h)
-    c_hi = np.where(cols, h - 1 - nz[::-1].argmax(axis=0), -1)
-    xs, ys = np.arange(w)[None, :], np.arange(h)[:, None]
-    return (xs >= r_lo[:, None]) & (xs <= r_hi[:, None]) & (ys >= c_lo[None, :]) & (ys <= c_hi[None, :])
+    # first and last non-zero index of each row / column (rows without one: an empty span), as the
+    # narrowest integers that hold them, so the four comparisons below move little memory
+    it = np.int16 if max(h, w) < 2**15 else np.int64
+    r_lo = np.where(rows, nz.argmax(axis=1), w).astype(it)
+    r_hi = np.where(rows, w - 1 - nz[:, ::-1].argmax(axis=1), -1).astype(it)
+    c_lo = np.where(cols, nz.argmax(axis=0), h).astype(it)
+    c_hi = np.where(cols, h - 1 - nz[::-1].argmax(axis=0), -1).astype(it)
+    xs, ys = np.arange(w, dtype=it)[None, :], np.arange(h, dtype=it)[:, None]
+    out = xs >= r_lo[:, None]
+    out &= xs <= r_hi[:, None]
+    out &= ys >= c_lo[None, :]
+    out &= ys <= c_hi[None, :]
+    return out
 
 
 class RegionCache:
@@ -240,6 +246,7 @@ class InsideCache:
     def __init__(self, size: int = _CACHE_SIZE) -> None:
         self.size = size
         self._idx: OrderedDict[tuple, np.ndarray] = OrderedDict()
+        self._centres: OrderedDict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
 
     def get(self, test: FanTest, boxes: np.ndarray, factor: int) -> np.ndarray:
         """``boxes``: the table, in working pixels (``factor``: working to frame pixels)."""
@@ -248,11 +255,34 @@ class InsideCache:
         if hit is not None:
             self._idx.move_to_end(key)
             return hit
-        idx = np.flatnonzero(test(boxes * np.float32(factor) if factor != 1 else boxes))
+        if test.geometry is None or test.window is None:  # a mask: its pixels at the table's centres
+            pos, cell = self._cells(boxes, factor, test.mask.shape)
+            idx = pos[test.mask.reshape(-1)[cell]]
+        else:
+            idx = np.flatnonzero(test(boxes * np.float32(factor) if factor != 1 else boxes))
         self._idx[key] = idx
         while len(self._idx) > self.size:
             self._idx.popitem(last=False)
         return idx
+
+    def _cells(self, boxes: np.ndarray, factor: int, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        """For a window table (kept per table, factor and frame shape): the indices of its windows
+        centred inside the frame and the flat pixel each is centred on (as :func:`centres_inside`)."""
+        key = (id(boxes), boxes.shape[0], factor, shape)
+        hit = self._centres.get(key)
+        if hit is not None and hit[0] is boxes:
+            self._centres.move_to_end(key)
+            return hit[1], hit[2]
+        b = (boxes * np.float32(factor) if factor != 1 else np.asarray(boxes, np.float32)).reshape(-1, 4)
+        h, w = shape
+        cx = np.floor((b[:, 0] + b[:, 2]) * np.float32(0.5)).astype(np.int64)
+        cy = np.floor((b[:, 1] + b[:, 3]) * np.float32(0.5)).astype(np.int64)
+        pos = np.flatnonzero((cx >= 0) & (cx < w) & (cy >= 0) & (cy < h))
+        cell = cy[pos] * w + cx[pos]
+        self._centres[key] = (boxes, pos, cell)  # the table is kept alive with its entry: ids stay unique
+        while len(self._centres) > self.size:
+            self._centres.popitem(last=False)
+        return pos, cell
 
 
 def range_runs_down(given: bool | None, geometry: FanGeometry | None, height: int) -> bool:

@@ -104,3 +104,21 @@ def test_metadata_round_trip_and_bad_values():
     ):
         with pytest.raises(ConfigError):
             Intensity.from_json(bad)
+
+
+def test_uint8_path_is_the_float_path_bit_for_bit():
+    """The engine's path for a uint8 frame at its own size (histogram of the bytes, map in place)."""
+    rng = np.random.default_rng(7)
+    norm = Intensity()
+    for trial in range(20):
+        img = rng.integers(0, 256, (37, 53)).astype(np.uint8)
+        valid = rng.random((37, 53)) < (0.0 if trial == 0 else 0.7)
+        a, b = norm.apply(img.astype(np.float32), valid), norm.apply_uint8(img, valid)
+        assert a.dtype == b.dtype == np.float32
+        np.testing.assert_array_equal(a.view(np.uint32), b.view(np.uint32))
+    # by hand: valid values 10, 20, 30, 40, 50: median 30, p10 14, p90 46, range 32
+    img = np.array([[10, 20, 30, 40, 50, 0]], np.uint8)
+    out = norm.apply_uint8(img, img > 0)
+    gain = INTENSITY_SPREAD / 32.0
+    np.testing.assert_allclose(out[0, :5], INTENSITY_CENTER + (img[0, :5] - 30.0) * gain, rtol=1e-6)
+    assert out[0, 5] == 0.0

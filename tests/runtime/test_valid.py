@@ -173,3 +173,20 @@ def test_range_down_flips_the_frame_and_the_boxes_back(engine):
     np.testing.assert_array_equal(down.scores, up.scores)
     apex_top = FanGeometry(160.0, -50.0, 0.01)  # apex above the frame: range runs down, flipped
     np.testing.assert_array_equal(engine.propose(frame[::-1], None, apex_top).boxes, expected)
+
+
+def test_inside_cache_of_a_mask_is_centres_inside():
+    """The engine's drop of windows centred outside a frame without geometry (InsideCache, the table's
+    centres kept) gives the windows centres_inside gives, in order, at factors 1 and 2."""
+    from sonar_proposals.runtime.valid import FanTest, InsideCache
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-20, 120, (5000, 2)).astype(np.float32)
+    wh = rng.uniform(1, 40, (5000, 2)).astype(np.float32)
+    table = np.concatenate([xy, xy + wh], 1)
+    cache = InsideCache()
+    for seed in range(3):
+        mask = np.random.default_rng(seed).random((90, 110)) < 0.5
+        for factor in (1, 2):
+            want = np.flatnonzero(centres_inside(table * np.float32(factor), mask))
+            np.testing.assert_array_equal(cache.get(FanTest(mask), table, factor), want)
