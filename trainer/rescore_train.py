@@ -8,7 +8,11 @@ with IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that 
 every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0.2))) that teach the
 deltas only: the proposals alone give few examples close to the object, which is where the last few
 pixels of a tight box are learnt. ``paste`` puts 0..N made objects into every training frame first
-(trainer/copypaste.py), as ``sonar-train --paste`` does for the first stage. ``size_cue`` False
+(trainer/copypaste.py), as ``sonar-train --paste`` does for the first stage; ``sonars`` shows that
+share of them as another sonar or setting (trainer/sonars.py). The crops come from the frame the
+engine's second stage sees: normalised where the proposal model names an intensity normalisation
+(``sonar-train --intensity``), which the checkpoint records (``proposal_intensity``) and export-onnx
+checks. ``size_cue`` False
 (``--no-size-cue``): the box's log width and height (runtime/contract.py ``rescore_extras``) are not
 used, their weights held at 0 so the exported rescorer ignores them; it judges a proposal by its crop
 and first-stage score alone, not by the sizes of the classes it saw. ``layout`` fixes the proposal

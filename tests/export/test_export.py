@@ -162,18 +162,28 @@ def test_bad_checkpoints_exit_2_with_one_line(tmp_path, capsys, content, match):
     assert len(err.splitlines()) == 1 and match in err
 
 
-@pytest.mark.parametrize("name", ["tiny", "fast"])
-def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, name):
-    """export-onnx on the repo's checkpoint gives the shipped ONNX model (same metadata, same maps)."""
-    ckpt = CHECKPOINTS / f"{name}.pt"
-    bundled = BUNDLED_MODEL.with_name(f"{name}.onnx")
+ANY_SONAR = Path(__file__).resolve().parents[2] / "models" / "any-sonar"  # candidates (their README)
+
+
+@pytest.mark.parametrize(
+    "folder, name",
+    [(CHECKPOINTS, "tiny"), (CHECKPOINTS, "fast"), (ANY_SONAR, "tiny"), (ANY_SONAR, "fast")],
+    ids=["tiny", "fast", "any-sonar-tiny", "any-sonar-fast"],
+)
+def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, folder, name):
+    """export-onnx on the repo's checkpoint gives the shipped ONNX model (same metadata, same maps);
+    the same for the any-sonar candidates in models/any-sonar/ (their normalisation comes from the
+    checkpoint, which records that it was trained with it)."""
+    ckpt = folder / f"{name}.pt"
+    bundled = BUNDLED_MODEL.with_name(f"{name}.onnx") if folder == CHECKPOINTS else folder / f"{name}.onnx"
     assert ckpt.is_file() and bundled.is_file()
     defaults = read_metadata(bundled).defaults
     names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms"}
     names.update(rescore="--default-rescore", max_side="--default-max-side")
-    flags = [f"{names[k]}={v}" for k, v in defaults.items()]
+    flags = [f"{names[k]}={v}" for k, v in defaults.items() if k != "fan_only"]
+    flags += ["--default-fan-only"] if defaults.get("fan_only") else []
     if "rescorer" in read_metadata(bundled).metadata:
-        flags.append(f"--rescorer={CHECKPOINTS / f'{name}.rescore.pt'}")
+        flags.append(f"--rescorer={folder / f'{name}.rescore.pt'}")
     assert main([str(ckpt), "-o", str(tmp_path / "re.onnx"), "--no-check", *flags]) == 0
     a = Engine(bundled, precision="fp32", layout="blocked")  # the file itself (tiny has an int8 variant)
     b = Engine(tmp_path / "re.onnx", layout="blocked")  # same kernels
