@@ -190,3 +190,21 @@ def test_inside_cache_of_a_mask_is_centres_inside():
         for factor in (1, 2):
             want = np.flatnonzero(centres_inside(table * np.float32(factor), mask))
             np.testing.assert_array_equal(cache.get(FanTest(mask), table, factor), want)
+
+
+def test_the_any_sonar_candidate_keeps_to_the_fan_of_the_aris_sample_by_default():
+    """models/any-sonar/fast.onnx carries fan_only in its defaults: at its own settings none of the best
+    100 of each frame of the ARIS 1200 sample lies outside the fan's bearings and ranges."""
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    engine = Engine(Path(__file__).resolve().parents[2] / "models" / "any-sonar" / "fast.onnx")
+    cfg = engine.default_config()
+    assert cfg.fan_only and engine.info.intensity is not None
+    with open_aris(REF_ARIS) as f:
+        h = f.first_header
+    edge = float(np.abs(cell_edges(np.sort(aris_bearings_deg(h)), "bearings")).max())
+    for f in ArisFrames(REF_ARIS):
+        p = engine.propose(f.image, cfg, f.geometry)
+        assert len(p) == cfg.top_k == 100
+        rng, bearing = f.geometry.boxes_range_bearing(p.boxes)
+        assert (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
