@@ -207,4 +207,6 @@ def test_the_any_sonar_candidate_keeps_to_the_fan_of_the_aris_sample_by_default(
         p = engine.propose(f.image, cfg, f.geometry)
         assert len(p) == cfg.top_k == 100
         rng, bearing = f.geometry.boxes_range_bearing(p.boxes)
-        assert (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
+        assert (
+            (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
+        )
