@@ -98,30 +98,22 @@ class Intensity:
         (a range below ``min_range``, e.g. a fan saturated beyond its upper percentile) is divided by
         ``min_range`` instead."""
         x = np.asarray(x, np.float32)
-        med, rng = self.stats(x, valid)
-        gain = np.float32(self.spread / max(rng, self.min_range))
-        out = (x - np.float32(med)) * gain + np.float32(self.center)
-        if valid is not None:
-            out[~valid] = np.float32(self.outside)
-        return out
+        return self._map(x.copy(), self.stats(x, valid), valid)
 
     def apply_uint8(self, image: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """``apply(image.astype(np.float32), valid)`` for a uint8 frame (a 255-unit model's working
-        frame at its own size), bit for bit: the statistics from the histogram of the valid pixels'
-        bytes (no float copy of them), the map in place (the same float32 operations on the same
-        values)."""
-        v = image[valid]
-        if v.size == 0:
-            return np.full(image.shape, np.float32(self.outside), np.float32)
-        lo, med, hi = _from_counts(
-            np.cumsum(np.bincount(v, minlength=256)), v.size, (self.low, 50.0, self.high)
-        )
-        gain = np.float32(self.spread / max(hi - lo, self.min_range))
-        out = image.astype(np.float32)  # in place below: the same float32 operations as apply's
+        frame at its own size), bit for bit: the statistics from the valid bytes themselves (their
+        histogram, no float copy of them)."""
+        return self._map(image.astype(np.float32), self.stats(image, valid), valid)
+
+    def _map(self, out: np.ndarray, stats: tuple[float, float], valid: np.ndarray | None) -> np.ndarray:
+        """``out`` (a float32 array of its own) mapped in place by the frame's (median, range)."""
+        med, rng = stats
         out -= np.float32(med)
-        out *= gain
+        out *= np.float32(self.spread / max(rng, self.min_range))
         out += np.float32(self.center)
-        out[~valid] = np.float32(self.outside)
+        if valid is not None:
+            out[~valid] = np.float32(self.outside)
         return out
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "RegionCache",
     "Window",
     "block_mask",
+    "centre_cells",
     "centres_inside",
     "fan_mask",
     "flip_boxes",
@@ -199,14 +200,21 @@ def block_mask(mask: np.ndarray, factor: int) -> np.ndarray:
 def centres_inside(boxes: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Bool (N,): the centre of each box (xyxy, ``mask``'s pixels) lies on a True pixel of ``mask``
     (a centre on a pixel boundary belongs to the pixel right of / below it; outside the frame: False)."""
+    pos, cell = centre_cells(boxes, mask.shape)
+    out = np.zeros(np.asarray(boxes).reshape(-1, 4).shape[0], bool)
+    out[pos] = mask.reshape(-1)[cell]
+    return out
+
+
+def centre_cells(boxes: np.ndarray, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The indices of the boxes (xyxy) centred inside a frame of ``shape`` and the flat index of the
+    pixel each is centred on (:func:`centres_inside`'s rule)."""
     b = np.asarray(boxes, np.float32).reshape(-1, 4)
-    h, w = mask.shape
+    h, w = shape
     cx = np.floor((b[:, 0] + b[:, 2]) * np.float32(0.5)).astype(np.int64)
     cy = np.floor((b[:, 1] + b[:, 3]) * np.float32(0.5)).astype(np.int64)
-    ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
-    out = np.zeros(b.shape[0], bool)
-    out[ok] = mask[cy[ok], cx[ok]]
-    return out
+    pos = np.flatnonzero((cx >= 0) & (cx < w) & (cy >= 0) & (cy < h))
+    return pos, cy[pos] * w + cx[pos]
 
 
 class FanTest:
@@ -266,19 +274,13 @@ class InsideCache:
         return idx
 
     def _cells(self, boxes: np.ndarray, factor: int, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
-        """For a window table (kept per table, factor and frame shape): the indices of its windows
-        centred inside the frame and the flat pixel each is centred on (as :func:`centres_inside`)."""
+        """:func:`centre_cells` of a window table, kept per table, factor and frame shape."""
         key = (id(boxes), boxes.shape[0], factor, shape)
         hit = self._centres.get(key)
         if hit is not None and hit[0] is boxes:
             self._centres.move_to_end(key)
             return hit[1], hit[2]
-        b = (boxes * np.float32(factor) if factor != 1 else np.asarray(boxes, np.float32)).reshape(-1, 4)
-        h, w = shape
-        cx = np.floor((b[:, 0] + b[:, 2]) * np.float32(0.5)).astype(np.int64)
-        cy = np.floor((b[:, 1] + b[:, 3]) * np.float32(0.5)).astype(np.int64)
-        pos = np.flatnonzero((cx >= 0) & (cx < w) & (cy >= 0) & (cy < h))
-        cell = cy[pos] * w + cx[pos]
+        pos, cell = centre_cells(boxes * np.float32(factor) if factor != 1 else boxes, shape)
         self._centres[key] = (boxes, pos, cell)  # the table is kept alive with its entry: ids stay unique
         while len(self._centres) > self.size:
             self._centres.popitem(last=False)
