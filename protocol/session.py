@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
+import sys
+import threading
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 import zenoh
 
-from .errors import ZenohConfigError
+from .errors import ProtocolError, ZenohConfigError
 from .messages import MAX_LINK_BYTES
 
 __all__ = [
@@ -139,6 +142,24 @@ def config_from_args(args: Any, connect_retry: Mapping[str, Any] | None = None) 
         bool(getattr(args, "no_multicast_scouting", False)),
         connect_retry,
     )
+
+
+def cli_config(args: Any, prog: str, connect_retry: Mapping[str, Any] | None = None) -> zenoh.Config | None:
+    """:func:`config_from_args` for command ``prog``: None, after one line on stderr naming what was
+    wrong, when the configuration is bad (the command then exits 2)."""
+    try:
+        return config_from_args(args, connect_retry)
+    except (ProtocolError, zenoh.ZError, OSError) as exc:
+        print(f"{prog}: error: bad Zenoh configuration: {exc}", file=sys.stderr)
+        return None
+
+
+def stop_on_signals() -> threading.Event:
+    """An event that SIGTERM and SIGINT set (a command's main thread waits on it)."""
+    stop = threading.Event()
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, lambda *_: stop.set())
+    return stop
 
 
 def session_from_args(args: Any, connect_retry: Mapping[str, Any] | None = None) -> zenoh.Session:

@@ -20,7 +20,6 @@ bad one are sent, then one error line naming the frame, exit 1.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 import time
@@ -28,8 +27,8 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from ..protocol import EncodeError, ProtocolError, keys
-from ..protocol.session import DEFAULT_CONNECT_RETRY, add_zenoh_arguments, config_from_args
+from ..protocol import EncodeError, keys
+from ..protocol.session import DEFAULT_CONNECT_RETRY, add_zenoh_arguments, cli_config, stop_on_signals
 from . import argtypes
 from .errors import SonarRuntimeError, SourceError
 from .listfile import read_stems
@@ -192,14 +191,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import zenoh
 
-    try:
-        conf = config_from_args(args, DEFAULT_CONNECT_RETRY)
-    except (ProtocolError, zenoh.ZError, OSError) as exc:
-        print(f"sonar-replay: error: bad Zenoh configuration: {exc}", file=sys.stderr)
+    conf = cli_config(args, "sonar-replay", DEFAULT_CONNECT_RETRY)
+    if conf is None:
         return 2
-    stop = threading.Event()
-    for s in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(s, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:

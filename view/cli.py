@@ -12,12 +12,9 @@ bad flag, a recording that exists, a port in use, the ``view`` extra missing.
 from __future__ import annotations
 
 import json
-import signal
 import sys
-import threading
 
-from ..protocol import ProtocolError
-from ..protocol.session import DEFAULT_CONNECT_RETRY, config_from_args
+from ..protocol.session import DEFAULT_CONNECT_RETRY, cli_config, stop_on_signals
 from .config import parse_config
 from .errors import MissingExtraError, ViewError
 
@@ -49,14 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     from ..protocol.client import FrameSubscriber, ProposalSubscriber, StatusSubscriber
     from .app import Viewer
 
-    try:
-        conf = config_from_args(cfg, DEFAULT_CONNECT_RETRY)
-    except (ProtocolError, zenoh.ZError, OSError) as exc:
-        print(f"sonar-view: error: bad Zenoh configuration: {exc}", file=sys.stderr)
+    conf = cli_config(cfg, "sonar-view", DEFAULT_CONNECT_RETRY)
+    if conf is None:
         return 2
-    stop = threading.Event()
-    for s in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(s, lambda *_: stop.set())
+    stop = stop_on_signals()
     try:
         viewer = Viewer(cfg)
     except ViewError as exc:
