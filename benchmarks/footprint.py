@@ -162,7 +162,9 @@ def main(argv=None) -> None:
         macs = network_macs(model, h, w)
         per_frame_here = r[RATES[-1]]["cpu_ms"]  # CPU time a frame at 10 Hz: not inflated by other jobs
         if macs is None:
-            print("  on paper: MACs not counted (export/macs.py needs onnx: pip install -e '.[train]')")
+            print(
+                "  on paper: MACs not counted (export/macs.py needs onnx: pip install -e . -e './tools[train]')"
+            )
             continue
         peak_txt = f"{here_peak / 1e9:.1f} GMAC/s" if here_peak else "unknown"
         print(

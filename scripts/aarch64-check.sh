@@ -76,6 +76,10 @@ rm -rf "$CACHE/own" && "$PY" -m pip wheel -q --no-deps --no-build-isolation -w "
     || "$PY" -m pip wheel -q --no-deps -w "$CACHE/own" "$REPO" >/dev/null 2>&1
 wheel=$(ls "$CACHE"/own/sonar_proposals-*.whl)
 say "wheel $(basename "$wheel"): $(stat -c %s "$wheel") bytes"
+# The vehicle wheel holds protocol/ and runtime/ only (no checkpoints, no shore tools: tools/pyproject.toml);
+# a stale build/ beside pyproject.toml would add what it holds.
+extra=$("$PY" -c 'import sys, zipfile; print(" ".join(n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith(".pt") or not n.startswith(("sonar_proposals/protocol/", "sonar_proposals/runtime/", "sonar_proposals-"))))' "$wheel")
+[ -z "$extra" ] || { echo "aarch64-check: the vehicle wheel holds what the vehicle does not run: $extra (rm -rf $REPO/build?)" >&2; exit 1; }
 
 # The guest: mounts live in a private mount namespace, gone when it ends. It cannot start child aarch64
 # programs (qemu-user runs one), so each tool runs as `python SCRIPT` and the venv is made without pip.

@@ -30,7 +30,7 @@ def _check_extra(cfg) -> None:
             __import__(name)
         except ImportError:
             raise MissingExtraError(
-                f"the {name} package is missing: pip install 'sonar-proposals[view]'"
+                f"the {name} package is missing: pip install 'sonar-proposals-tools[view]'"
             ) from None
 
 

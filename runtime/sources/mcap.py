@@ -39,7 +39,7 @@ def _mcap() -> Any:
         from mcap import stream_reader
     except ImportError:
         raise SourceError(
-            "reading MCAP needs the mcap package: pip install 'sonar-proposals[view]'"
+            "reading MCAP needs the mcap package: pip install 'sonar-proposals[mcap]'"
         ) from None
     return stream_reader
 

@@ -29,7 +29,7 @@ def import_cv2(threads: int = 1):
     try:
         import cv2
     except ImportError as exc:  # pragma: no cover - the eval/train extras install it
-        raise ImportError("the baselines need OpenCV: pip install 'sonar-proposals[eval]'") from exc
+        raise ImportError("the baselines need OpenCV: pip install 'sonar-proposals-tools[eval]'") from exc
     cv2.setNumThreads(int(threads))
     return cv2
 
