@@ -3,7 +3,7 @@
 Each worker process loads the model once (the first chunk it gets) and keeps it; a chunk opens its
 recording and reads only its own frames (``FrameSource.read_range``: an ARIS frame by its offset, a
 bag's earlier messages undecoded). A frame is proposed exactly as sonar-detect does it (the same
-engine, settings and :func:`~sonar_proposals.runtime.detect.coco_proposals` values); a frame that
+engine, settings and :func:`~sonar_proposals.runtime.detect.coco_values`); a frame that
 cannot be read or used is a ``frames`` row with its error. Frames a chunk should have but its
 recording no longer yields (a bag that cannot be read further, a recording cut shorter since it was
 counted) are error rows too, so every frame of every chunk has exactly one row.
@@ -11,14 +11,17 @@ counted) are error rows too, so every frame of every chunk has exactly one row.
 
 from __future__ import annotations
 
+import ctypes
+import platform
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 
-from ..runtime.detect import coco_proposals
+from ..runtime.detect import coco_values
 from ..runtime.engine import Engine
 from ..runtime.errors import ImageError, ModelError, SourceError
 from ..runtime.sources.frames import SourceFrame
@@ -54,6 +57,24 @@ class ChunkResult:
 _ENGINES: dict[tuple, Engine] = {}
 _LOCK = threading.Lock()
 
+# Dask's nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ),
+# and setting any of glibc's thresholds also fixes its mmap threshold at 128 KiB: every frame-sized array
+# is then a fresh mmap, its pages faulted in and zeroed, and a frame costs the engine 1.7x its time
+# (benchmarks/batch.py). A worker sets both thresholds back to sizes above a frame's arrays once, before its
+# first frame. What the heap keeps is bounded by TRIM_THRESHOLD above the worker's peak use.
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
+MMAP_THRESHOLD = 32 << 20  # the largest glibc's own adjustment reaches on 64-bit
+TRIM_THRESHOLD = 64 << 20
+
+
+def heap_for_frames() -> bool:
+    """Let glibc serve frame-sized arrays from its heap again (True where it took the settings; other C
+    libraries have no such thresholds)."""
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    mallopt = ctypes.CDLL(None).mallopt
+    return bool(mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD)) and bool(mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD))
+
 
 def worker_engine(s: WorkSettings) -> Engine:
     """This process's engine for ``s`` (loaded on first use, then kept)."""
@@ -61,6 +82,7 @@ def worker_engine(s: WorkSettings) -> Engine:
     with _LOCK:
         engine = _ENGINES.get(key)
         if engine is None:
+            heap_for_frames()
             engine = Engine(s.model, threads=1, precision=s.precision, layout=s.layout)
             if engine.model_id != s.model_id:
                 raise ModelError(f"{s.model}: this worker loads {engine.model_id}, the client {s.model_id}")
@@ -70,62 +92,79 @@ def worker_engine(s: WorkSettings) -> Engine:
 
 @dataclass
 class _Rows:
+    """A chunk's rows, column by column: the frames' as lists, the proposals' a frame's arrays at a time."""
+
     recording: str
     model_id: str
-    p: dict[str, list] = field(default_factory=lambda: {n: [] for n in PROPOSALS_SCHEMA.names})
     f: dict[str, list] = field(default_factory=lambda: {n: [] for n in FRAMES_SCHEMA.names})
+    names: list[str] = field(default_factory=list)  # per proposal: its frame's name, index and stamp
+    frames: list[np.ndarray] = field(default_factory=list)
+    stamps: list[np.ndarray] = field(default_factory=list)
+    values: list[np.ndarray] = field(default_factory=list)  # (n, 5) x, y, w, h, score
+    range_bearing: list[np.ndarray] = field(default_factory=list)  # (n, 2), NaN without geometry
     errors: int = 0
     first_error: str | None = None
 
-    def frame(self, index: int, name: str, stamp_ns: int, size, props, range_bearing, error) -> None:
+    def frame(self, index: int, name: str, stamp_ns: int, size, values, range_bearing, error) -> None:
         f = self.f
+        n = 0 if values is None else len(values)
         f["recording"].append(self.recording)
         f["frame"].append(index)
         f["name"].append(name)
         f["stamp_ns"].append(stamp_ns)
         f["width"].append(size[0] if size else None)
         f["height"].append(size[1] if size else None)
-        f["proposals"].append(len(props))
+        f["proposals"].append(n)
         f["error"].append(error)
         if error is not None:
             self.errors += 1
             self.first_error = self.first_error or error
-        n = len(props)
         if not n:
             return
-        p = self.p
-        p["recording"] += [self.recording] * n
-        p["frame"] += [index] * n
-        p["name"] += [name] * n
-        p["stamp_ns"] += [stamp_ns] * n
-        p["rank"] += range(n)
-        for col, values in zip(("x", "y", "w", "h", "score"), zip(*props)):
-            p[col] += values
-        if range_bearing is None:
-            p["range_m"] += [None] * n
-            p["bearing_deg"] += [None] * n
-        else:
-            p["range_m"] += [r for r, _ in range_bearing]
-            p["bearing_deg"] += [b for _, b in range_bearing]
-        p["model_id"] += [self.model_id] * n
+        self.names += [name] * n
+        self.frames.append(np.full(n, index, np.int64))
+        self.stamps.append(np.full(n, stamp_ns, np.int64))
+        self.values.append(values)
+        self.range_bearing.append(np.full((n, 2), np.nan) if range_bearing is None else range_bearing)
 
     def tables(self) -> tuple[pa.Table, pa.Table]:
-        return pa.table(self.p, schema=PROPOSALS_SCHEMA), pa.table(self.f, schema=FRAMES_SCHEMA)
+        n = len(self.names)
+        cat = lambda xs, shape, dtype: np.concatenate(xs) if xs else np.zeros(shape, dtype)  # noqa: E731
+        v = cat(self.values, (0, 5), np.float64)
+        rb = cat(self.range_bearing, (0, 2), np.float64)
+        known = ~np.isnan(rb[:, 0])
+        columns = {
+            "recording": pa.array([self.recording] * n, pa.string()),
+            "frame": pa.array(cat(self.frames, (0,), np.int64)),
+            "name": pa.array(self.names, pa.string()),
+            "stamp_ns": pa.array(cat(self.stamps, (0,), np.int64)),
+            "rank": pa.array(
+                np.concatenate([np.arange(len(x), dtype=np.int32) for x in self.values])
+                if n
+                else np.zeros(0, np.int32)
+            ),
+            **{c: pa.array(v[:, i].astype(np.float32)) for i, c in enumerate(("x", "y", "w", "h", "score"))},
+            "range_m": pa.array(rb[:, 0].astype(np.float32), mask=~known),
+            "bearing_deg": pa.array(rb[:, 1].astype(np.float32), mask=~known),
+            "model_id": pa.array([self.model_id] * n, pa.string()),
+        }
+        proposals = pa.table([columns[c] for c in PROPOSALS_SCHEMA.names], schema=PROPOSALS_SCHEMA)
+        return proposals, pa.table(self.f, schema=FRAMES_SCHEMA)
 
 
 def _propose(engine: Engine, frame: SourceFrame, cfg: ProposalConfig, rows: _Rows, index: int) -> None:
     error = frame.error
     if frame.image is not None and error is None:
         try:
-            props = engine.propose(frame.image, cfg)
+            props = engine.propose(frame.image, cfg, frame.geometry)
         except ImageError as exc:
             error = str(exc)
     stamp = frame.stamp_ns or 0
     if error is not None or frame.image is None:
-        rows.frame(index, frame.name, stamp, None, [], None, error or "no image")
+        rows.frame(index, frame.name, stamp, None, None, None, error or "no image")
         return
     h, w = frame.image.shape
-    values, range_bearing = coco_proposals(props.boxes, props.scores, frame.geometry)
+    values, range_bearing = coco_values(props.boxes, props.scores, frame.geometry)
     rows.frame(index, frame.name, stamp, (w, h), values, range_bearing, None)
 
 
@@ -155,7 +194,7 @@ def run_chunk(chunk: Chunk, s: WorkSettings) -> ChunkResult:
         why = str(exc)
     for i in range(index, chunk.stop):
         reason = f"not read: {why}" if why else f"not read: {rec.name} ends before frame {i}"
-        rows.frame(i, _missing_name(rec, i), 0, None, [], None, reason)
+        rows.frame(i, _missing_name(rec, i), 0, None, None, None, reason)
     proposals, frames = rows.tables()
     Store(s.out).write_chunk(rec.name, chunk.start, proposals, frames)
     return ChunkResult(

@@ -10,9 +10,12 @@ the archive needs (distinct paths, so distinct recordings to sonar-batch), plus,
 
 1. scaling: ``sonar-batch --workers 1`` and ``--workers 2`` on ``--frames`` frames, in the order 1, 2,
    2, 1 (``--scaling-runs`` pairs; fresh output each time); frames/s from its summary line (timed from the cluster's start to the
-   last chunk written), the best of each, and the ratio.
+   last chunk written), the best of each, and the ratio of each pair (the two runs next to each other)
+   with their median.
 2. overhead: the engine alone on the same frames in this process (frames read from the .aris and
-   proposed, as sonar-detect does, without writing) against the 1-worker batch rate.
+   proposed, as sonar-detect does, without writing), just before each 1-worker run, against that run's
+   rate: the median of those pairs' ratios (this VM's speed drifts by tens of percent between runs, so
+   a best against a best would compare different moments), and each pair's.
    With it, the time for 1,000 hours of ARIS 3000 recordings (15 Hz) on 20 nodes of 16 cores, on paper:
    the 1-worker rate per core times 320 (and the same for 320x480 frames, the watertank val frames'
    engine rate with the overhead measured here).
@@ -29,7 +32,9 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -37,6 +42,11 @@ import time
 from pathlib import Path
 
 import psutil
+from sonar_proposals.batch.chunks import run_chunk
+from sonar_proposals.batch.cli import prepare
+from sonar_proposals.batch.cluster import open_client
+from sonar_proposals.batch.config import parse_args
+from sonar_proposals.batch.inputs import chunks_of, frame_count, open_source
 from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.png import read_png
 from sonar_proposals.runtime.sources.aris import FILE_HEADER_SIZE, open_aris
@@ -147,6 +157,56 @@ def engine_alone_png(model: str, frames: int) -> float | None:
     return len(images) / (time.perf_counter() - t)
 
 
+def faults() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+
+def counted_chunk(chunk, settings) -> tuple[float, float]:
+    """On the worker: ``run_chunk``'s seconds and the page faults it took, per frame."""
+    before = faults()
+    r = run_chunk(chunk, settings)
+    return r.seconds / r.frames, (faults() - before) / r.frames
+
+
+def interleaved(model: str, folder: str, chunk: int, rounds: int, work: Path) -> tuple[list[float], dict]:
+    """The batch path's cost per frame over the engine alone's, measured in turns on the same frames: a
+    chunk run by ``run_chunk`` on a 1-worker cluster opened as sonar-batch opens it (the worker's own
+    time: reading, proposing, rows, Parquet) and the engine alone in this process on that chunk's frames,
+    in the order A B B A ... so the machine's drift falls on both; one ratio per pair, and the median
+    page faults per frame of each side (a count, not a time: the same on any machine's speed)."""
+    cfg = parse_args(
+        [folder, "--out", str(work / "out-turns"), "--workers", "1", "--model", model, "--chunk", str(chunk)]
+    )
+    store, settings, recordings = prepare(cfg)
+    chunks = [c for rec in recordings for c in chunks_of(rec, frame_count(open_source(rec, None)), chunk)]
+    engine = Engine(model, threads=1)
+    pcfg = engine.default_config()
+
+    def alone(c) -> tuple[float, float]:
+        t, before = time.perf_counter(), faults()
+        for f in ArisFrames(Path(c.recording.path)).read_range(c.start, c.stop):
+            engine.propose(f.image, pcfg)
+        n = c.stop - c.start
+        return (time.perf_counter() - t) / n, (faults() - before) / n
+
+    ratios: list[float] = []
+    page_faults: dict[str, list[float]] = {"alone": [], "batch": []}
+    with open_client(cfg) as client:
+        client.submit(run_chunk, chunks[0], settings, pure=False).result()  # the worker loads its engine
+        alone(chunks[0])
+        for i in range(rounds):
+            c = chunks[i % len(chunks)]
+            t = {}
+            for step in ("alone", "batch") if i % 2 == 0 else ("batch", "alone"):
+                if step == "alone":
+                    t[step], pf = alone(c)
+                else:
+                    t[step], pf = client.submit(counted_chunk, c, settings, pure=False).result()
+                page_faults[step].append(pf)
+            ratios.append(t["batch"] / t["alone"])
+    return ratios, {k: statistics.median(v) for k, v in page_faults.items()}
+
+
 def on_paper(rate_per_core: float, what: str) -> None:
     frames = HOURS * ARIS3000_HZ * 3600
     secs = frames / (rate_per_core * CLUSTER_CORES)
@@ -164,6 +224,9 @@ def main(argv=None) -> None:
     p.add_argument("--big", type=int, default=0, help="frames of the large archive (0: skip it)")
     p.add_argument("--with-val", action="store_true", help="--big also gets the watertank val PNGs")
     p.add_argument("--scaling-runs", type=int, default=2, help="runs of each worker count (1, 2, 2, 1, ...)")
+    p.add_argument(
+        "--turns", type=int, default=10, help="pairs of the in-turns overhead measurement (0: skip)"
+    )
     p.add_argument("--model", default="fast")
     p.add_argument("--work", help="scratch folder (default: a temporary one, deleted)")
     a = p.parse_args(argv)
@@ -188,21 +251,43 @@ def main(argv=None) -> None:
         for w in (1, 2):
             rates = ", ".join(f"{r['rate']:.1f}" for r in runs[w])
             print(f"  {w} worker(s): {best[w]:.1f} frames/s (runs: {rates})")
-        print(f"  2 workers / 1 worker: {best[2] / best[1]:.2f}x")
+        pair_ratios = [two["rate"] / one["rate"] for one, two in zip(runs[1], runs[2])]
+        print(
+            f"  2 workers / 1 worker: {statistics.median(pair_ratios):.2f}x, the median of {len(pair_ratios)} "
+            f"pairs run one after the other ({', '.join(f'{x:.2f}' for x in pair_ratios)}); best / best "
+            f"{best[2] / best[1]:.2f}x"
+        )
         fastest = max(alone)
-        worker_ms = min(r["worker_ms"] for r in runs[1])
+        pairs = [(x, r["rate"], r["worker_ms"]) for x, r in zip(alone, runs[1])]
+        end_to_end = statistics.median(x / rate - 1 for x, rate, _ in pairs)
+        on_worker = statistics.median(ms * x / 1000 - 1 for x, _, ms in pairs)
         print(
             f"engine alone (read + propose, one core): {fastest:.1f} frames/s, {1000 / fastest:.2f} ms per frame "
             f"(runs: {', '.join(f'{x:.1f}' for x in alone)})"
         )
         print(
-            f"  batch at 1 worker: {1000 / best[1]:.2f} ms per frame end to end: overhead {fastest / best[1] - 1:+.1%}; "
-            f"on the worker (read, propose, rows, Parquet) {worker_ms:.2f} ms: {worker_ms * fastest / 1000 - 1:+.1%}"
+            f"  batch at 1 worker, overhead over the engine alone just before it (median of {len(pairs)} pairs): "
+            f"{end_to_end:+.1%} end to end, {on_worker:+.1%} on the worker (read, propose, rows, Parquet)"
         )
+        for x, rate, ms in pairs:
+            print(
+                f"    alone {1000 / x:.2f} ms, batch {1000 / rate:.2f} ms end to end ({x / rate - 1:+.1%}), "
+                f"{ms:.2f} ms on the worker ({ms * x / 1000 - 1:+.1%})"
+            )
+        if a.turns:
+            ratios, pf = interleaved(a.model, folder[0], a.chunk, a.turns, work)
+            worker_share = statistics.median(1000 / r["rate"] / r["worker_ms"] for r in runs[1])
+            print(
+                f"  in turns on the same chunks ({len(ratios)} pairs, worker against engine alone): median "
+                f"{statistics.median(ratios) - 1:+.1%} on the worker (pairs {', '.join(f'{x - 1:+.0%}' for x in ratios)}); "
+                f"scheduling (a run's end-to-end time over its workers' time) {worker_share - 1:+.1%}; "
+                f"overhead {statistics.median(ratios) * worker_share - 1:+.1%}; page faults per frame (median): "
+                f"{pf['batch']:.1f} on the worker, {pf['alone']:.1f} alone"
+            )
         on_paper(best[1], "the 1-worker batch rate, ARIS 1200 frames")
         png = engine_alone_png(a.model, 50)
         if png is not None:
-            scaled = png * best[1] / fastest  # the same batch overhead on 320x480 frames
+            scaled = png / (1 + end_to_end)  # the same batch overhead on 320x480 frames
             print(f"engine alone on 320x480 val frames: {png:.1f} frames/s")
             on_paper(scaled, "320x480 frames with the batch overhead measured above")
         if a.big:

@@ -159,21 +159,28 @@ def open_source(cfg: DetectConfig) -> FrameSource:
     return PngFrames(image_paths(folder, cfg.list))
 
 
-def coco_proposals(boxes, scores, geometry=None) -> tuple[list[list[float]], list[list[float]] | None]:
-    """One frame's proposals as sonar-detect writes them: ``[x, y, w, h, score]`` (COCO, 0.01 px,
-    score to 1e-5) and, where ``geometry`` is known, ``[range_m, bearing_deg]`` of each box centre
-    (1 mm, 0.001 deg), else None. sonar-batch stores the same values."""
-    b = np.asarray(boxes)
-    xy, wh = b[:, :2].tolist(), (b[:, 2:4] - b[:, :2]).tolist()  # w, h in the boxes' own dtype (float32)
-    props = [
-        [round(x, 2), round(y, 2), round(w, 2), round(h, 2), round(s, 5)]
-        for (x, y), (w, h), s in zip(xy, wh, np.asarray(scores).tolist())
-    ]
+def coco_values(boxes, scores, geometry=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """One frame's proposals as sonar-detect writes them, as float64 arrays: (N, 5) ``[x, y, w, h,
+    score]`` (COCO, 0.01 px, score to 1e-5) and, where ``geometry`` is known, (N, 2) ``[range_m,
+    bearing_deg]`` of each box centre (1 mm, 0.001 deg), else None. Every value is a float32 (boxes, their
+    w and h, scores, range and bearing), so scaling it by 10^k (k <= 5) is exact in float64 and
+    ``np.round`` rounds exactly as Python's ``round(v, k)`` does: the same values, a frame at a time."""
+    b = np.asarray(boxes, np.float32).reshape(-1, 4)
+    out = np.empty((b.shape[0], 5), np.float64)
+    out[:, 0:2] = np.round(b[:, :2].astype(np.float64), 2)
+    out[:, 2:4] = np.round((b[:, 2:4] - b[:, :2]).astype(np.float64), 2)  # w, h in float32
+    out[:, 4] = np.round(np.asarray(scores, np.float32).astype(np.float64), 5)
     if geometry is None:
-        return props, None
-    rng, bearing = geometry.boxes_range_bearing(boxes)
-    pairs = zip(np.asarray(rng).tolist(), np.asarray(bearing).tolist())
-    return props, [[round(r, 3), round(d, 3)] for r, d in pairs]
+        return out, None
+    rng, bearing = geometry.boxes_range_bearing(b)
+    rb = np.stack([np.asarray(rng, np.float32), np.asarray(bearing, np.float32)], axis=1).astype(np.float64)
+    return out, np.round(rb, 3)
+
+
+def coco_proposals(boxes, scores, geometry=None) -> tuple[list[list[float]], list[list[float]] | None]:
+    """:func:`coco_values` as lists (sonar-detect's JSON; sonar-batch stores the arrays)."""
+    props, range_bearing = coco_values(boxes, scores, geometry)
+    return props.tolist(), None if range_bearing is None else range_bearing.tolist()
 
 
 def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=None) -> str:

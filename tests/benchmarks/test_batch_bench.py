@@ -20,7 +20,15 @@ def test_batch_benchmark_smoke(tmp_path):
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr
     text = out.stdout
-    for what in ("1 worker(s):", "2 worker(s):", "engine alone", "overhead", "peak RSS per worker", "resume"):
+    for what in (
+        "1 worker(s):",
+        "2 worker(s):",
+        "engine alone",
+        "overhead",
+        "page faults per frame",
+        "peak RSS per worker",
+        "resume",
+    ):
         assert what in text, text
     help_out = subprocess.run(
         [sys.executable, "benchmarks/batch.py", "--help"], cwd=ROOT, capture_output=True

@@ -236,3 +236,34 @@ def test_coco_proposals_are_sonar_detects_values():
     assert rb == [[0.0, 0.0]]  # the second box's centre is the apex
     line = json.loads(proposals_json("f", 10, 20, boxes, scores, g))
     assert line["proposals"] == props and line["range_bearing"][1] == [0.0, 0.0]
+
+
+def _loop_reference(boxes, scores, geometry=None):
+    """sonar-detect's values one by one with Python's round()."""
+    b = np.asarray(boxes, np.float32)
+    props = [
+        [round(float(x1), 2), round(float(y1), 2), round(float(w), 2), round(float(h), 2), round(float(s), 5)]
+        for (x1, y1, x2, y2), s, w, h in zip(b, scores, b[:, 2] - b[:, 0], b[:, 3] - b[:, 1])
+    ]
+    if geometry is None:
+        return props, None
+    rng, bearing = geometry.boxes_range_bearing(b)
+    return props, [[round(float(r), 3), round(float(d), 3)] for r, d in zip(rng, bearing)]
+
+
+def test_coco_values_round_as_pythons_round_does():
+    from sonar_proposals.runtime.detect import coco_proposals
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-5, 2000, (20000, 2)).astype(np.float32)
+    wh = rng.uniform(0, 300, (20000, 2)).astype(np.float32)
+    # ties and near-ties of the 2nd decimal: exact binary halves (x.125, x.375) and float32 neighbours of x.xx5
+    ties = np.array([0.125, 0.375, 2.675, 1.005, 10.125, 1023.875, -0.125, 0.005], np.float32)
+    xy[: len(ties), 0] = ties
+    xy[len(ties) : 2 * len(ties), 0] = np.nextafter(ties, np.float32(np.inf))
+    boxes = np.concatenate([xy, xy + wh], axis=1).astype(np.float32)
+    scores = rng.uniform(0, 1, 20000).astype(np.float32)
+    scores[:4] = np.array([0.000005, 0.123455, 0.5, 0.999995], np.float32)
+    g = FanGeometry(1000.0, 0.0, 0.0123)
+    assert coco_proposals(boxes, scores, g) == _loop_reference(boxes, scores, g)
+    assert coco_proposals(boxes[:0], scores[:0]) == ([], None)
