@@ -1,7 +1,8 @@
 """sonar-batch's figures: 1 against 2 workers, the batch path's overhead over the engine alone, and a
 large archive's peak memory per worker and resume time.
 
-    python benchmarks/batch.py [--frames 600] [--chunk 256] [--big 100000 [--with-val]] [--work DIR]
+    python benchmarks/batch.py [--frames 600] [--chunk 256] [--turns 10 [--nanny-malloc]]
+                               [--big 100000 [--with-val]] [--work DIR]
 
 The archives are made from ``../shared/ref/aris/sample.aris`` (6 real ARIS 1200 frames): one .aris of
 ``--unit`` frames (the sample's frames repeated, header as recorded) and as many hard links to it as
@@ -15,7 +16,11 @@ the archive needs (distinct paths, so distinct recordings to sonar-batch), plus,
 2. overhead: the engine alone on the same frames in this process (frames read from the .aris and
    proposed, as sonar-detect does, without writing), just before each 1-worker run, against that run's
    rate: the median of those pairs' ratios (this VM's speed drifts by tens of percent between runs, so
-   a best against a best would compare different moments), and each pair's.
+   a best against a best would compare different moments), and each pair's. Then ``--turns`` pairs in
+   turns on the same chunks, in one process and one worker kept between them (``run_chunk`` on a
+   1-worker cluster opened as sonar-batch opens it, against the engine alone here), A B B A ...: the
+   median ratio, the scheduling share of a whole run, and the page faults per frame of each side;
+   ``--nanny-malloc``: the worker keeps the malloc settings Dask's nanny gives it.
    With it, the time for 1,000 hours of ARIS 3000 recordings (15 Hz) on 20 nodes of 16 cores, on paper:
    the 1-worker rate per core times 320 (and the same for 320x480 frames, the watertank val frames'
    engine rate with the overhead measured here).
@@ -168,7 +173,16 @@ def counted_chunk(chunk, settings) -> tuple[float, float]:
     return r.seconds / r.frames, (faults() - before) / r.frames
 
 
-def interleaved(model: str, folder: str, chunk: int, rounds: int, work: Path) -> tuple[list[float], dict]:
+def keep_nanny_malloc() -> None:
+    """On a worker: leave the nanny's malloc settings as they are (``--nanny-malloc``: the cost they have)."""
+    import sonar_proposals.batch.chunks as chunks
+
+    chunks.heap_for_frames = lambda: False
+
+
+def interleaved(
+    model: str, folder: str, chunk: int, rounds: int, work: Path, nanny_malloc: bool = False
+) -> tuple[list[float], dict]:
     """The batch path's cost per frame over the engine alone's, measured in turns on the same frames: a
     chunk run by ``run_chunk`` on a 1-worker cluster opened as sonar-batch opens it (the worker's own
     time: reading, proposing, rows, Parquet) and the engine alone in this process on that chunk's frames,
@@ -192,6 +206,8 @@ def interleaved(model: str, folder: str, chunk: int, rounds: int, work: Path) ->
     ratios: list[float] = []
     page_faults: dict[str, list[float]] = {"alone": [], "batch": []}
     with open_client(cfg) as client:
+        if nanny_malloc:
+            client.run(keep_nanny_malloc)
         client.submit(run_chunk, chunks[0], settings, pure=False).result()  # the worker loads its engine
         alone(chunks[0])
         for i in range(rounds):
@@ -226,6 +242,11 @@ def main(argv=None) -> None:
     p.add_argument("--scaling-runs", type=int, default=2, help="runs of each worker count (1, 2, 2, 1, ...)")
     p.add_argument(
         "--turns", type=int, default=10, help="pairs of the in-turns overhead measurement (0: skip)"
+    )
+    p.add_argument(
+        "--nanny-malloc",
+        action="store_true",
+        help="in turns: the worker keeps the malloc settings Dask's nanny gives it (what batch/chunks.py undoes)",
     )
     p.add_argument("--model", default="fast")
     p.add_argument("--work", help="scratch folder (default: a temporary one, deleted)")
@@ -275,10 +296,11 @@ def main(argv=None) -> None:
                 f"{ms:.2f} ms on the worker ({ms * x / 1000 - 1:+.1%})"
             )
         if a.turns:
-            ratios, pf = interleaved(a.model, folder[0], a.chunk, a.turns, work)
+            ratios, pf = interleaved(a.model, folder[0], a.chunk, a.turns, work, a.nanny_malloc)
             worker_share = statistics.median(1000 / r["rate"] / r["worker_ms"] for r in runs[1])
             print(
-                f"  in turns on the same chunks ({len(ratios)} pairs, worker against engine alone): median "
+                f"  in turns on the same chunks ({len(ratios)} pairs, worker against engine alone"
+                f"{', the nanny malloc settings kept' if a.nanny_malloc else ''}): median "
                 f"{statistics.median(ratios) - 1:+.1%} on the worker (pairs {', '.join(f'{x - 1:+.0%}' for x in ratios)}); "
                 f"scheduling (a run's end-to-end time over its workers' time) {worker_share - 1:+.1%}; "
                 f"overhead {statistics.median(ratios) * worker_share - 1:+.1%}; page faults per frame (median): "
