@@ -316,18 +316,27 @@ class Engine:
         ):  # keep at least the best r for the second stage, which re-ranks them and cuts to top_k
             kept = _suppress(boxes[idx], scores[idx], replace(cfg, top_k=_widen(cfg.top_k, r)), self.suppress)
             p = self.second.rescore(x, kept, cfg)
-        else:  # refined boxes may move out of the fan: twice as many kept, those moved out dropped, then top_k
-            wide = _widen(cfg.top_k, r)
-            more = replace(cfg, top_k=None if wide is None else 2 * wide)
-            p = self.second.rescore(
-                x, _suppress(boxes[idx], scores[idx], more, self.suppress), replace(cfg, top_k=None)
-            )
-            keep = np.flatnonzero(test(to_frame(p.boxes, f)))[: cfg.top_k]
-            p = Proposals(p.boxes[keep], p.scores[keep])
+        else:
+            p = self._rescore_inside(x, f, boxes[idx], scores[idx], cfg, test, _widen(cfg.top_k, r))
         out = to_frame(p.boxes, f)
         if down:
             out = flip_boxes(out, h)
         return Proposals(np.ascontiguousarray(out, np.float32), p.scores, down)
+
+    def _rescore_inside(self, x, f, boxes, scores, cfg: ProposalConfig, test, wide: int | None) -> Proposals:
+        """Fan only with a second stage: refined boxes may move out of the fan, and those are dropped.
+        The second stage answers for the best ``wide`` NMS survivors; where fewer than ``top_k`` of its
+        answers stay inside and NMS had more to give, it answers again for twice as many (greedy NMS's
+        first ``wide`` of those are the same), and the best ``top_k`` inside are kept."""
+        assert self.second is not None
+        for n in (wide, None if wide is None else 2 * wide):
+            kept = _suppress(boxes, scores, replace(cfg, top_k=n), self.suppress)
+            p = self.second.rescore(x, kept, replace(cfg, top_k=None))
+            keep = np.flatnonzero(test(to_frame(p.boxes, f)))
+            if n is None or cfg.top_k is None or len(keep) >= cfg.top_k or len(kept) < n:
+                break
+        keep = keep[: cfg.top_k]
+        return Proposals(p.boxes[keep], p.scores[keep])
 
     def objectness_map(self, image: np.ndarray, config: ProposalConfig | None = None) -> np.ndarray:
         """Per-pixel objectness for display: each level's best shape, upsampled bilinearly to the frame

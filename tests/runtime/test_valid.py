@@ -210,3 +210,45 @@ def test_the_any_sonar_candidate_keeps_to_the_fan_of_the_aris_sample_by_default(
         assert (
             (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
         )
+
+
+def _twice_as_many(engine, image, cfg, geometry=None):
+    """Fan only with a second stage as first defined: the second stage on twice the best NMS survivors,
+    those refined out of the fan dropped, then the best top_k (range runs up in these frames)."""
+    from dataclasses import replace
+
+    from sonar_proposals.runtime.engine import _suppress, _widen, candidates
+    from sonar_proposals.runtime.pixels import to_frame
+    from sonar_proposals.runtime.valid import FanTest
+
+    valid, window = engine.regions.hull(image, geometry) if geometry is not None else (span_mask(image), None)
+    x, f = engine.working(image, cfg, valid)
+    boxes, scores = engine.first.scored_windows(x)
+    test = FanTest(valid, geometry, window, None)
+    inside = np.flatnonzero(test(to_frame(boxes, f)))
+    idx = inside[candidates(scores[inside], cfg)]
+    more = replace(cfg, top_k=2 * _widen(cfg.top_k, cfg.rescore))
+    p = engine.second.rescore(
+        x, _suppress(boxes[idx], scores[idx], more, engine.suppress), replace(cfg, top_k=None)
+    )
+    keep = np.flatnonzero(test(to_frame(p.boxes, f)))[: cfg.top_k]
+    return to_frame(p.boxes[keep], f), p.scores[keep]
+
+
+@pytest.mark.skipif(not REF_ARIS.is_file(), reason="../shared/ref/aris/sample.aris not present")
+def test_fan_only_rescoring_is_twice_the_survivors_with_those_moved_out_dropped(engine, data_root):
+    """The engine asks the second stage for twice the NMS survivors only where fewer than top_k of its
+    answers stay inside (every frame of the ARIS sample for `fast`: refined boxes leave its polar window;
+    no val frame): the same proposals as always asking for twice as many."""
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    frames = [(f.image, f.geometry) for f in ArisFrames(REF_ARIS)][:3]
+    names = (data_root / "splits" / "val.txt").read_text().split()[:3]
+    frames += [(read_png(data_root / "images" / f"{n}.png"), None) for n in names]
+    for top_k in (100, 300):
+        cfg = engine.default_config(fan_only=True, top_k=top_k)
+        for image, geometry in frames:
+            p = engine.propose(image, cfg, geometry)
+            boxes, scores = _twice_as_many(engine, image, cfg, geometry)
+            np.testing.assert_array_equal(p.boxes, boxes)
+            np.testing.assert_array_equal(p.scores, scores)
