@@ -80,6 +80,7 @@ say "wheel $(basename "$wheel"): $(stat -c %s "$wheel") bytes"
 # a stale build/ beside pyproject.toml would add what it holds.
 extra=$("$PY" -c 'import sys, zipfile; print(" ".join(n for n in zipfile.ZipFile(sys.argv[1]).namelist() if n.endswith(".pt") or not n.startswith(("sonar_proposals/protocol/", "sonar_proposals/runtime/", "sonar_proposals-"))))' "$wheel")
 [ -z "$extra" ] || { echo "aarch64-check: the vehicle wheel holds what the vehicle does not run: $extra (rm -rf $REPO/build?)" >&2; exit 1; }
+[ "$(stat -c %s "$wheel")" -le 1700000 ] || { echo "aarch64-check: the vehicle wheel is over 1.7 MB (issue 33's goal)" >&2; exit 1; }
 
 # The guest: mounts live in a private mount namespace, gone when it ends. It cannot start child aarch64
 # programs (qemu-user runs one), so each tool runs as `python SCRIPT` and the venv is made without pip.
