@@ -163,7 +163,7 @@ def main(argv=None) -> int:
     runs = [(m, e, e.default_config()) for m, e in engines]
     if args.fan_only:
         runs += [(f"{m}+fan-only", e, e.default_config(fan_only=True)) for m, e in engines]
-    print(f"{len(frames)} frames from {'val of ' + str(root) if root else 'synthetic'}; IoU {IOU}")
+    print(f"{len(frames)} frames from {f'{args.split} of {root}' if root else 'synthetic'}; IoU {IOU}")
     rows = []
     header = f"{'model':<28} {'change':<13} {'strength':>9}  " + "  ".join(f"@{k:<4}" for k in KS)
     print(header + "  " + "  ".join(f"out@{k}" for k in OUTSIDE_KS))
