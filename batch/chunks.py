@@ -59,7 +59,7 @@ _LOCK = threading.Lock()
 
 # Dask's nanny starts each worker with MALLOC_TRIM_THRESHOLD_=65536 (distributed.nanny.pre-spawn-environ),
 # and setting any of glibc's thresholds also fixes its mmap threshold at 128 KiB: every frame-sized array
-# is then a fresh mmap, its pages faulted in and zeroed, and a frame costs the engine 1.7x its time
+# is then a fresh mmap, its pages faulted in and zeroed, and a frame costs the engine 1.6x its time
 # (benchmarks/batch.py). A worker sets both thresholds back to sizes above a frame's arrays once, before its
 # first frame. What the heap keeps is bounded by TRIM_THRESHOLD above the worker's peak use.
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
@@ -92,14 +92,12 @@ def worker_engine(s: WorkSettings) -> Engine:
 
 @dataclass
 class _Rows:
-    """A chunk's rows, column by column: the frames' as lists, the proposals' a frame's arrays at a time."""
+    """A chunk's rows: the frames' column by column, the proposals' a frame's arrays at a time (their
+    recording, frame, name and stamp are the frame's, repeated in :meth:`tables`)."""
 
     recording: str
     model_id: str
     f: dict[str, list] = field(default_factory=lambda: {n: [] for n in FRAMES_SCHEMA.names})
-    names: list[str] = field(default_factory=list)  # per proposal: its frame's name, index and stamp
-    frames: list[np.ndarray] = field(default_factory=list)
-    stamps: list[np.ndarray] = field(default_factory=list)
     values: list[np.ndarray] = field(default_factory=list)  # (n, 5) x, y, w, h, score
     range_bearing: list[np.ndarray] = field(default_factory=list)  # (n, 2), NaN without geometry
     errors: int = 0
@@ -119,37 +117,28 @@ class _Rows:
         if error is not None:
             self.errors += 1
             self.first_error = self.first_error or error
-        if not n:
-            return
-        self.names += [name] * n
-        self.frames.append(np.full(n, index, np.int64))
-        self.stamps.append(np.full(n, stamp_ns, np.int64))
-        self.values.append(values)
-        self.range_bearing.append(np.full((n, 2), np.nan) if range_bearing is None else range_bearing)
+        if n:
+            self.values.append(values)
+            self.range_bearing.append(np.full((n, 2), np.nan) if range_bearing is None else range_bearing)
 
     def tables(self) -> tuple[pa.Table, pa.Table]:
-        n = len(self.names)
-        cat = lambda xs, shape, dtype: np.concatenate(xs) if xs else np.zeros(shape, dtype)  # noqa: E731
-        v = cat(self.values, (0, 5), np.float64)
-        rb = cat(self.range_bearing, (0, 2), np.float64)
-        known = ~np.isnan(rb[:, 0])
+        frames = pa.table(self.f, schema=FRAMES_SCHEMA)
+        counts = np.asarray(self.f["proposals"], np.int64)
+        n = int(counts.sum())
+        of = pa.array(np.repeat(np.arange(len(counts)), counts))  # each proposal's frame row
+        v = np.concatenate(self.values) if n else np.zeros((0, 5))
+        rb = np.concatenate(self.range_bearing) if n else np.zeros((0, 2))
+        unknown = np.isnan(rb[:, 0])
         columns = {
-            "recording": pa.array([self.recording] * n, pa.string()),
-            "frame": pa.array(cat(self.frames, (0,), np.int64)),
-            "name": pa.array(self.names, pa.string()),
-            "stamp_ns": pa.array(cat(self.stamps, (0,), np.int64)),
-            "rank": pa.array(
-                np.concatenate([np.arange(len(x), dtype=np.int32) for x in self.values])
-                if n
-                else np.zeros(0, np.int32)
-            ),
+            **{c: frames.column(c).take(of) for c in ("recording", "frame", "name", "stamp_ns")},
+            "rank": pa.array((np.arange(n) - np.repeat(np.cumsum(counts) - counts, counts)).astype(np.int32)),
             **{c: pa.array(v[:, i].astype(np.float32)) for i, c in enumerate(("x", "y", "w", "h", "score"))},
-            "range_m": pa.array(rb[:, 0].astype(np.float32), mask=~known),
-            "bearing_deg": pa.array(rb[:, 1].astype(np.float32), mask=~known),
+            "range_m": pa.array(rb[:, 0].astype(np.float32), mask=unknown),
+            "bearing_deg": pa.array(rb[:, 1].astype(np.float32), mask=unknown),
             "model_id": pa.array([self.model_id] * n, pa.string()),
         }
         proposals = pa.table([columns[c] for c in PROPOSALS_SCHEMA.names], schema=PROPOSALS_SCHEMA)
-        return proposals, pa.table(self.f, schema=FRAMES_SCHEMA)
+        return proposals, frames
 
 
 def _propose(engine: Engine, frame: SourceFrame, cfg: ProposalConfig, rows: _Rows, index: int) -> None:

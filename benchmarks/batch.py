@@ -131,19 +131,25 @@ def sonar_batch(args: list[str], sample_rss: bool = False) -> dict:
     }
 
 
+def faults() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+
+def propose_range(engine: Engine, cfg, rec: Path, start: int, stop: int) -> tuple[float, float]:
+    """Frames ``start .. stop - 1`` of ``rec`` read and proposed as sonar-detect does (no writing):
+    seconds and page faults per frame."""
+    t, before = time.perf_counter(), faults()
+    for f in ArisFrames(rec).read_range(start, stop):
+        engine.propose(f.image, cfg, f.geometry)
+    return (time.perf_counter() - t) / (stop - start), (faults() - before) / (stop - start)
+
+
 def engine_alone(model: str, rec: Path, frames: int) -> float:
     """Frames/s of one engine reading ``frames`` frames of ``rec`` and proposing (no writing)."""
     engine = Engine(model, threads=1)
     cfg = engine.default_config()
-    src = ArisFrames(rec)
-    for f in src.read_range(0, 2):  # warm
-        engine.propose(f.image, cfg)
-    t = time.perf_counter()
-    n = 0
-    for f in src.read_range(0, frames):
-        engine.propose(f.image, cfg)
-        n += 1
-    return n / (time.perf_counter() - t)
+    propose_range(engine, cfg, rec, 0, 2)  # warm
+    return 1 / propose_range(engine, cfg, rec, 0, frames)[0]
 
 
 def engine_alone_png(model: str, frames: int) -> float | None:
@@ -160,10 +166,6 @@ def engine_alone_png(model: str, frames: int) -> float | None:
     for img in images:
         engine.propose(img, cfg)
     return len(images) / (time.perf_counter() - t)
-
-
-def faults() -> int:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 
 
 def counted_chunk(chunk, settings) -> tuple[float, float]:
@@ -191,17 +193,13 @@ def interleaved(
     cfg = parse_args(
         [folder, "--out", str(work / "out-turns"), "--workers", "1", "--model", model, "--chunk", str(chunk)]
     )
-    store, settings, recordings = prepare(cfg)
+    _, settings, recordings = prepare(cfg)
     chunks = [c for rec in recordings for c in chunks_of(rec, frame_count(open_source(rec, None)), chunk)]
     engine = Engine(model, threads=1)
     pcfg = engine.default_config()
 
     def alone(c) -> tuple[float, float]:
-        t, before = time.perf_counter(), faults()
-        for f in ArisFrames(Path(c.recording.path)).read_range(c.start, c.stop):
-            engine.propose(f.image, pcfg)
-        n = c.stop - c.start
-        return (time.perf_counter() - t) / n, (faults() - before) / n
+        return propose_range(engine, pcfg, Path(c.recording.path), c.start, c.stop)
 
     ratios: list[float] = []
     page_faults: dict[str, list[float]] = {"alone": [], "batch": []}
