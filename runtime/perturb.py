@@ -18,9 +18,11 @@ sensor does:
 - :func:`resolution`: the frame resampled by a factor (bilinear), boxes scaled with it;
 - :func:`range_down`: range drawn downward (flipped top to bottom);
 - :func:`aperture`: a fan of another aperture: below the frame's own, the frame cut to a narrower
-  fan about the same apex (boxes centred outside it dropped); above it, the frame placed in a black
-  canvas as wide as a fan of that aperture and range would be (:func:`fan_apex` estimates the apex
-  and the aperture of a frame without geometry from its valid region's straight sides).
+  fan about the same apex (boxes centred outside it dropped, the others cut to their part inside
+  it, the bounding box of their pixels in the new fan: all a sonar of that aperture sees of the
+  object); above it, the frame placed in a black canvas as wide as a fan of that aperture and range
+  would be (:func:`fan_apex` estimates the apex and the aperture of a frame without geometry from its
+  valid region's straight sides).
 """
 
 from __future__ import annotations
@@ -136,6 +138,29 @@ def fan_apex(valid: np.ndarray) -> tuple[float, float, float]:
     return float(apex_x), float(apex_y), 2.0 * half
 
 
+def _cut(boxes: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Each box cut to the bounding box of its pixels inside ``valid`` (a narrower fan shows only that
+    part of an object); a box with none of them is dropped."""
+    h, w = valid.shape
+    out = []
+    for x0, y0, x1, y1 in boxes.tolist():
+        c0, r0 = max(0, math.floor(x0)), max(0, math.floor(y0))
+        c1, r1 = min(w, math.ceil(x1)), min(h, math.ceil(y1))
+        cols = np.flatnonzero(valid[r0:r1, c0:c1].any(axis=0)) if c1 > c0 and r1 > r0 else []
+        if len(cols) == 0:
+            continue
+        rows = np.flatnonzero(valid[r0:r1, c0:c1].any(axis=1))
+        out.append(
+            (
+                max(x0, c0 + cols[0]),
+                max(y0, r0 + rows[0]),
+                min(x1, c0 + cols[-1] + 1),
+                min(y1, r0 + rows[-1] + 1),
+            )
+        )
+    return np.asarray(out, np.float32).reshape(-1, 4)
+
+
 def aperture(image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, degrees: float) -> Changed:
     """The frame as a fan of ``degrees`` aperture (module docstring)."""
     ax, ay, own = fan_apex(valid)
@@ -147,7 +172,7 @@ def aperture(image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, degrees: f
         b = np.asarray(boxes, np.float32).reshape(-1, 4)
         cx, cy = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
         keep = np.abs(np.degrees(np.arctan2(cx - ax, ay - cy))) <= degrees / 2.0
-        return Changed(np.where(mask, image, 0).astype(np.uint8), b[keep], mask)
+        return Changed(np.where(mask, image, 0).astype(np.uint8), _cut(b[keep], mask), mask)
     reach = ay  # the fan's far range in pixels (the top row)
     half_w = reach * math.sin(math.radians(min(degrees, 180.0) / 2.0))
     left = max(0, math.ceil(half_w - ax))

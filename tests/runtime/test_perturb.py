@@ -59,6 +59,17 @@ def test_fan_apex_and_aperture():
     assert abs(ax - 50) < 1.5 and abs(ay - 200) < 6 and abs(deg - 30) < 1.5
     narrow = perturb.aperture(image, np.array([[45, 50, 55, 60], [5, 100, 15, 110]], np.float32), valid, 14.0)
     assert narrow.boxes.tolist() == [[45, 50, 55, 60]]  # the box centred at 10 px, 17 deg off the axis: gone
+    # a box wider than the 14-degree fan: cut to its pixels inside it. Row 50's centre is 149.5 px from
+    # the apex (50, 200), the fan's half width there 149.5 * tan(7 deg) = 18.36 px: columns whose centre
+    # x + 0.5 lies within 50 +- 18.36, 32..67; lower rows are narrower; rows 50..59 all keep pixels
+    cut = perturb.aperture(
+        image, np.array([[30, 50, 70, 60], [30.5, 52.25, 40, 55]], np.float32), valid, 14.0
+    )
+    # the second (centre 5.8 deg off the axis): rows 52..54, row 52's half width 147.5 * tan(7 deg) =
+    # 18.11 px, first column 32; its fractional sides inside the fan stay as they were
+    assert cut.boxes.tolist() == [[32, 50, 68, 60], [32, 52.25, 40, 55]]
+    inside = perturb.aperture(image, np.array([[47.5, 50.5, 52.5, 58]], np.float32), valid, 14.0)
+    assert inside.boxes.tolist() == [[47.5, 50.5, 52.5, 58]]  # wholly inside: as it was
     assert narrow.valid.sum() < 0.55 * valid.sum() and (narrow.image[~narrow.valid] == 0).all()
     wide = perturb.aperture(image, BOX, valid, 130.0)
     half_w = ay * math.sin(math.radians(65))  # 181 px either side of the apex
