@@ -14,7 +14,9 @@ strengths: ``down`` (the frame flipped, given to the engine as it is) and ``flip
 with ``range_down=True``: what the engine does when a frame's geometry puts its apex at the top).
 Writes ``robustness.csv`` (one row per model, change and strength) and ``robustness.png`` (recall @10
 and @50 against strength, one panel per change; matplotlib, the ``eval`` extra) under ``--out``, and
-prints the table. Frames: the first ``--frames`` of ``splits/val.txt`` (bench_data.py), or of
+prints the table and, per model, where issue 30's goal (@10 >= 0.90 and @50 >= 0.95 at offsets of +-10 dB,
+scales x0.5-x2, gamma 0.5-2, speckle up to 0.3, resolutions x0.5-x2, range drawn downward with
+``--range-down`` and apertures of 14-130 degrees) is met and where not. Frames: the first ``--frames`` of ``splits/val.txt`` (bench_data.py), or of
 ``--split`` (another split or a list file, e.g. the training frames held out for choices).
 """
 
@@ -48,6 +50,19 @@ CHANGES: dict[str, tuple[tuple, Callable]] = {
     "resolution": ((0.5, 0.75, 1.5, 2.0), perturb.resolution),
     "range": (("down", "flip-back"), lambda i, b, v, s: perturb.range_down(i, b, v)),
     "aperture_deg": ((14.0, 20.0, 60.0, 130.0), perturb.aperture),
+}
+# issue 30's goal: @10 >= 0.90 and @50 >= 0.95 under each change within these strengths (range: the frame
+# drawn downward and given with --range-down, as a frame's geometry gives it; "down" alone is reported)
+GOAL = (0.90, 0.95)
+GOAL_RANGE: dict[str, Callable[[object], bool]] = {
+    "none": lambda s: True,
+    "offset_db": lambda s: abs(float(s)) <= 10.0,
+    "scale": lambda s: 0.5 <= float(s) <= 2.0,
+    "gamma": lambda s: 0.5 <= float(s) <= 2.0,
+    "speckle": lambda s: float(s) <= 0.3,
+    "resolution": lambda s: 0.5 <= float(s) <= 2.0,
+    "range": lambda s: s == "flip-back",
+    "aperture_deg": lambda s: 14.0 <= float(s) <= 130.0,
 }
 FIELDS = ["model", "change", "strength", "frames", "boxes", *(f"recall@{k}" for k in KS)]
 FIELDS += [f"outside@{k}" for k in OUTSIDE_KS]
@@ -149,6 +164,28 @@ def plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def goal_summary(rows: list[dict]) -> list[str]:
+    """Per model, one line: in how many of its rows within :data:`GOAL_RANGE` the goal :data:`GOAL` is
+    met, their mean recall @10 / @50, and the rows that miss it."""
+    lines = []
+    for model in dict.fromkeys(r["model"] for r in rows):
+        mine = [r for r in rows if r["model"] == model and GOAL_RANGE[r["change"]](r["strength"])]
+        if not mine:
+            continue
+        miss = [r for r in mine if not (r["recall@10"] >= GOAL[0] and r["recall@50"] >= GOAL[1])]
+        mean10 = float(np.mean([r["recall@10"] for r in mine]))
+        mean50 = float(np.mean([r["recall@50"] for r in mine]))
+        missed = ", ".join(
+            f"{r['change']} {r['strength']} ({r['recall@10']:.3f} / {r['recall@50']:.3f})" for r in miss
+        )
+        lines.append(
+            f"{model}: goal (@10 >= {GOAL[0]:.2f}, @50 >= {GOAL[1]:.2f}) met in {len(mine) - len(miss)} of "
+            f"{len(mine)} rows within its ranges, mean @10 / @50 {mean10:.3f} / {mean50:.3f}"
+            + (f"; missed: {missed}" if miss else "")
+        )
+    return lines
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     root = data_root(args)
@@ -175,6 +212,8 @@ def main(argv=None) -> int:
                 figs = "  ".join(f"{row[f'recall@{k}']:.3f}" for k in KS)
                 outs = "  ".join(f"{row[f'outside@{k}']:.3f}" for k in OUTSIDE_KS)
                 print(f"{label:<28} {change:<13} {strength!s:>9}  {figs}  {outs}", flush=True)
+    for line in goal_summary(rows):
+        print(line)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "robustness.csv", "w", newline="") as f:
