@@ -43,9 +43,6 @@ class RescoreTrainConfig:
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
     paste: int = 0  # training frames: paste 0..N made objects into each first (trainer/copypaste.py)
     sonars: float = 0.0  # training frames: this share shown as another sonar or setting (trainer/sonars.py)
-    init: str | None = (
-        None  # a rescorer checkpoint to start from (its net and crop normalisation), not fresh weights
-    )
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"

@@ -8,9 +8,8 @@ with IoU >= ``reg_iou``. ``jitter`` adds, per training frame (and mirror), that 
 every box (centre moved by N(0, 0.1) of its side, each side scaled by exp(N(0, 0.2))) that teach the
 deltas only: the proposals alone give few examples close to the object, which is where the last few
 pixels of a tight box are learnt. ``paste`` puts 0..N made objects into every training frame first
-(trainer/copypaste.py), as ``sonar-train --paste`` does for the first stage; ``init`` starts from a
-rescorer checkpoint's weights and crop normalisation (a warm start, fresh optimiser); ``sonars`` shows that
-share of the training frames as another sonar or setting (trainer/sonars.py). The crops come from the frame the
+(trainer/copypaste.py), as ``sonar-train --paste`` does for the first stage; ``sonars`` shows that
+share of them as another sonar or setting (trainer/sonars.py). The crops come from the frame the
 engine's second stage sees: normalised where the proposal model names an intensity normalisation
 (``sonar-train --intensity``), which the checkpoint records (``proposal_intensity``) and export-onnx
 checks. ``size_cue`` False
@@ -33,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..export.rescore_network import RescoreConfig, RescoreNet, load_rescorer, save_rescorer
+from ..export.rescore_network import RescoreConfig, RescoreNet, save_rescorer
 from ..runtime.contract import NUM_EXTRAS
 from ..runtime.engine import Engine
 from ..runtime.errors import SonarRuntimeError
@@ -68,21 +67,6 @@ def rerank_recall(
     return [float(x) for x in recall_at_k(np.concatenate(ranks) if ranks else np.zeros(0), ks)]
 
 
-def initial(cfg: RescoreTrainConfig) -> tuple[RescoreNet, dict] | None:
-    """With ``init``: that rescorer checkpoint's net and crop normalisation, checked to be this
-    configuration's net (CheckpointError otherwise); None: fresh weights."""
-    if cfg.init is None:
-        return None
-    net, blob = load_rescorer(cfg.init)
-    want = RescoreConfig(cfg.size, cfg.context, tuple(cfg.channels), cfg.hidden, cfg.box_deltas)
-    if net.cfg != want:
-        raise CheckpointError(
-            f"{cfg.init}: --init needs a rescorer of this net (--size, --context, --channels, --hidden, "
-            f"--no-box-deltas), it has {net.cfg.to_dict()}"
-        )
-    return net, {k: float(blob["normalization"][k]) for k in ("mean", "std")}
-
-
 def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     import torch
     from tqdm import tqdm
@@ -90,7 +74,6 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    warm = initial(cfg)  # before anything is written or computed: a wrong --init fails at once
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     engine = Engine(cfg.model, threads=cfg.threads, layout=cfg.layout)
@@ -104,15 +87,9 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
     vc, ve, vy, vi, vp, vg = v.crops, v.extras, v.iou, v.index, v.proposals, v.boxes
     if len(ty) == 0:
         raise DataError("the proposal model gave no proposals on the training frames")
-    if warm is None:
-        sample = tc[:: max(1, len(tc) // 2000)].astype(np.float32)
-        norm = {"mean": float(sample.mean()), "std": float(sample.std() + 1e-6)}
-        net = RescoreNet(
-            RescoreConfig(cfg.size, cfg.context, tuple(cfg.channels), cfg.hidden, cfg.box_deltas)
-        )
-    else:
-        net, norm = warm
-        print(f"initialised from {cfg.init}", file=sys.stderr)
+    sample = tc[:: max(1, len(tc) // 2000)].astype(np.float32)
+    norm = {"mean": float(sample.mean()), "std": float(sample.std() + 1e-6)}
+    net = RescoreNet(RescoreConfig(cfg.size, cfg.context, tuple(cfg.channels), cfg.hidden, cfg.box_deltas))
     if not cfg.size_cue:  # their weights stay 0: the exported net ignores the runtime's values
         n_feat = net.fc.in_features - NUM_EXTRAS
         with torch.no_grad():

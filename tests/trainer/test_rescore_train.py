@@ -87,23 +87,3 @@ def test_no_size_cue_trains_a_rescorer_blind_to_the_boxs_size(tmp_path):
         with torch.no_grad():
             same = torch.equal(graph(crops, small)[0], graph(crops, large)[0])
         assert same is blind
-
-
-def test_init_starts_from_a_rescorers_weights_and_normalisation(tmp_path, capsys):
-    first, warm = tmp_path / "a", tmp_path / "b"
-    assert main(_small(6, 2, 20, "4,4", first)) == 0
-    init, init_blob = load_rescorer(first / "last.pt")
-    # a learning rate of 1e-9: after an epoch the weights are the checkpoint's to within Adam's steps
-    assert main([*_small(4, 1, 20, "4,4", warm), "--init", str(first / "last.pt"), "--lr", "1e-9"]) == 0
-    assert f"initialised from {first / 'last.pt'}" in capsys.readouterr().err
-    net, blob = load_rescorer(warm / "last.pt")
-    assert blob["normalization"] == init_blob["normalization"]  # not the new crops' mean and std
-    for k, v in init.state_dict().items():
-        torch.testing.assert_close(net.state_dict()[k], v, rtol=0, atol=1e-6)
-    other = tmp_path / "c"  # another net: refused before any proposal is computed
-    assert main([*_small(4, 1, 20, "4", other), "--init", str(first / "last.pt")]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith(
-        f"sonar-train-rescore: error: {first / 'last.pt'}: --init needs a rescorer of this net"
-    )
-    assert "\n" not in err and not other.exists()
