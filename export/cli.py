@@ -267,9 +267,11 @@ def int8_only(cfg: ExportConfig) -> int:
 
 def write_int8(cfg: ExportConfig, out: Path) -> None:
     from ..runtime.loader import int8_variant
-    from .quantize import calibration_frames, compare, quantize
+    from .quantize import calibration_frames, compare, network_inputs, quantize
 
-    frames = calibration_frames(cfg.calibration, cfg.calibration_frames, cfg.calibration_list)
+    frames = network_inputs(
+        out, calibration_frames(cfg.calibration, cfg.calibration_frames, cfg.calibration_list)
+    )
     q = quantize(out, int8_variant(out), frames)
     r = compare(out, q, frames)
     print(f"wrote {q} ({q.stat().st_size / 1024:.1f} KiB)")

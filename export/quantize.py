@@ -29,6 +29,16 @@ def calibration_frames(folder: str | None, count: int = 32, names: str | None = 
     return [synth_frame(10_000 + i).image.astype(np.float32) for i in range(count)]
 
 
+def network_inputs(model: Path, frames: list[np.ndarray]) -> list[np.ndarray]:
+    """``frames`` (0..255 values) as the engine feeds them to ``model``'s network: its working frames,
+    downscaled to its own ``max_side`` and normalised where its metadata names an intensity
+    normalisation (runtime/normalize.py), so that int8 ranges are calibrated on the values it will see."""
+    from ..runtime.engine import Engine
+
+    engine = Engine(model, precision="fp32")
+    return [engine.working(np.clip(np.rint(f), 0, 255).astype(np.uint8))[0] for f in frames]
+
+
 def quantize(fp32_path: Path, int8_path: Path, frames: list[np.ndarray]) -> Path:
     """``int8_path``: ``fp32_path`` (a proposal network) as static int8, calibrated on ``frames``."""
     return quantize_feeds(

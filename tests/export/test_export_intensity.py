@@ -83,3 +83,24 @@ def test_bad_intensity_parameters_exit_2(tmp_path, checkpoint, capsys):
         assert exit_.value.code == 2
         assert "--intensity: invalid parameters" in capsys.readouterr().err.strip().splitlines()[-1]
     assert not (tmp_path / "b.onnx").exists()
+
+
+def test_int8_calibrates_on_the_normalised_frames_the_network_sees(tmp_path, checkpoint):
+    """A normalised model's int8 variant is calibrated on its working frames (export/quantize.py
+    network_inputs): the intensity mapping of each calibration frame, hand-checked against
+    Intensity.apply over the frame's non-zero span; a model without the key gets the frames as they are."""
+    from sonar_proposals.export.quantize import network_inputs
+    from sonar_proposals.runtime.valid import span_mask
+
+    out = tmp_path / "n.onnx"
+    assert main([str(checkpoint), "-o", str(out), "--no-check", "--intensity", "{}"]) == 0
+    frame = _frame()
+    got = network_inputs(out, [frame.astype(np.float32) * 2])[0]  # 0..255 float values, as read from PNG
+    want = Intensity().apply((frame * 2).astype(np.float32), span_mask(frame))
+    np.testing.assert_array_equal(got, want)
+    assert np.median(got[frame > 0]) == pytest.approx(Intensity().center, abs=1e-4)
+    assert main([str(checkpoint), "-o", str(tmp_path / "plain.onnx"), "--no-check"]) == 0
+    raw = network_inputs(tmp_path / "plain.onnx", [frame.astype(np.float32)])[0]
+    np.testing.assert_array_equal(raw, frame.astype(np.float32))
+    assert main([str(out), "--int8", "--calibration-frames", "2"]) == 0
+    assert (tmp_path / "n.int8.onnx").is_file()
