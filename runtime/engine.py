@@ -45,7 +45,16 @@ from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
 from .suppress import Suppressor
-from .valid import FanTest, InsideCache, RegionCache, block_mask, flip_boxes, range_runs_down, span_mask
+from .valid import (
+    FanTest,
+    InsideCache,
+    RegionCache,
+    block_mask,
+    fan_crop,
+    flip_boxes,
+    range_runs_down,
+    span_mask,
+)
 
 __all__ = [
     "DEFAULT_NMS",
@@ -60,6 +69,7 @@ __all__ = [
     "select",
 ]
 
+CROP_MARGIN = 32  # px of a canvas around the fan's bounding box the network still sees (fan_crop)
 WINDOW_CACHE_BYTES = 64 << 20  # window tables kept (a 768 x 768 frame's: ~14 MB with 21 shapes)
 
 
@@ -280,7 +290,11 @@ class Engine:
         proposal centred outside the valid region is returned: the windows centred outside are dropped
         before the ranking, so the best ``top_k`` inside come back; a frame without a valid pixel gives
         none. With ``config.range_down`` (None: as the geometry's apex says) the frame is flipped top
-        to bottom before the network and the boxes flipped back (``Proposals.range_down``)."""
+        to bottom before the network and the boxes flipped back (``Proposals.range_down``). Where the
+        valid region is known (fan only, or a normalised model) the frame runs on the region's bounding
+        box grown by :data:`CROP_MARGIN` (runtime/valid.py ``fan_crop``) where that is smaller than the
+        frame, its boxes moved back: a black canvas around the fan neither lowers the working
+        resolution nor adds windows."""
         cfg = config or self.default_config()
         image = check_image(image)
         h = image.shape[0]
@@ -297,6 +311,38 @@ class Engine:
                 raise ImageError(f"valid region of shape {valid.shape} for a frame of shape {image.shape}")
             if cfg.fan_only and not valid.any():
                 return Proposals(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), down)
+            crop = self._crop(valid, cfg)
+            if crop is not None:
+                y0, y1, x0, x1 = crop
+                sub = np.ascontiguousarray(image[y0:y1, x0:x1])
+                moved = None  # the same fan in the part's pixels (its polar window is the frame's)
+                if geometry is not None:
+                    moved = replace(geometry, apex_x=geometry.apex_x - x0, apex_y=geometry.apex_y - y0)
+                p = self._propose(sub, cfg, moved, np.ascontiguousarray(valid[y0:y1, x0:x1]), window, down)
+                shift = np.array([x0, y0, x0, y0], np.float32)
+                return Proposals(np.ascontiguousarray(p.boxes + shift, np.float32), p.scores, down)
+        return self._propose(image, cfg, geometry, valid, window, down)
+
+    def _crop(self, valid: np.ndarray, cfg: ProposalConfig) -> tuple[int, int, int, int] | None:
+        """``fan_crop`` of the valid region, aligned to the coarsest pyramid level's cells at the
+        crop's own working factor."""
+        w = self.info.windows
+        align = w.stride * round(1 / min(w.scales))
+        crop = fan_crop(valid, CROP_MARGIN, align)
+        f = 1 if crop is None else self.factor(crop[1] - crop[0], crop[3] - crop[2], cfg)
+        return crop if f == 1 else fan_crop(valid, CROP_MARGIN, align * f)
+
+    def _propose(
+        self,
+        image: np.ndarray,
+        cfg: ProposalConfig,
+        geometry: FanGeometry | None,
+        valid: np.ndarray | None,
+        window,
+        down: bool,
+    ) -> Proposals:
+        """:meth:`propose` once the valid region and the range direction are known."""
+        h = image.shape[0]
         if down:
             image, valid = image[::-1], None if valid is None else valid[::-1]
         x, f = self.working(image, cfg, valid)

@@ -146,10 +146,11 @@ def _cut(boxes: np.ndarray, valid: np.ndarray) -> np.ndarray:
     for x0, y0, x1, y1 in boxes.tolist():
         c0, r0 = max(0, math.floor(x0)), max(0, math.floor(y0))
         c1, r1 = min(w, math.ceil(x1)), min(h, math.ceil(y1))
-        cols = np.flatnonzero(valid[r0:r1, c0:c1].any(axis=0)) if c1 > c0 and r1 > r0 else []
+        part = valid[r0:r1, c0:c1] if c1 > c0 and r1 > r0 else np.zeros((0, 0), bool)
+        cols = np.flatnonzero(part.any(axis=0))
         if len(cols) == 0:
             continue
-        rows = np.flatnonzero(valid[r0:r1, c0:c1].any(axis=1))
+        rows = np.flatnonzero(part.any(axis=1))
         out.append(
             (
                 max(x0, c0 + cols[0]),

@@ -21,7 +21,9 @@ Three ways to know it, from the most to the least exact:
   column intervals) is not. On the 249 val frames all 511 object boxes' centres lie inside it (94.0%
   of their pixels: boxes reach past the fan's edge), and 0.001% of its pixels are zero.
 
-A frame with no non-zero pixel has an empty region (the engine then returns no proposals).
+A frame with no non-zero pixel has an empty region (the engine then returns no proposals). A frame
+without geometry whose region is much smaller than the frame (a fan in a wider black canvas) is
+proposed on :func:`fan_crop`'s part of it.
 """
 
 from __future__ import annotations
@@ -152,6 +154,22 @@ def span_mask(image: np.ndarray) -> np.ndarray:
     out &= ys >= c_lo[None, :]
     out &= ys <= c_hi[None, :]
     return out
+
+
+def fan_crop(valid: np.ndarray, margin: int, align: int) -> tuple[int, int, int, int] | None:
+    """The part of a frame the network needs to see, ``(y0, y1, x0, x1)``: the bounding box of the
+    valid region grown by ``margin`` pixels on each side, its top-left corner moved up and left to a
+    multiple of ``align`` (so the pyramid's cells fall where they fall in the whole frame), within the
+    frame; None when that is the whole frame or the region is empty. A fan drawn in a wider black
+    canvas is then proposed at the resolution of the fan, not scaled down with the canvas."""
+    rows, cols = np.flatnonzero(valid.any(axis=1)), np.flatnonzero(valid.any(axis=0))
+    if len(rows) == 0:
+        return None
+    h, w = valid.shape
+    y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    y0, x0 = max(0, y0 - margin) // align * align, max(0, x0 - margin) // align * align
+    y1, x1 = min(h, y1 + margin), min(w, x1 + margin)
+    return None if (y0, y1, x0, x1) == (0, h, 0, w) else (y0, y1, x0, x1)
 
 
 class RegionCache:

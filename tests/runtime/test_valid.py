@@ -8,12 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 from sonar_proposals.protocol import FanGeometry
-from sonar_proposals.runtime.engine import Engine
+from sonar_proposals.runtime.engine import CROP_MARGIN, Engine
 from sonar_proposals.runtime.png import read_png
 from sonar_proposals.runtime.sources.aris import aris_bearings_deg, open_aris
 from sonar_proposals.runtime.sources.fan import cell_edges, fan_map
 from sonar_proposals.runtime.sources.projected import projected_fan
-from sonar_proposals.runtime.valid import RegionCache, block_mask, centres_inside, fan_mask, span_mask
+from sonar_proposals.runtime.valid import (
+    RegionCache,
+    block_mask,
+    centres_inside,
+    fan_crop,
+    fan_mask,
+    span_mask,
+)
 
 REF_ARIS = Path(__file__).resolve().parents[2].parent / "shared" / "ref" / "aris" / "sample.aris"
 
@@ -252,3 +259,60 @@ def test_fan_only_rescoring_is_twice_the_survivors_with_those_moved_out_dropped(
             boxes, scores = _twice_as_many(engine, image, cfg, geometry)
             np.testing.assert_array_equal(p.boxes, boxes)
             np.testing.assert_array_equal(p.scores, scores)
+
+
+def test_fan_crop_by_hand():
+    valid = np.zeros((120, 600), bool)
+    valid[40:100, 200:300] = True
+    # rows 40..99 grown by 32: 8..131, clipped to 0..120 (8 aligned down to 16: 0); columns 200..299
+    # grown by 32: 168..331, 168 aligned down to 160
+    assert fan_crop(valid, 32, 16) == (0, 120, 160, 332)
+    assert fan_crop(valid, 32, 64) == (0, 120, 128, 332)
+    assert fan_crop(valid, 300, 16) is None  # 200 - 300 and 300 + 300 reach the edges: the whole frame
+    assert fan_crop(np.zeros((8, 8), bool), 32, 16) is None  # nothing valid
+
+
+def test_a_fan_in_a_wider_canvas_is_proposed_as_the_fan_alone():
+    """A normalised fan-only model on a fan drawn in a black canvas 1480 px wide (the whole frame
+    would be worked at half resolution: longer than max_side 768) proposes what it proposes for the
+    fan with CROP_MARGIN of black on either side, moved by the canvas's extra width."""
+    engine = Engine(
+        Path(__file__).resolve().parents[2] / "models" / "any-sonar" / "fast.onnx", precision="fp32"
+    )
+    rng = np.random.default_rng(3)
+    fan = rng.integers(20, 90, (240, 200)).astype(np.uint8)  # every pixel valid: its span is the frame
+    fan[100:130, 80:120] = 230  # something to find
+    assert engine.factor(240, 1480) == 2 and CROP_MARGIN == 32
+    wide = engine.propose(np.pad(fan, ((0, 0), (640, 640))))
+    alone = engine.propose(np.pad(fan, ((0, 0), (32, 32))))
+    assert len(alone) == len(wide) > 0
+    np.testing.assert_array_equal(
+        wide.boxes, alone.boxes + np.float32([608, 0, 608, 0])
+    )  # 640 - 32, a multiple of 16
+    np.testing.assert_array_equal(wide.scores, alone.scores)
+    plain = engine.propose(fan)  # no canvas: the fan's bounding box is the frame, nothing cut
+    assert plain.boxes.min() >= 0 and plain.boxes[:, 2].max() <= 200
+
+
+def test_a_fan_with_geometry_in_a_wider_canvas_is_proposed_as_the_fan_alone():
+    """The same with a FanGeometry (the ARIS sample's first frame, 146 px wide, its fan's polar window
+    the valid region): 640 px of black either side, the apex moved with the fan."""
+    from dataclasses import replace
+
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    engine = Engine(
+        Path(__file__).resolve().parents[2] / "models" / "any-sonar" / "fast.onnx", precision="fp32"
+    )
+    f = next(iter(ArisFrames(REF_ARIS)))
+    h, w = f.image.shape
+
+    def padded(n):
+        geometry = replace(f.geometry, apex_x=f.geometry.apex_x + n)
+        return engine.propose(np.pad(f.image, ((0, 0), (n, n))), geometry=geometry)
+
+    assert engine.factor(h, w + 1280) == 2
+    wide, alone = padded(640), padded(32)
+    assert len(alone) == len(wide) == 100
+    np.testing.assert_array_equal(wide.boxes, alone.boxes + np.float32([608, 0, 608, 0]))
+    np.testing.assert_array_equal(wide.scores, alone.scores)
