@@ -22,8 +22,8 @@ Three ways to know it, from the most to the least exact:
   of their pixels: boxes reach past the fan's edge), and 0.001% of its pixels are zero.
 
 A frame with no non-zero pixel has an empty region (the engine then returns no proposals). A frame
-without geometry whose region is much smaller than the frame (a fan in a wider black canvas) is
-proposed on :func:`fan_crop`'s part of it.
+whose region is smaller than the frame (a fan in a wider black canvas) is proposed on
+:func:`fan_crop`'s part of it (runtime/engine.py).
 """
 
 from __future__ import annotations
