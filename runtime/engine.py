@@ -325,12 +325,17 @@ class Engine:
 
     def _crop(self, valid: np.ndarray, cfg: ProposalConfig) -> tuple[int, int, int, int] | None:
         """``fan_crop`` of the valid region, aligned to the coarsest pyramid level's cells at the
-        crop's own working factor."""
+        crop's own working factor (a corner aligned to ``align`` moved down to ``align * f`` is where
+        aligning to ``align * f`` at once puts it: the region is scanned once)."""
         w = self.info.windows
         align = w.stride * round(1 / min(w.scales))
         crop = fan_crop(valid, CROP_MARGIN, align)
-        f = 1 if crop is None else self.factor(crop[1] - crop[0], crop[3] - crop[2], cfg)
-        return crop if f == 1 else fan_crop(valid, CROP_MARGIN, align * f)
+        if crop is None:
+            return None
+        y0, y1, x0, x1 = crop
+        a = align * self.factor(y1 - y0, x1 - x0, cfg)
+        y0, x0 = y0 // a * a, x0 // a * a
+        return None if (y0, y1, x0, x1) == (0, valid.shape[0], 0, valid.shape[1]) else (y0, y1, x0, x1)
 
     def _propose(
         self,
