@@ -63,7 +63,12 @@ def prepare(cfg: BatchConfig) -> tuple[Store, WorkSettings, list]:
     model = _worker_model(cfg.model)
     engine = Engine(model, threads=1, precision=cfg.precision)
     pcfg = engine.default_config(
-        top_k=cfg.top_k, threshold=cfg.threshold, nms_iou=cfg.nms, rescore=cfg.rescore, max_side=cfg.max_side
+        top_k=cfg.top_k,
+        threshold=cfg.threshold,
+        nms_iou=cfg.nms,
+        rescore=cfg.rescore,
+        max_side=cfg.max_side,
+        min_side=cfg.min_side,
     )
     settings = {
         "format": SETTINGS_FORMAT,

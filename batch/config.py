@@ -26,6 +26,7 @@ class BatchConfig:
     nms: float | None = None
     rescore: int | None = None
     max_side: int | None = None
+    min_side: int | None = None
     precision: str = "auto"
     chunk: int = DEFAULT_CHUNK
     workers: int | None = None  # local cluster processes (None: the machine's cores)
@@ -89,6 +90,12 @@ def parse_args(argv=None) -> BatchConfig:
     p.add_argument(
         "--max-side", type=non_negative_int, metavar="PX", help="working size (default: the model's)"
     )
+    p.add_argument(
+        "--min-side",
+        type=non_negative_int,
+        metavar="PX",
+        help="smaller frames are upsampled to it (default: the model's; 0: never)",
+    )
     add_precision_argument(p)
     p.add_argument(
         "--chunk",
@@ -125,6 +132,7 @@ def parse_args(argv=None) -> BatchConfig:
         nms=a.nms,
         rescore=a.rescore,
         max_side=a.max_side,
+        min_side=a.min_side,
         precision=a.precision,
         chunk=a.chunk,
         workers=a.workers,

@@ -39,6 +39,7 @@ DEFAULT_FIELDS = dict(
             "default_pre_nms",
             "default_rescore",
             "default_max_side",
+            "default_min_side",
             "default_fan_only",
         ),
         strict=True,
@@ -61,6 +62,7 @@ class ExportConfig:
     rescorer: str | None = None  # rescorer checkpoint (sonar-train-rescore): written as NAME.rescore.onnx
     default_rescore: int | None = None
     default_max_side: int | None = None
+    default_min_side: int | None = None
     default_fan_only: bool | None = None  # stored as the model's fan_only default (absent: off)
     intensity: str | None = None  # JSON parameters of the intensity normalisation ("{}": the contract's)
 
@@ -96,6 +98,11 @@ def parse_args(argv=None) -> ExportConfig:
         "--default-max-side",
         type=non_negative_int,
         help="working size stored in the model: longer frames are downscaled to it (0: never)",
+    )
+    p.add_argument(
+        "--default-min-side",
+        type=positive_int,
+        help="stored in the model: frames whose longer side is shorter are upsampled by a whole factor",
     )
     p.add_argument(
         "--default-fan-only",

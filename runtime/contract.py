@@ -74,8 +74,9 @@ DEFAULT_NMS = 0.8  # the paper's T_s
 DEFAULT_PRE_NMS = 6000
 DEFAULT_RESCORE = 0
 DEFAULT_MAX_SIDE = 768  # working size: longer frames are box-averaged to it (docs/RESULTS.md section 8)
+DEFAULT_MIN_SIDE = None  # shorter frames are not upsampled (a model's metadata may set a size)
 DEFAULT_FAN_ONLY = False  # drop proposals centred outside the frame's valid region (runtime/valid.py)
-DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side", "fan_only")
+DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side", "min_side", "fan_only")
 
 # -- intensity normalisation (optional ``intensity`` metadata; runtime/normalize.py applies it) ------
 # A model whose metadata has no INTENSITY_KEY takes the working frame as it is (raw values on

@@ -56,6 +56,7 @@ class DetectConfig:
     mcap: str | None = None  # a sonar-view recording (runtime/sources/mcap.py)
     fan_only: bool | None = None  # None: the model's default (off unless its metadata says so)
     range_down: bool | None = None  # None: as each frame's geometry says (no geometry: range runs up)
+    min_side: int | None = None  # None: the model's working size; 0: never upsample
 
 
 def parse_args(argv=None) -> DetectConfig:
@@ -99,6 +100,12 @@ def parse_args(argv=None) -> DetectConfig:
         help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
     )
     p.add_argument(
+        "--min-side",
+        type=non_negative_int,
+        metavar="PX",
+        help="frames with a shorter longer side are upsampled before the network (default: the model's; 0: never)",
+    )
+    p.add_argument(
         "--fan-only",
         action=argparse.BooleanOptionalAction,
         default=None,
@@ -134,6 +141,7 @@ def parse_args(argv=None) -> DetectConfig:
         a.mcap,
         a.fan_only,
         a.range_down,
+        a.min_side,
     )
 
 
@@ -217,6 +225,7 @@ def run(cfg: DetectConfig) -> int:
             nms_iou=cfg.nms,
             rescore=cfg.rescore,
             max_side=cfg.max_side,
+            min_side=cfg.min_side,
             fan_only=cfg.fan_only,
             range_down=cfg.range_down,
         )

@@ -2,15 +2,13 @@
 optional second stage. numpy + onnxruntime only.
 
 ``Engine`` composes a :class:`~.stages.FirstStage` and an optional :class:`~.stages.SecondStage`
-(runtime/stages.py). The product's first stage is :class:`NetworkStage`: one onnxruntime session
-(CPUExecutionProvider, 1 intra-op thread by default; fp32, or the model's int8 variant, with
-onnxruntime's blocked or plain kernels, whichever a trial at load finds faster on this CPU:
-``precision`` and ``layout``, runtime/loader.py) and the window table cached per frame size, so the
-per-frame work is: validate, one ``session.run``, a top-k or threshold selection over the flattened
-maps, then NMS over the survivors (in onnxruntime's C++, runtime/suppress.py; the same indices as
-runtime/boxes.py :func:`~.boxes.nms`). The second stage is the one the model names in its metadata
-(runtime/rescore.py :func:`~.rescore.load_second_stage`, the rescorer) unless one is passed in: its
-best ``ProposalConfig.rescore`` proposals are re-ranked ahead of the rest.
+(runtime/stages.py). The product's first stage is runtime/network.py :class:`~.network.NetworkStage`
+(one onnxruntime session, the window table cached per frame size), so the per-frame work is: validate,
+one ``session.run``, a top-k or threshold selection over the flattened maps, then NMS over the
+survivors (in onnxruntime's C++, runtime/suppress.py; the same indices as runtime/boxes.py
+:func:`~.boxes.nms`). The second stage is the one the model names in its metadata (runtime/rescore.py
+:func:`~.rescore.load_second_stage`, the rescorer) unless one is passed in: its best
+``ProposalConfig.rescore`` proposals are re-ranked ahead of the rest.
 
 Pixel meaning and frame size (runtime/pixels.py; protocol/PROTOCOL.md section 4, "Pixel types"):
 both stages see one *working frame*, float32 in the model's input units. Each pixel type is a
@@ -19,28 +17,27 @@ mapped onto the model's ``full_scale`` (255 for the bundled models, which take r
 the same scene gives the same proposals, bit for bit, as uint8 ``v``, uint16 ``257 v`` or float32
 ``v / 255``. A frame whose longer side exceeds ``ProposalConfig.max_side`` (the model's ``max_side``
 default, else 768; never below the model's minimum side) is box-averaged by the smallest integer
-factor that brings it within, so the cost of any legal frame stays that of a max_side frame; the
-proposals (and the rescorer's crops, taken from the working frame as in training) come back
-multiplied by that factor, in the frame's own pixels, so range/bearing via its geometry stay right.
-Frames smaller than the model's minimum are zero-padded as before. Memory: one float32 working
-frame per call (conversion in strips when downscaling) and window tables cached up to
-:data:`WINDOW_CACHE_BYTES` in all, least recently used first out.
+factor that brings it within, so the cost of any legal frame stays that of a max_side frame; one whose
+longer side is below ``ProposalConfig.min_side`` (the model's ``min_side`` default, else never) has its
+pixels repeated by the smallest whole factor that brings it there, never past max_side. The proposals
+(and the rescorer's crops, taken from the working frame as in training) come back in the frame's own
+pixels, so range/bearing via its geometry stay right. Frames smaller than the model's minimum are
+zero-padded. Memory: one float32 working frame per call (conversion in strips when downscaling).
 """
 
 from __future__ import annotations
 
-import math
 import os
-from collections import OrderedDict
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
-from ..protocol.messages import MAX_HEIGHT, MAX_PIXELS, MAX_WIDTH, FanGeometry
+from ..protocol.messages import FanGeometry
 from .boxes import nms
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
-from .loader import ModelInfo, load_model
+from .loader import ModelInfo
+from .network import WINDOW_CACHE_BYTES, NetworkStage, check_image
 from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
@@ -70,114 +67,6 @@ __all__ = [
 ]
 
 CROP_MARGIN = 32  # px of a canvas around the fan's bounding box the network still sees (fan_crop)
-WINDOW_CACHE_BYTES = 64 << 20  # window tables kept (a 768 x 768 frame's: ~14 MB with 21 shapes)
-
-
-@dataclass
-class _SizeCache:
-    windows: np.ndarray  # (N, 4) all windows of a (padded) frame, clipped to the real frame
-    valid: np.ndarray | None  # (N,) bool: window overlaps the real frame (None: all)
-    pad_to: tuple[int, int]
-
-    @property
-    def nbytes(self) -> int:
-        return self.windows.nbytes + (0 if self.valid is None else self.valid.nbytes)
-
-
-def check_image(image) -> np.ndarray:
-    """Validate a frame: 2-D, uint8/uint16/float32 (or float64), finite, within the protocol's frame
-    limits (MAX_WIDTH x MAX_HEIGHT, MAX_PIXELS)."""
-    if not isinstance(image, np.ndarray):
-        raise ImageError(f"frame must be a numpy array, got {type(image).__name__}")
-    if image.ndim != 2:
-        raise ImageError(f"frame must be 2-D (H, W), got shape {image.shape}")
-    h, w = image.shape
-    if not (0 < h <= MAX_HEIGHT and 0 < w <= MAX_WIDTH) or h * w > MAX_PIXELS:
-        raise ImageError(
-            f"frame size {w}x{h} outside 1..{MAX_WIDTH} x 1..{MAX_HEIGHT} (at most {MAX_PIXELS} pixels)"
-        )
-    if image.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
-        raise ImageError(f"frame dtype {image.dtype} not supported (uint8, uint16, float32)")
-    # min and max propagate NaN and reach any infinity: no frame-sized temporary
-    if image.dtype.kind == "f" and not (math.isfinite(image.min()) and math.isfinite(image.max())):
-        raise ImageError("frame contains NaN or infinite pixels")
-    return image
-
-
-class NetworkStage:
-    """The first stage: the exported proposal network (one ONNX file, runtime/loader.py)."""
-
-    def __init__(
-        self,
-        model_path: str | os.PathLike | None = None,
-        threads: int = 1,
-        precision: str = "auto",
-        layout: str = "auto",
-    ):
-        self.session, self.info = load_model(model_path, threads, precision, layout)
-        self._cache: OrderedDict[tuple[int, int], _SizeCache] = OrderedDict()
-
-    @property
-    def model_id(self) -> str:
-        return self.info.model_id
-
-    def min_size(self) -> tuple[int, int]:
-        """Smallest frame (H, W) for which every pyramid level holds at least one window."""
-        w = self.info.windows
-        side = max(round(1 / s) * max(w.receptive - 2 * w.padding, 1) for s in w.scales)
-        return side, side
-
-    def cache_bytes(self) -> int:
-        """Bytes held by the cached window tables (at most :data:`WINDOW_CACHE_BYTES`)."""
-        return sum(c.nbytes for c in self._cache.values())
-
-    def _size(self, h: int, w: int) -> _SizeCache:
-        c = self._cache.get((h, w))
-        if c is not None:
-            self._cache.move_to_end((h, w))
-            return c
-        mh, mw = self.min_size()
-        ph, pw = max(h, mh), max(w, mw)
-        win = self.info.windows.all_windows(ph, pw)  # (N, 4), clipped to the padded frame
-        valid = None
-        if (ph, pw) != (h, w):  # tiny frame: computed on a zero-padded canvas, clipped back
-            np.clip(win[:, 0::2], 0, w, out=win[:, 0::2])
-            np.clip(win[:, 1::2], 0, h, out=win[:, 1::2])
-            valid = (win[:, 2] - win[:, 0] >= 1) & (win[:, 3] - win[:, 1] >= 1)
-            win = np.ascontiguousarray(win[valid])
-        c = _SizeCache(win, valid, (ph, pw))
-        if c.nbytes <= WINDOW_CACHE_BYTES:  # a larger table is rebuilt per frame, never kept
-            total = self.cache_bytes() + c.nbytes
-            while total > WINDOW_CACHE_BYTES:
-                total -= self._cache.popitem(last=False)[1].nbytes  # least recently used
-            self._cache[(h, w)] = c
-        return c
-
-    def _run(self, frame: np.ndarray) -> tuple[_SizeCache, list[np.ndarray]]:
-        """One session.run on a working frame (float32, model units): the size cache and the
-        per-level objectness maps (1, K, rows, cols)."""
-        h, w = frame.shape
-        c = self._size(h, w)
-        x = frame.astype(np.float32, copy=False)
-        if c.pad_to != (h, w):
-            canvas = np.zeros(c.pad_to, np.float32)
-            canvas[:h, :w] = x
-            x = canvas
-        return c, self.session.run(list(self.info.output_names), {self.info.input_name: x[None, None]})
-
-    def maps(self, frame: np.ndarray) -> list[np.ndarray]:
-        """Objectness maps per pyramid level of a working frame, each float32 (K, rows, cols)."""
-        _, outs = self._run(check_image(frame))
-        return [o[0] for o in outs]  # (1, K, rows, cols) -> (K, rows, cols)
-
-    def scored_windows(self, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every window of a working frame with its objectness: ((N, 4) boxes, (N,) scores). The
-        boxes are the cached window table: do not write to them."""
-        c, outs = self._run(frame)
-        scores = np.concatenate([o.reshape(-1) for o in outs])  # (N,) in all_windows order
-        if c.valid is not None:
-            scores = scores[c.valid]
-        return c.windows, scores
 
 
 class Engine:
@@ -215,31 +104,34 @@ class Engine:
     def default_config(self, **overrides) -> ProposalConfig:
         """ProposalConfig from the model's recommended settings (its metadata), else the fallbacks of
         runtime/contract.py, then ``overrides`` (None values are ignored, except ``threshold``, which
-        switches to thresholding, and ``max_side=0``, which turns resampling off: ``max_side=None``)."""
+        switches to thresholding; ``max_side=0`` turns downscaling off and ``min_side=0`` upsampling:
+        None)."""
         kw = dict(self.info.defaults)
         kw.update({k: v for k, v in overrides.items() if v is not None})
         if overrides.get("threshold") is not None and overrides.get("top_k") is None:
             kw["top_k"] = None
-        if kw.get("max_side") == 0:
-            kw["max_side"] = None
+        for side in ("max_side", "min_side"):
+            if kw.get(side) == 0:
+                kw[side] = None
         return ProposalConfig(**kw)
 
     def min_size(self) -> tuple[int, int]:
         """Smallest frame (H, W) for which every pyramid level holds at least one window."""
         return self.first.min_size()
 
-    def factor(self, height: int, width: int, config: ProposalConfig | None = None) -> int:
-        """The downscale factor of a ``height`` x ``width`` frame (1: the network sees it as it is)."""
+    def factor(self, height: int, width: int, config: ProposalConfig | None = None) -> float:
+        """Frame pixels per working pixel of a ``height`` x ``width`` frame: an integer > 1 when it is
+        downscaled, ``1 / u`` when upsampled (runtime/pixels.py ``working_factor``), 1 as it is."""
         cfg = config or self.default_config()
         side = None if cfg.max_side is None else max(cfg.max_side, *self.min_size())
-        return working_factor(height, width, side)
+        return working_factor(height, width, side, cfg.min_side)
 
     def working(
         self, image: np.ndarray, config: ProposalConfig | None = None, region: np.ndarray | None = None
-    ) -> tuple[np.ndarray, int]:
+    ) -> tuple[np.ndarray, float]:
         """A validated frame's working frame (float32, model units; normalised when the model names an
         intensity normalisation, its statistics over ``region``, the frame's valid pixels, default
-        :func:`~.valid.span_mask`) and its downscale factor."""
+        :func:`~.valid.span_mask`) and its factor (:meth:`factor`)."""
         h, w = image.shape
         f = self.factor(h, w, config)
         norm = self.info.intensity
@@ -333,7 +225,7 @@ class Engine:
         if crop is None:
             return None
         y0, y1, x0, x1 = crop
-        a = align * self.factor(y1 - y0, x1 - x0, cfg)
+        a = align * max(1, int(self.factor(y1 - y0, x1 - x0, cfg)))  # upsampled: align itself will do
         y0, x0 = y0 // a * a, x0 // a * a
         return None if (y0, y1, x0, x1) == (0, valid.shape[0], 0, valid.shape[1]) else (y0, y1, x0, x1)
 
@@ -400,8 +292,8 @@ class Engine:
             best = m.max(axis=0)  # (rows, cols)
             if best.size == 0:
                 continue
-            ys = w_cfg.centres(best.shape[0], lv) * np.float32(f)
-            xs = w_cfg.centres(best.shape[1], lv) * np.float32(f)
+            ys = to_frame(w_cfg.centres(best.shape[0], lv), f)
+            xs = to_frame(w_cfg.centres(best.shape[1], lv), f)
             out = np.maximum(out, _bilinear(best, ys, xs, h, w))
         return out
 

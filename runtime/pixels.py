@@ -13,6 +13,11 @@ factor ``f`` that brings that side within it (:func:`working_factor`), like the 
 AveragePool: the network sees ``(H // f, W // f)`` (trailing rows and columns that do not fill a
 block are dropped) and boxes come back multiplied by ``f``, exactly, in the frame's own pixels. The
 frame is converted and averaged in strips of rows, so no full-size float copy is made when ``f > 1``.
+A frame whose longer side is below ``min_side`` (a coarser sonar, or a frame decimated by its driver)
+is upsampled by the smallest whole ``u`` that brings it to ``min_side`` or above, never past
+``max_side``: each pixel repeated ``u`` x ``u`` times (nearest neighbour: on half-resolution val frames
+it finds more than bilinear, docs/EXPERIMENTS.md), the factor is ``1 / u`` and the boxes come back
+divided by ``u``. The factor is thus always frame pixels per working pixel.
 """
 
 from __future__ import annotations
@@ -30,12 +35,25 @@ FULL_SCALE = {
 STRIP_PIXELS = 1 << 20  # frame pixels converted at a time when downscaling (a 4 MiB float32 strip)
 
 
-def working_factor(height: int, width: int, max_side: int | None) -> int:
-    """The smallest integer ``f`` with ``max(height, width) / f <= max_side`` (1 when ``max_side`` is
-    None or the frame fits), never more than the shorter side, so the working frame keeps >= 1 pixel."""
-    if max_side is None or max(height, width) <= max_side:
+def working_factor(height: int, width: int, max_side: int | None, min_side: int | None = None) -> float:
+    """Frame pixels per working pixel. Downscaling: the smallest integer ``f`` with
+    ``max(height, width) / f <= max_side``, never more than the shorter side (the working frame keeps
+    >= 1 pixel). Upsampling: ``1 / u`` for the smallest integer ``u`` with ``max(height, width) * u >=
+    min_side``, cut to the largest ``u`` within ``max_side``. 1 when the frame fits (or both are None)."""
+    side = max(height, width)
+    if max_side is not None and side > max_side:
+        return max(1, min(math.ceil(side / max_side), height, width))
+    if min_side is None or side >= min_side:
         return 1
-    return max(1, min(math.ceil(max(height, width) / max_side), height, width))
+    up = math.ceil(min_side / side)
+    if max_side is not None:
+        up = min(up, max_side // side)
+    return 1 if up <= 1 else 1.0 / up
+
+
+def upsampling(factor: float) -> int:
+    """The whole ``u`` of a factor ``1 / u`` below 1 (:func:`working_factor`); 1 otherwise."""
+    return round(1.0 / factor) if factor < 1 else 1
 
 
 def to_units(image: np.ndarray, full_scale: float) -> np.ndarray:
@@ -54,11 +72,16 @@ def to_units(image: np.ndarray, full_scale: float) -> np.ndarray:
     return x
 
 
-def working_frame(image: np.ndarray, full_scale: float, factor: int) -> np.ndarray:
-    """The network's input: float32 ``(H // factor, W // factor)`` in model units, each pixel the mean
-    of a ``factor`` x ``factor`` block of :func:`to_units` (runtime/windows.py ``downscale``)."""
+def working_frame(image: np.ndarray, full_scale: float, factor: float) -> np.ndarray:
+    """The network's input: float32 in model units (:func:`to_units`); for an integer ``factor`` > 1
+    ``(H // factor, W // factor)``, each pixel the mean of a ``factor`` x ``factor`` block
+    (runtime/windows.py ``downscale``); for ``1 / u``, ``(H * u, W * u)``, each pixel repeated."""
+    if factor < 1:
+        u = upsampling(factor)
+        return np.repeat(np.repeat(to_units(image, full_scale), u, axis=0), u, axis=1)
     if factor == 1:
         return to_units(image, full_scale)
+    factor = int(factor)
     h, w = image.shape[0] // factor, image.shape[1] // factor
     out = np.empty((h, w), np.float32)
     rows = max(1, STRIP_PIXELS // max(w * factor * factor, 1))  # output rows per strip
@@ -69,8 +92,11 @@ def working_frame(image: np.ndarray, full_scale: float, factor: int) -> np.ndarr
     return out
 
 
-def to_frame(boxes: np.ndarray, factor: int) -> np.ndarray:
-    """Working-frame boxes (N, 4) in the frame's own pixels: times ``factor`` (exact for powers of 2)."""
+def to_frame(boxes: np.ndarray, factor: float) -> np.ndarray:
+    """Working-frame boxes (N, 4) in the frame's own pixels: times ``factor`` (exact for powers of 2;
+    an upsampling's ``1 / u``: divided by ``u``)."""
     if factor == 1:
         return boxes
+    if factor < 1:
+        return np.ascontiguousarray(boxes / np.float32(upsampling(factor)), dtype=np.float32)
     return np.ascontiguousarray(boxes * np.float32(factor), dtype=np.float32)

@@ -7,8 +7,9 @@ second stage is one new module (or a ``second=`` argument to ``Engine``); the en
 stage's internals. The proposal settings and the proposal list both sides exchange are defined here.
 
 Both stages see the engine's *working frame* (runtime/pixels.py): float32 (H, W) in the model's
-input units, already downscaled when the frame is larger than the working size; every box they take
-or return is in that frame's pixels. The engine maps the final list back to the frame's own pixels.
+input units, already downscaled when the frame is larger than the working size (upsampled when it is
+smaller than ``min_side``); every box they take or return is in that frame's pixels. The engine maps
+the final list back to the frame's own pixels.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 from .contract import (
     DEFAULT_FAN_ONLY,
     DEFAULT_MAX_SIDE,
+    DEFAULT_MIN_SIDE,
     DEFAULT_NMS,
     DEFAULT_PRE_NMS,
     DEFAULT_RESCORE,
@@ -37,6 +39,8 @@ class ProposalConfig:
     pre_nms: int = DEFAULT_PRE_NMS  # candidates (best first) that enter NMS when ranking
     rescore: int = DEFAULT_RESCORE  # re-rank this many of the best proposals with the second stage
     max_side: int | None = DEFAULT_MAX_SIDE  # working size: longer frames are downscaled (None: never)
+    min_side: int | None = DEFAULT_MIN_SIDE  # frames whose longer side is shorter are upsampled
+    # by a whole factor, never past max_side (None: never; runtime/pixels.py working_factor)
     fan_only: bool = DEFAULT_FAN_ONLY  # no proposal centred outside the valid region (runtime/valid.py)
     range_down: bool | None = None  # range runs down the frame: flip it for the network, boxes back
     # (None: as the frame's geometry says, its apex above the frame's middle; no geometry: not flipped)
@@ -56,6 +60,8 @@ class ProposalConfig:
             raise ConfigError(f"fan_only must be true or false, got {self.fan_only!r}")
         if self.max_side is not None and self.max_side < 1:
             raise ConfigError(f"max_side must be >= 1, got {self.max_side}")
+        if self.min_side is not None and self.min_side < 1:
+            raise ConfigError(f"min_side must be >= 1, got {self.min_side}")
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ..protocol.messages import FanGeometry
+from .pixels import to_frame, upsampling
 
 __all__ = [
     "FanTest",
@@ -205,11 +206,16 @@ class RegionCache:
         return hit
 
 
-def block_mask(mask: np.ndarray, factor: int) -> np.ndarray:
+def block_mask(mask: np.ndarray, factor: float) -> np.ndarray:
     """The mask of a working frame box-averaged by ``factor`` (runtime/pixels.py): a working pixel is
-    valid when at least half of its ``factor`` x ``factor`` block is."""
+    valid when at least half of its ``factor`` x ``factor`` block is; upsampled by ``1 / u``: each
+    pixel repeated as the frame's are."""
     if factor == 1:
         return mask
+    if factor < 1:
+        u = upsampling(factor)
+        return np.repeat(np.repeat(mask, u, axis=0), u, axis=1)
+    factor = int(factor)
     h, w = mask.shape[0] // factor, mask.shape[1] // factor
     blocks = mask[: h * factor, : w * factor].reshape(h, factor, w, factor)
     return blocks.mean(axis=(1, 3)) >= 0.5
@@ -274,7 +280,7 @@ class InsideCache:
         self._idx: OrderedDict[tuple, np.ndarray] = OrderedDict()
         self._centres: OrderedDict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
 
-    def get(self, test: FanTest, boxes: np.ndarray, factor: int) -> np.ndarray:
+    def get(self, test: FanTest, boxes: np.ndarray, factor: float) -> np.ndarray:
         """``boxes``: the table, in working pixels (``factor``: working to frame pixels)."""
         key = (test.key, factor, boxes.shape[0])
         hit = self._idx.get(key)
@@ -285,20 +291,22 @@ class InsideCache:
             pos, cell = self._cells(boxes, factor, test.mask.shape)
             idx = pos[test.mask.reshape(-1)[cell]]
         else:
-            idx = np.flatnonzero(test(boxes * np.float32(factor) if factor != 1 else boxes))
+            idx = np.flatnonzero(test(to_frame(boxes, factor)))
         self._idx[key] = idx
         while len(self._idx) > self.size:
             self._idx.popitem(last=False)
         return idx
 
-    def _cells(self, boxes: np.ndarray, factor: int, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    def _cells(
+        self, boxes: np.ndarray, factor: float, shape: tuple[int, ...]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """:func:`centre_cells` of a window table, kept per table, factor and frame shape."""
         key = (id(boxes), boxes.shape[0], factor, shape)
         hit = self._centres.get(key)
         if hit is not None and hit[0] is boxes:
             self._centres.move_to_end(key)
             return hit[1], hit[2]
-        pos, cell = centre_cells(boxes * np.float32(factor) if factor != 1 else boxes, shape)
+        pos, cell = centre_cells(to_frame(boxes, factor), shape)
         self._centres[key] = (boxes, pos, cell)  # the table is kept alive with its entry: ids stay unique
         while len(self._centres) > self.size:
             self._centres.popitem(last=False)

@@ -74,6 +74,7 @@ class Service:
             pre_nms=cfg.pre_nms,
             rescore=cfg.rescore,
             max_side=cfg.max_side,
+            min_side=cfg.min_side,
             fan_only=cfg.fan_only,
         )
         self.stats = Stats()

@@ -54,6 +54,7 @@ class ServiceConfig:
     pre_nms: int | None = None  # None: the model's recommended value, else 6000
     rescore: int | None = None  # None: the model's recommended number of re-ranked proposals
     max_side: int | None = None  # None: the model's working size; 0: never downscale
+    min_side: int | None = None  # None: the model's working size; 0: never upsample
     fan_only: bool | None = None  # None: the model's default (off unless its metadata says so)
     threads: int = 1
     precision: str = "auto"  # the model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
@@ -190,6 +191,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=non_negative_int,
         metavar="PX",
         help="frames with a longer side are downscaled before the network (default: the model's; 0: never)",
+    )
+    e.add_argument(
+        "--min-side",
+        type=non_negative_int,
+        metavar="PX",
+        help="frames with a shorter longer side are upsampled before the network (default: the model's; 0: never)",
     )
     e.add_argument(
         "--fan-only",

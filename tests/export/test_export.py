@@ -179,7 +179,7 @@ def test_bundled_checkpoint_reproduces_bundled_model(tmp_path, folder, name):
     assert ckpt.is_file() and bundled.is_file()
     defaults = read_metadata(bundled).defaults
     names = {"top_k": "--default-top-k", "nms_iou": "--default-nms", "pre_nms": "--default-pre-nms"}
-    names.update(rescore="--default-rescore", max_side="--default-max-side")
+    names.update(rescore="--default-rescore", max_side="--default-max-side", min_side="--default-min-side")
     flags = [f"{names[k]}={v}" for k, v in defaults.items() if k != "fan_only"]
     flags += ["--default-fan-only"] if defaults.get("fan_only") else []
     if "rescorer" in read_metadata(bundled).metadata:
@@ -221,3 +221,8 @@ def test_recommended_defaults_travel_in_the_model(tmp_path):
     engine = Engine(small)
     assert engine.model.defaults == {"max_side": 200} and engine.default_config().max_side == 200
     assert engine.factor(480, 320) == 3  # 480 / 3 = 160 <= 200 < 240
+    up = tmp_path / "u.onnx"
+    assert main([str(ckpt), "-o", str(up), "--no-check", "--default-min-side", "320"]) == 0
+    engine = Engine(up)
+    assert engine.model.defaults == {"min_side": 320} and engine.default_config().min_side == 320
+    assert engine.factor(240, 160) == 1 / 2 and engine.factor(320, 200) == 1

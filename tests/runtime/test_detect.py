@@ -209,6 +209,9 @@ def test_max_side_flag_reaches_the_engine(tmp_path):
     for flags, want in (([], base.max_side), (["--max-side", "0"], None), (["--max-side", "300"], 300)):
         cfg = parse_args(["--images", str(tmp_path), *flags])
         assert engine.default_config(max_side=cfg.max_side).max_side == want
+    for flags, want in (([], 320), (["--min-side", "0"], None), (["--min-side", "400"], 400)):
+        cfg = parse_args(["--images", str(tmp_path), *flags])
+        assert engine.default_config(min_side=cfg.min_side).min_side == want
 
 
 def test_precision_picks_the_file_and_the_summary_names_it(tmp_path, capsys):

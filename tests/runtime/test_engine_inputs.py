@@ -90,6 +90,22 @@ def test_large_frame_boxes_are_the_small_frames_times_the_factor(engine, factor)
     assert np.all(q.boxes[:, 2] <= big.shape[1]) and np.all(q.boxes[:, 3] <= big.shape[0])
 
 
+@pytest.mark.parametrize("up", [2, 3])
+def test_small_frame_upsampled_proposes_what_its_repeated_pixels_do(engine, up):
+    """A frame below min_side is worked with its pixels repeated: the proposals (both stages) of the
+    repeated frame at its own size, divided by the factor, bit for bit (powers of two; 3: float)."""
+    small = synth_frame(2).image[::2, ::2]  # 240 x 160
+    cfg = engine.default_config(min_side=240 * up)
+    assert engine.factor(*small.shape, cfg) == 1 / up
+    big = np.repeat(np.repeat(small, up, axis=0), up, axis=1)
+    p, q = engine.propose(small, cfg), engine.propose(big, engine.default_config())
+    np.testing.assert_array_equal(p.scores, q.scores)
+    np.testing.assert_allclose(p.boxes, q.boxes / np.float32(up), rtol=0, atol=1e-4)
+    assert np.all(p.boxes[:, 2] <= small.shape[1]) and np.all(p.boxes[:, 3] <= small.shape[0])
+    assert engine.default_config(min_side=0).min_side is None  # 0: never upsampled
+    assert engine.factor(*small.shape, engine.default_config(min_side=0)) == 1
+
+
 def test_large_frame_range_bearing_match_the_small_frame(engine):
     s = synth_frame(4)
     f = 3
@@ -117,15 +133,25 @@ def test_default_working_size_and_its_overrides(engine):
     assert engine.factor(1000, 1000, ProposalConfig(max_side=5)) == 6  # never below the model's 192
     with pytest.raises(ConfigError, match="max_side must be >= 1"):
         ProposalConfig(max_side=0)
+    assert engine.default_config().min_side == 320  # the bundled models' metadata; the fallback: never
+    assert engine.factor(240, 160) == 1 / 2 and engine.factor(320, 200) == 1
+    assert engine.factor(240, 160, ProposalConfig()) == 1 and ProposalConfig().min_side is None
+    with pytest.raises(ConfigError, match="min_side must be >= 1"):
+        ProposalConfig(min_side=0)
 
 
 def test_frames_below_the_minimum_keep_working(engine):
-    cfg = engine.default_config()
-    for shape in [(1, 1), (50, 40), (191, 400), (8192, 1)]:
-        assert engine.factor(*shape, cfg) == 1
-        p = engine.propose(np.zeros(shape, np.uint8), cfg)
-        assert len(p) > 0
-        assert np.all(p.boxes[:, 2] <= shape[1]) and np.all(p.boxes[:, 3] <= shape[0])
+    """Zero-padded to the network's minimum when not upsampled (min_side 0); upsampled by the model's
+    min_side 320 otherwise (a single pixel to 320 x 320); boxes inside the frame either way."""
+    for cfg, factors in (
+        (engine.default_config(min_side=0), (1, 1, 1, 1)),
+        (engine.default_config(), (1 / 320, 1 / 7, 1, 1)),  # ceil(320 / 50) = 7
+    ):
+        for shape, f in zip([(1, 1), (50, 40), (191, 400), (8192, 1)], factors, strict=True):
+            assert engine.factor(*shape, cfg) == f
+            p = engine.propose(np.zeros(shape, np.uint8), cfg)
+            assert len(p) > 0
+            assert np.all(p.boxes[:, 2] <= shape[1]) and np.all(p.boxes[:, 3] <= shape[0])
 
 
 def test_largest_frame_runs_at_the_working_size(engine):

@@ -36,7 +36,7 @@ def test_bundled_models_take_raw_8_bit_values():
 def test_full_scale_and_max_side_from_the_metadata(tmp_path):
     engine = Engine(rewrite(tmp_path, full_scale=65535, max_side=600))
     assert engine.info.full_scale == 65535.0 and engine.default_config().max_side == 600
-    img = np.random.default_rng(0).integers(0, 65536, (300, 200), dtype=np.uint16)
+    img = np.random.default_rng(0).integers(0, 65536, (400, 300), dtype=np.uint16)
     x, f = engine.working(img)
     assert f == 1
     np.testing.assert_array_equal(x, img.astype(np.float32))  # a 65535-unit model sees uint16 as is

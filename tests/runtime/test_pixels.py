@@ -1,6 +1,13 @@
 import numpy as np
 import pytest
-from sonar_proposals.runtime.pixels import FULL_SCALE, to_frame, to_units, working_factor, working_frame
+from sonar_proposals.runtime.pixels import (
+    FULL_SCALE,
+    to_frame,
+    to_units,
+    upsampling,
+    working_factor,
+    working_frame,
+)
 from sonar_proposals.runtime.windows import downscale
 
 V = np.arange(256)
@@ -57,6 +64,30 @@ def test_working_factor():
     assert working_factor(8192, 8192, None) == 1
 
 
+def test_working_factor_upsampling_by_hand():
+    # the smallest whole u with longer side * u >= min_side, cut to the largest within max_side
+    assert working_factor(240, 160, 768, 320) == 1 / 2  # 240 * 2 = 480
+    assert working_factor(160, 240, 768, 320) == 1 / 2  # the longer side, either way round
+    assert working_factor(100, 60, 768, 320) == 1 / 4  # ceil(320 / 100)
+    assert working_factor(150, 100, None, 320) == 1 / 3  # no max_side: 450
+    assert working_factor(100, 60, 250, 320) == 1 / 2  # 400 would pass max_side 250: 200
+    assert working_factor(200, 100, 300, 320) == 1  # 400 > 300: no whole factor fits
+    assert working_factor(320, 200, 768, 320) == 1  # at min_side: as it is
+    assert working_factor(480, 320, 768, None) == 1
+    assert working_factor(1000, 100, 768, 320) == 2  # too long: downscaled, min_side does not apply
+    assert working_factor(1, 1, 768, 320) == 1 / 320  # a single pixel: 320 x 320 at most
+
+
+def test_upsampled_working_frame_repeats_pixels_by_hand():
+    img = np.uint8([[1, 2], [3, 4]])
+    want = np.float32([[1, 1, 1, 2, 2, 2]] * 3 + [[3, 3, 3, 4, 4, 4]] * 3)
+    np.testing.assert_array_equal(working_frame(img, 255.0, 1 / 3), want)
+    np.testing.assert_array_equal(
+        working_frame(img.astype(np.uint16) * 257, 255.0, 1 / 2), want[::3, ::3].repeat(2, 0).repeat(2, 1)
+    )
+    assert upsampling(1 / 3) == 3 and upsampling(1) == 1 and upsampling(4) == 1
+
+
 def test_working_frame_box_average_by_hand():
     img = np.uint8(
         [[0, 2, 4, 6, 9], [2, 4, 6, 8, 9], [10, 10, 20, 20, 9], [10, 10, 20, 20, 9], [9, 9, 9, 9, 9]]
@@ -86,3 +117,5 @@ def test_to_frame():
     assert to_frame(b, 1) is b
     np.testing.assert_array_equal(to_frame(b, 4), np.float32([[6, 8, 12, 17]]))
     assert to_frame(b, 3).dtype == np.float32
+    np.testing.assert_array_equal(to_frame(b, 1 / 2), np.float32([[0.75, 1, 1.5, 2.125]]))
+    np.testing.assert_array_equal(to_frame(np.float32([[3, 6, 9, 12]]), 1 / 3), np.float32([[1, 2, 3, 4]]))

@@ -3,6 +3,7 @@ fan_only: no proposal centred outside it, the best K inside kept, no valid pixel
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +119,7 @@ def test_block_mask_and_centres():
     mask[:2, :3] = True
     mask[2, 3] = True
     np.testing.assert_array_equal(block_mask(mask, 2), [[True, True, False], [False, False, False]])
+    np.testing.assert_array_equal(block_mask(mask[:2, 2:4], 1 / 2), [[1, 1, 0, 0]] * 4)  # repeated 2 x 2
     # centres (1, 1), (4, 3), (4, 2) and one outside the frame
     boxes = np.array([[0, 0, 2, 2], [2, 2, 6, 4], [3, 1, 5, 3], [-4, 0, -1, 1]], np.float32)
     np.testing.assert_array_equal(centres_inside(boxes, mask), [True, False, False, False])
@@ -219,10 +221,33 @@ def test_the_any_sonar_candidate_keeps_to_the_fan_of_the_aris_sample_by_default(
         )
 
 
+def test_a_coarser_sonar_upsampled_keeps_to_its_fan():
+    """The ARIS sample at half resolution (2 x 2 blocks averaged, its geometry halved: 73 x 240) is
+    worked with its pixels repeated at min_side 320; the best 100 stay inside its bearings and ranges."""
+    from sonar_proposals.runtime.pixels import working_frame
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    engine = Engine(Path(__file__).resolve().parents[2] / "models" / "any-sonar" / "fast.onnx")
+    cfg = replace(engine.default_config(), min_side=320)
+    with open_aris(REF_ARIS) as f:
+        h = f.first_header
+    edge = float(np.abs(cell_edges(np.sort(aris_bearings_deg(h)), "bearings")).max())
+    for f in list(ArisFrames(REF_ARIS))[:2]:
+        small = np.rint(working_frame(f.image, 255.0, 2)).astype(np.uint8)
+        g = f.geometry
+        half = FanGeometry(g.apex_x / 2, g.apex_y / 2, g.metres_per_pixel * 2, g.orientation_deg)
+        assert engine.factor(*small.shape, cfg) == 1 / 2
+        p = engine.propose(small, cfg, half)
+        assert len(p) == cfg.top_k == 100
+        rng, bearing = half.boxes_range_bearing(p.boxes)
+        assert (
+            (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
+        )
+
+
 def _twice_as_many(engine, image, cfg, geometry=None):
     """Fan only with a second stage as first defined: the second stage on twice the best NMS survivors,
     those refined out of the fan dropped, then the best top_k (range runs up in these frames)."""
-    from dataclasses import replace
 
     from sonar_proposals.runtime.engine import _suppress, _widen, candidates
     from sonar_proposals.runtime.pixels import to_frame
@@ -297,7 +322,6 @@ def test_a_fan_in_a_wider_canvas_is_proposed_as_the_fan_alone():
 def test_a_fan_with_geometry_in_a_wider_canvas_is_proposed_as_the_fan_alone():
     """The same with a FanGeometry (the ARIS sample's first frame, 146 px wide, its fan's polar window
     the valid region): 640 px of black either side, the apex moved with the fan."""
-    from dataclasses import replace
 
     from sonar_proposals.runtime.sources.frames import ArisFrames
 

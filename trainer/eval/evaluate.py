@@ -42,7 +42,8 @@ class EvalConfig:
     kmax: int = 1000
     pre_nms: int | None = None  # candidates entering NMS (None: the model's default)
     rescore: int | None = None  # proposals re-ranked by the model's rescorer (None: the model's default)
-    max_side: int | None = None  # working size (None: the model's default; 0: never resample)
+    max_side: int | None = None  # working size (None: the model's default; 0: never downscale)
+    min_side: int | None = None  # working size (None: the model's default; 0: never upsample)
     max_frames: int = 0
     threads: int = 1
     precision: str = "auto"  # each model's kernels: auto (a trial at load), fp32 or int8 (runtime/loader.py)
@@ -69,7 +70,12 @@ def model_config(engine: Engine, cfg: EvalConfig):
     """The ProposalConfig sonar-eval ranks a model with: the model's defaults (its metadata), then the
     flags that were given; always the first ``kmax`` proposals."""
     return engine.default_config(
-        top_k=cfg.kmax, nms_iou=cfg.nms, pre_nms=cfg.pre_nms, rescore=cfg.rescore, max_side=cfg.max_side
+        top_k=cfg.kmax,
+        nms_iou=cfg.nms,
+        pre_nms=cfg.pre_nms,
+        rescore=cfg.rescore,
+        max_side=cfg.max_side,
+        min_side=cfg.min_side,
     )
 
 
@@ -196,6 +202,12 @@ def parse_args(argv=None) -> EvalConfig:
         type=non_negative_int,
         metavar="PX",
         help="frames with a longer side are downscaled before a model (default: the model's; 0: never)",
+    )
+    p.add_argument(
+        "--min-side",
+        type=non_negative_int,
+        metavar="PX",
+        help="frames with a shorter longer side are upsampled before a model (default: the model's; 0: never)",
     )
     p.add_argument("--max-frames", type=non_negative_int, default=0, help="first N frames only (0: all)")
     p.add_argument("--threads", type=positive_int, default=1)

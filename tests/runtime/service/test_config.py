@@ -75,6 +75,9 @@ def test_max_side_flag_sets_the_working_size():
     ):
         cfg = ServiceConfig.from_args(build_parser().parse_args(argv))
         assert Service(cfg, engine).proposal_config.max_side == want
+    for argv, want in (([], 320), (["--min-side", "0"], None), (["--min-side", "400"], 400)):
+        cfg = ServiceConfig.from_args(build_parser().parse_args(argv))
+        assert Service(cfg, engine).proposal_config.min_side == want
 
 
 def test_precision_reaches_every_workers_engine():

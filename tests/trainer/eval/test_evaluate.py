@@ -75,17 +75,27 @@ def test_eval_of_detections_matches_hand_made(synth_data, tmp_path):
 
 
 def test_defaults_come_from_the_model():
-    """No flags: the bundled model's metadata (NMS 0.5, pre-NMS 20000, rescore 100), kmax proposals."""
+    """No flags: the bundled model's metadata (NMS 0.5, pre-NMS 20000, rescore 100, min_side 320), kmax
+    proposals."""
     engine = Engine()
     meta = read_metadata(engine.info.path).defaults
-    assert meta == {"top_k": 100, "nms_iou": 0.5, "pre_nms": 20000, "rescore": 100}
+    assert meta == {"top_k": 100, "nms_iou": 0.5, "pre_nms": 20000, "rescore": 100, "min_side": 320}
     cfg = model_config(engine, parse_args([]))
     assert cfg == engine.default_config(top_k=1000)
     assert (cfg.top_k, cfg.nms_iou, cfg.pre_nms, cfg.rescore, cfg.threshold) == (1000, 0.5, 20000, 100, None)
     flags = model_config(
-        engine, parse_args(["--nms", "0.8", "--pre-nms", "6000", "--rescore", "0", "--kmax", "50"])
+        engine,
+        parse_args(
+            ["--nms", "0.8", "--pre-nms", "6000", "--rescore", "0", "--kmax", "50", "--min-side", "0"]
+        ),
     )
-    assert (flags.top_k, flags.nms_iou, flags.pre_nms, flags.rescore) == (50, 0.8, 6000, 0)
+    assert (flags.top_k, flags.nms_iou, flags.pre_nms, flags.rescore, flags.min_side) == (
+        50,
+        0.8,
+        6000,
+        0,
+        None,
+    )
 
 
 def test_table_names_the_settings_and_errors_are_one_line(synth_data, tmp_path, capsys):
