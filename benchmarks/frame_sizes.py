@@ -103,6 +103,7 @@ def child(args) -> None:
                 "loaded": loaded,
                 "frame": with_frame,
                 "factor": engine.factor(h, w, cfg),
+                "sees": list(engine.working(frame, cfg)[0].shape),  # (H, W): downscaled or upsampled
                 "n": n,
             }
         )
@@ -165,9 +166,10 @@ def main(argv=None) -> None:
                 raise SystemExit(done.returncode)
             r = json.loads(done.stdout)
             first = first or r["ms"]
-            f = r["factor"]
+            f, (sh, sw) = r["factor"], r["sees"]
+            f = f if f >= 1 else f"1/{round(1 / f)}"  # 1/2: pixels repeated (min_side)
             print(
-                f"| {w} x {h} | {dtype} | {f} | {w // f} x {h // f} | {r['ms']:.1f} | {r['ms'] / first:.1f} "
+                f"| {w} x {h} | {dtype} | {f} | {sw} x {sh} | {r['ms']:.1f} | {r['ms'] / first:.1f} "
                 f"| {r['peak']:.0f} | {r['loaded']:.0f} | {r['frame']:.0f} |",
                 flush=True,
             )

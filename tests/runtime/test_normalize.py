@@ -122,3 +122,57 @@ def test_uint8_path_is_the_float_path_bit_for_bit():
     gain = INTENSITY_SPREAD / 32.0
     np.testing.assert_allclose(out[0, :5], INTENSITY_CENTER + (img[0, :5] - 30.0) * gain, rtol=1e-6)
     assert out[0, 5] == 0.0
+
+
+def test_the_band_passes_frames_inside_it_and_moves_the_others_to_its_edge_by_hand():
+    """Version 2 (the band [54, 95] x [54, 112], runtime/contract.py INTENSITY_BAND)."""
+    band = Intensity.band()
+    assert (band.version, band.center, band.center_high, band.spread, band.spread_high) == (
+        2,
+        54,
+        95,
+        54,
+        112,
+    )
+    inside = np.arange(11, dtype=np.float32)[None, :] * 10 + 20  # median 70, p10 30, p90 110: range 80
+    assert band.stats(inside) == (70.0, 80.0)
+    np.testing.assert_array_equal(band.apply(inside), inside)  # unchanged, bit for bit
+    low = np.arange(11, dtype=np.float32)[None, :]  # median 5, range 8: both below the band
+    # the nearest point of the band: median 54, range 54: 54 + 54 * (x - 5) / 8
+    np.testing.assert_allclose(band.apply(low)[0, [0, 1, 5, 9]], [20.25, 27.0, 54.0, 81.0])
+    high = (
+        inside * 2 + 40
+    )  # 80..280: median 180 (above 95), range 160 (above 112): 95 + 112 * (y - 180) / 160
+    np.testing.assert_allclose(band.apply(high)[0, [0, 5, 10]], [95 - 112 * 0.625, 95.0, 95 + 112 * 0.625])
+    mixed = inside * 0.5 + 60  # median 95 (inside, its edge), range 40 (below): 95 + 54 * (y - 95) / 40
+    np.testing.assert_allclose(band.apply(mixed)[0, [0, 10]], [95 - 54 * 0.625, 95 + 54 * 0.625])
+
+
+@pytest.mark.parametrize("scale", [0.25, 0.5])
+@pytest.mark.parametrize("offset", [-10.0, 0.0, 10.0])
+def test_the_band_undoes_offset_and_scale_outside_it(scale, offset):
+    """A fan whose range falls below the band after a factor has it raised to the band's lower end
+    whatever the factor, its median (inside the band) kept: about the median, the same frame every time."""
+    x, valid = _fan()  # p90 - p10 about 50 (gamma(2, 12)): x0.5 and x0.25 fall below 54
+    band = Intensity.band()
+    a = x * np.float32(0.5) + np.float32(60)
+    b = x * np.float32(scale) + np.float32(60 + offset)
+    (ma, ra), (mb, rb) = band.stats(a, valid), band.stats(b, valid)
+    assert 54 <= ma <= 95 and 54 <= mb <= 95 and ra < 54 and rb < 54
+    got, ref = band.apply(b, valid), band.apply(a, valid)
+    np.testing.assert_allclose(got[valid] - np.float32(mb), ref[valid] - np.float32(ma), rtol=0, atol=1e-3)
+    assert (got[~valid] == 0).all()
+
+
+def test_band_metadata_round_trip_and_bad_bands():
+    band = Intensity.band()
+    assert Intensity.from_json(band.to_json()) == band
+    assert "center_high" not in Intensity().to_json()  # version 1's metadata as before
+    for bad in (
+        '{"version": 1, "center_high": 90, "spread_high": 100}',
+        '{"version": 2, "center_high": 90}',
+        '{"version": 2, "center": 60, "center_high": 50, "spread_high": 100}',
+        '{"version": 3}',
+    ):
+        with pytest.raises(ConfigError):
+            Intensity.from_json(bad)
