@@ -135,14 +135,11 @@ def intensity_json(text: str) -> str:
 
 def intensity_metadata(cfg: ExportConfig, blob: dict | None = None) -> str | None:
     """The ``intensity`` metadata value --intensity asks for, else the contract's where checkpoint
-    ``blob`` was trained on normalised frames (``sonar-train --intensity``, or its band with
-    ``--intensity-band``); None: neither."""
+    ``blob`` was trained on normalised frames (``sonar-train --intensity``); None: neither."""
     if cfg.intensity is not None:
         return intensity_json(cfg.intensity)
     trained = ((blob or {}).get("training") or {}).get("config") or {}
-    if not trained.get("intensity"):
-        return None
-    return (Intensity.band() if trained.get("intensity_band") else Intensity()).to_json()
+    return Intensity().to_json() if trained.get("intensity") else None
 
 
 def run(cfg: ExportConfig) -> int:

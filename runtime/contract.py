@@ -90,16 +90,9 @@ DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side", "min_side"
 # 0.165 (its upper end saturates at x2), p25..p75 0.038 at x0.25 (coarse levels). x4 saturates more
 # than half of these fans (0.255): no statistic undoes that, it is left to augmentation.
 INTENSITY_KEY = "intensity"  # metadata key: JSON {"name", "version", "low", "high",
-# "center", "spread", "outside", "min_range"}, and in version 2 "center_high", "spread_high"
+# "center", "spread", "outside", "min_range"}
 INTENSITY_NAME = "fan-median-range"
-INTENSITY_VERSION = 1  # onto one point: median -> center, p_high - p_low -> spread
-# Version 2, the band: a frame's median and range are moved only as far as the nearest point of
-# [center, center_high] and [spread, spread_high] (a frame inside both passes unchanged), so a model
-# keeps what the absolute levels of its own sonar tell and still sees any other sonar's frame at the
-# edge of what it learnt. The band: the 5th..95th percentiles of the median and the p90 - p10 of the
-# valid pixels of runs/fast/train_a.txt's 896 frames (the first 896 of splits/train.txt).
-INTENSITY_BAND_VERSION = 2
-INTENSITY_BAND = {"center": 54.0, "center_high": 95.0, "spread": 54.0, "spread_high": 112.0}
+INTENSITY_VERSION = 1
 INTENSITY_LOW = 10.0  # percentile of the valid pixels: the range's lower end
 INTENSITY_HIGH = 90.0  # ... its upper end
 INTENSITY_CENTER = 69.0  # the median is mapped to this (model units: the train frames' median median)

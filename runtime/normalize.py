@@ -4,9 +4,7 @@ A model whose metadata names an intensity normalisation (runtime/contract.py :da
 written by ``export-onnx --intensity``) is fed, per frame, the working frame mapped by
 :meth:`Intensity.apply`: ``center + spread * (x - median) / (p_high - p_low)`` on the valid pixels
 (runtime/valid.py: the fan), ``outside`` on the others, the statistics taken over the valid pixels
-only. Version 2 (a band, ``center_high`` and ``spread_high``): ``c + s * (x - median) / (p_high -
-p_low)`` with ``c`` the median clipped to ``[center, center_high]`` and ``s`` the range clipped to
-``[spread, spread_high]``: a frame inside the band is unchanged, one outside it is moved to its edge. The trainers call the same :meth:`Intensity.apply` on their numpy frames, so training and
+only. The trainers call the same :meth:`Intensity.apply` on their numpy frames, so training and
 inference see the same numbers. A model without the key is fed the working frame as it is.
 
 Percentiles are numpy's default ("linear": the order statistics interpolated at ``p / 100 * (n - 1)``),
@@ -25,8 +23,6 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .contract import (
-    INTENSITY_BAND,
-    INTENSITY_BAND_VERSION,
     INTENSITY_CENTER,
     INTENSITY_HIGH,
     INTENSITY_LOW,
@@ -55,35 +51,12 @@ class Intensity:
     min_range: float = INTENSITY_MIN_RANGE
     name: str = INTENSITY_NAME
     version: int = INTENSITY_VERSION
-    center_high: float | None = None  # version 2: the band's upper ends (module docstring)
-    spread_high: float | None = None
-
-    @classmethod
-    def band(cls) -> Intensity:
-        """The contract's band normalisation (version 2, :data:`~.contract.INTENSITY_BAND`)."""
-        return cls(version=INTENSITY_BAND_VERSION, **INTENSITY_BAND)
 
     def __post_init__(self) -> None:
-        if self.name != INTENSITY_NAME or self.version not in (INTENSITY_VERSION, INTENSITY_BAND_VERSION):
+        if self.name != INTENSITY_NAME or self.version != INTENSITY_VERSION:
             raise ConfigError(
-                f"intensity normalisation {self.name!r} version {self.version!r} unknown (this runtime "
-                f"applies {INTENSITY_NAME!r} versions {INTENSITY_VERSION} and {INTENSITY_BAND_VERSION})"
-            )
-        banded = self.center_high is not None or self.spread_high is not None
-        if banded != (self.version == INTENSITY_BAND_VERSION):
-            raise ConfigError(
-                f"intensity version {self.version} {'with' if banded else 'without'} center_high / spread_high"
-                f" (version {INTENSITY_BAND_VERSION} has both, version {INTENSITY_VERSION} neither)"
-            )
-        if banded and not (
-            isinstance(self.center_high, (int, float))
-            and isinstance(self.spread_high, (int, float))
-            and self.center <= self.center_high < math.inf
-            and self.spread <= self.spread_high < math.inf
-        ):
-            raise ConfigError(
-                f"intensity band needs center <= center_high and spread <= spread_high, got "
-                f"{self.center}..{self.center_high}, {self.spread}..{self.spread_high}"
+                f"intensity normalisation {self.name!r} version {self.version!r} unknown "
+                f"(this runtime applies {INTENSITY_NAME!r} version {INTENSITY_VERSION})"
             )
         values = (self.low, self.high, self.center, self.spread, self.outside, self.min_range)
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
@@ -98,10 +71,7 @@ class Intensity:
             )
 
     def to_json(self) -> str:
-        d = asdict(self)
-        if self.version == INTENSITY_VERSION:  # version 1's metadata as it always was
-            del d["center_high"], d["spread_high"]
-        return json.dumps(d, sort_keys=True)
+        return json.dumps(asdict(self), sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> Intensity:
@@ -139,13 +109,9 @@ class Intensity:
     def _map(self, out: np.ndarray, stats: tuple[float, float], valid: np.ndarray | None) -> np.ndarray:
         """``out`` (a float32 array of its own) mapped in place by the frame's (median, range)."""
         med, rng = stats
-        center, spread = self.center, self.spread
-        if self.center_high is not None and self.spread_high is not None:  # the band: nearest point
-            center = min(max(med, self.center), self.center_high)
-            spread = min(max(rng, self.spread), self.spread_high)
         out -= np.float32(med)
-        out *= np.float32(spread / max(rng, self.min_range))
-        out += np.float32(center)
+        out *= np.float32(self.spread / max(rng, self.min_range))
+        out += np.float32(self.center)
         if valid is not None:
             out[~valid] = np.float32(self.outside)
         return out

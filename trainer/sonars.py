@@ -46,7 +46,6 @@ P_APERTURE, P_RESOLUTION, P_OFFSET, P_SCALE, P_GAMMA, P_SPECKLE = 1 / 3, 1 / 4, 
 MIN_VALID = 64  # pixels: a change that leaves fewer valid pixels is not applied
 
 _INTENSITY = Intensity()
-_BAND = Intensity.band()
 
 
 def check_sonars(p: float) -> None:
@@ -93,10 +92,10 @@ def _kept(before: perturb.Changed, after: perturb.Changed) -> perturb.Changed:
     return after if int(after.valid.sum()) >= MIN_VALID else before
 
 
-def normalise(image: np.ndarray, band: bool = False) -> np.ndarray:
+def normalise(image: np.ndarray) -> np.ndarray:
     """``image`` (uint8 or float32 (H, W), 0..255) normalised as the engine does for a model with the
-    contract's intensity normalisation (``band``: its band, version 2): float32 (H, W)."""
-    return (_BAND if band else _INTENSITY).apply(np.asarray(image, np.float32), span_mask(image))
+    contract's intensity normalisation: float32 (H, W)."""
+    return _INTENSITY.apply(np.asarray(image, np.float32), span_mask(image))
 
 
 def add_sonar_arguments(p, share: float, where: str = "", intensity: bool = True) -> None:
@@ -116,10 +115,4 @@ def add_sonar_arguments(p, share: float, where: str = "", intensity: bool = True
             action="store_true",
             help=f"{where}normalise every frame's intensity as the runtime does (runtime/normalize.py); "
             "export-onnx then stores the normalisation in the model",
-        )
-        p.add_argument(
-            "--intensity-band",
-            action="store_true",
-            help=f"{where}--intensity into the contract's band (version 2: a frame inside the training "
-            "frames' band of median and range is unchanged, runtime/contract.py INTENSITY_BAND)",
         )

@@ -155,15 +155,13 @@ def train(cfg: TrainConfig) -> dict:
         raise ConfigError("--paste goes with --input frames on the watertank data")
     check_paste(cfg.paste)
     check_sonars(cfg.sonars)
-    if cfg.intensity_band and not cfg.intensity:
-        raise ConfigError("intensity_band goes with intensity (sonar-train --intensity-band sets both)")
     if (cfg.sonars or cfg.intensity) and cfg.input != "frames":
         raise ConfigError("--sonars and --intensity go with --input frames")
     if cfg.paste:
         print(f"copy-paste: 0-{cfg.paste} made objects pasted per training frame", file=sys.stderr)
     norm = normalization(train_frames)
     if cfg.intensity:  # the validation frames as the runtime will feed them (trainer/sonars.py)
-        val_frames = [(normalise(im, cfg.intensity_band), b) for im, b in val_frames]
+        val_frames = [(normalise(im), b) for im, b in val_frames]
     val, n_val = validation_set(cfg, wcfg, val_frames)
     model = build_model(mcfg)
     last = out / "last.pt"

@@ -41,7 +41,6 @@ class TrainConfig:
     paste: int = 0  # frames input: paste 0..N made objects into each (trainer/copypaste.py)
     sonars: float = 0.0  # frames input: this share of training frames as another sonar (trainer/sonars.py)
     intensity: bool = False  # frames input: normalise every frame as the runtime does (trainer/sonars.py)
-    intensity_band: bool = False  # ... into the contract's band (version 2; implies intensity)
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1
@@ -110,5 +109,4 @@ def parse_args(argv=None) -> TrainConfig:
     if (a["head"] == "separable") != (a["rank"] is not None):
         p.error("--rank goes with --head separable, and --head separable needs --rank")
     a["rank"] = a["rank"] or 0
-    a["intensity"] = a["intensity"] or a["intensity_band"]
     return TrainConfig(**a)

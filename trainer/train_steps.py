@@ -109,7 +109,7 @@ def epoch_frames(fit: Fit, frames, bar) -> tuple[float, int]:
             img, boxes = paste(img, boxes, cfg.paste, rng)
         if cfg.sonars or cfg.intensity:
             u8, boxes = change(to_uint8(img), boxes, rng, cfg.sonars)
-            img = normalise(u8, cfg.intensity_band) if cfg.intensity else u8.astype(np.float32)
+            img = normalise(u8) if cfg.intensity else u8.astype(np.float32)
         h, w = img.shape
         ious = frame_ious(boxes, h, w, fit.wcfg)
         cells = sample_cells(boxes, h, w, fit.wcfg, rng, cfg.num_negatives, cfg.max_positives, per_level=ious)

@@ -106,22 +106,6 @@ def test_checkpoint_records_it_and_export_stores_the_normalisation(trained, tmp_
     np.testing.assert_allclose(e.working(img)[0], normalise(img), atol=1e-5)
 
 
-def test_the_band_travels_from_training_to_the_engine(tmp_path):
-    """--intensity-band: the checkpoint records it, export stores version 2, the engine feeds the band."""
-    out = tmp_path / "band"
-    assert train_main(["--synthetic", "2", "--epochs", "1", "--intensity-band", "--out", str(out)]) == 0
-    config = torch.load(out / "best.pt", weights_only=False)["training"]["config"]
-    assert config["intensity"] is True and config["intensity_band"] is True
-    assert export_main([str(out / "best.pt"), "-o", str(tmp_path / "b.onnx"), "--no-check"]) == 0
-    e = Engine(tmp_path / "b.onnx")
-    assert (
-        e.info.intensity == Intensity.band() and e.info.metadata[INTENSITY_KEY] == Intensity.band().to_json()
-    )
-    img, _ = _fan()
-    np.testing.assert_allclose(e.working(img)[0], normalise(img, band=True), atol=1e-5)
-    assert not np.allclose(normalise(img, band=True), normalise(img), atol=1)  # not the point version
-
-
 def test_bad_share_and_crops_input_exit_2(tmp_path, capsys):
     assert train_main(["--synthetic", "4", "--sonars", "1.5", "--out", str(tmp_path / "a")]) == 2
     assert "--sonars 1.5: a share" in capsys.readouterr().err
