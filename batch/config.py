@@ -94,7 +94,7 @@ def parse_args(argv=None) -> BatchConfig:
         "--min-side",
         type=non_negative_int,
         metavar="PX",
-        help="smaller frames are upsampled to it (default: the model's; 0: never)",
+        help="frames whose longer side is below PX have their pixels repeated (default: the model's; 0: never)",
     )
     add_precision_argument(p)
     p.add_argument(

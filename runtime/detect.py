@@ -103,7 +103,7 @@ def parse_args(argv=None) -> DetectConfig:
         "--min-side",
         type=non_negative_int,
         metavar="PX",
-        help="frames with a shorter longer side are upsampled before the network (default: the model's; 0: never)",
+        help="frames whose longer side is below PX have their pixels repeated (default: the model's; 0: never)",
     )
     p.add_argument(
         "--fan-only",

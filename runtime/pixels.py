@@ -15,9 +15,9 @@ block are dropped) and boxes come back multiplied by ``f``, exactly, in the fram
 frame is converted and averaged in strips of rows, so no full-size float copy is made when ``f > 1``.
 A frame whose longer side is below ``min_side`` (a coarser sonar, or a frame decimated by its driver)
 is upsampled by the smallest whole ``u`` that brings it to ``min_side`` or above, never past
-``max_side``: each pixel repeated ``u`` x ``u`` times (nearest neighbour: on half-resolution val frames
-it finds more than bilinear, docs/EXPERIMENTS.md), the factor is ``1 / u`` and the boxes come back
-divided by ``u``. The factor is thus always frame pixels per working pixel.
+``max_side``: each pixel repeated ``u`` x ``u`` times (nearest neighbour: on half-resolution held-out
+training frames it finds more than bilinear, docs/EXPERIMENTS.md), the factor is ``1 / u`` and the
+boxes come back divided by ``u``. The factor is thus always frame pixels per working pixel.
 """
 
 from __future__ import annotations

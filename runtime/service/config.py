@@ -196,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--min-side",
         type=non_negative_int,
         metavar="PX",
-        help="frames with a shorter longer side are upsampled before the network (default: the model's; 0: never)",
+        help="frames whose longer side is below PX have their pixels repeated (default: the model's; 0: never)",
     )
     e.add_argument(
         "--fan-only",

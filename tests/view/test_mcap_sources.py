@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 from sonar_proposals.protocol import Frame
+from sonar_proposals.runtime import loader
 from sonar_proposals.runtime.detect import main as detect
 from sonar_proposals.runtime.errors import SourceError
 from sonar_proposals.runtime.png import write_png
@@ -39,7 +40,10 @@ def test_raw_image_decoding_round_trips_every_pixel_type():
         decode_raw_image(raw_image(Frame(0, 0, "s", image(0))).encode()[:-10])
 
 
-def test_detect_mcap_equals_detect_on_the_same_frames_as_png(tmp_path):
+def test_detect_mcap_equals_detect_on_the_same_frames_as_png(tmp_path, monkeypatch):
+    # both runs on the same kernels: each sonar-detect picks blocked or plain by a timed trial at load,
+    # and the two round differently in the last bit (runtime/loader.py); under load they may differ
+    monkeypatch.setattr(loader, "_trial_ms", lambda session, *args, **kwargs: 1.0)  # the first: blocked
     pngs = tmp_path / "png"
     pngs.mkdir()
     frames = []

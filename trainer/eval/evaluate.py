@@ -207,7 +207,7 @@ def parse_args(argv=None) -> EvalConfig:
         "--min-side",
         type=non_negative_int,
         metavar="PX",
-        help="frames with a shorter longer side are upsampled before a model (default: the model's; 0: never)",
+        help="frames whose longer side is below PX have their pixels repeated (default: the model's; 0: never)",
     )
     p.add_argument("--max-frames", type=non_negative_int, default=0, help="first N frames only (0: all)")
     p.add_argument("--threads", type=positive_int, default=1)
