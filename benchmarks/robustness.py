@@ -14,10 +14,11 @@ strengths: ``down`` (the frame flipped, given to the engine as it is) and ``flip
 with ``range_down=True``: what the engine does when a frame's geometry puts its apex at the top).
 Writes ``robustness.csv`` (one row per model, change and strength) and ``robustness.png`` (recall @10
 and @50 against strength, one panel per change; matplotlib, the ``eval`` extra) under ``--out``, and
-prints the table and, per model, where issue 30's goal (@10 >= 0.90 and @50 >= 0.95 at offsets of +-10 dB,
-scales x0.5-x2, gamma 0.5-2, speckle up to 0.3, resolutions x0.5-x2, range drawn downward with
-``--range-down`` and apertures of 14-130 degrees) is met and where not. Frames: the first ``--frames`` of ``splits/val.txt`` (bench_data.py), or of
-``--split`` (another split or a list file, e.g. the training frames held out for choices).
+prints the table and, per model, where issue 30's goal (@10 >= 0.90 and @50 >= 0.95 at offsets of
++-10 dB, scales x0.5-x2, gamma 0.5-2, speckle up to 0.3, resolutions x0.5-x2, range drawn downward
+with ``--range-down`` and apertures of 14-130 degrees) is met and where not. Frames: the first
+``--frames`` of ``splits/val.txt`` (bench_data.py), or of ``--split`` (another split or a list file,
+e.g. the training frames held out for choices).
 """
 
 from __future__ import annotations
