@@ -32,7 +32,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..protocol.messages import FanGeometry
+from ..protocol.messages import MAX_PIXELS, FanGeometry
 from .boxes import nms
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
@@ -121,10 +121,11 @@ class Engine:
 
     def factor(self, height: int, width: int, config: ProposalConfig | None = None) -> float:
         """Frame pixels per working pixel of a ``height`` x ``width`` frame: an integer > 1 when it is
-        downscaled, ``1 / u`` when upsampled (runtime/pixels.py ``working_factor``), 1 as it is."""
+        downscaled, ``1 / u`` when upsampled (runtime/pixels.py ``working_factor``; never to more than
+        the protocol's MAX_PIXELS, whatever min_side says), 1 as it is."""
         cfg = config or self.default_config()
         side = None if cfg.max_side is None else max(cfg.max_side, *self.min_size())
-        return working_factor(height, width, side, cfg.min_side)
+        return working_factor(height, width, side, cfg.min_side, MAX_PIXELS)
 
     def working(
         self, image: np.ndarray, config: ProposalConfig | None = None, region: np.ndarray | None = None

@@ -35,11 +35,19 @@ FULL_SCALE = {
 STRIP_PIXELS = 1 << 20  # frame pixels converted at a time when downscaling (a 4 MiB float32 strip)
 
 
-def working_factor(height: int, width: int, max_side: int | None, min_side: int | None = None) -> float:
+def working_factor(
+    height: int,
+    width: int,
+    max_side: int | None,
+    min_side: int | None = None,
+    max_pixels: int | None = None,
+) -> float:
     """Frame pixels per working pixel. Downscaling: the smallest integer ``f`` with
     ``max(height, width) / f <= max_side``, never more than the shorter side (the working frame keeps
     >= 1 pixel). Upsampling: ``1 / u`` for the smallest integer ``u`` with ``max(height, width) * u >=
-    min_side``, cut to the largest ``u`` within ``max_side``. 1 when the frame fits (or both are None)."""
+    min_side``, cut to the largest ``u`` within ``max_side`` and with at most ``max_pixels`` working
+    pixels (so no setting makes a working frame larger than the largest legal frame). 1 when the frame
+    fits (or both sides are None)."""
     side = max(height, width)
     if max_side is not None and side > max_side:
         return max(1, min(math.ceil(side / max_side), height, width))
@@ -48,6 +56,8 @@ def working_factor(height: int, width: int, max_side: int | None, min_side: int 
     up = math.ceil(min_side / side)
     if max_side is not None:
         up = min(up, max_side // side)
+    if max_pixels is not None:
+        up = min(up, math.isqrt(max_pixels // (height * width)))
     return 1 if up <= 1 else 1.0 / up
 
 

@@ -136,6 +136,8 @@ def test_default_working_size_and_its_overrides(engine):
     assert engine.default_config().min_side == 320  # the bundled models' metadata; the fallback: never
     assert engine.factor(240, 160) == 1 / 2 and engine.factor(320, 200) == 1
     assert engine.factor(240, 160, ProposalConfig()) == 1 and ProposalConfig().min_side is None
+    # any min_side: the working frame never has more pixels than the largest legal frame (MAX_PIXELS)
+    assert engine.factor(480, 320, ProposalConfig(max_side=None, min_side=100_000)) == 1 / 10
     with pytest.raises(ConfigError, match="min_side must be >= 1"):
         ProposalConfig(min_side=0)
 

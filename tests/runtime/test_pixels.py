@@ -76,6 +76,8 @@ def test_working_factor_upsampling_by_hand():
     assert working_factor(480, 320, 768, None) == 1
     assert working_factor(1000, 100, 768, 320) == 2  # too long: downscaled, min_side does not apply
     assert working_factor(1, 1, 768, 320) == 1 / 320  # a single pixel: 320 x 320 at most
+    assert working_factor(480, 320, None, 100_000, 16_777_216) == 1 / 10  # isqrt(16777216 // 153600)
+    assert working_factor(480, 320, None, 100_000) == 1 / 209  # no pixel bound: ceil(100000 / 480)
 
 
 def test_upsampled_working_frame_repeats_pixels_by_hand():
