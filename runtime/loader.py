@@ -93,13 +93,23 @@ class ModelInfo:
 
     @property
     def defaults(self) -> dict:
-        """Recommended proposal settings stored at export (``top_k``, ``nms_iou``, ``pre_nms``,
-        ``rescore``, ``max_side``); may be empty."""
+        """Recommended proposal settings stored at export (runtime/contract.py ``DEFAULT_KEYS``); may
+        be empty. ModelError (one line, naming the file) for a value of the wrong kind."""
         try:
             d = json.loads(self.metadata.get(DEFAULTS_KEY, "{}"))
         except ValueError:
             return {}
-        return {k: d[k] for k in DEFAULT_KEYS if k in d}
+        out = {k: d[k] for k in DEFAULT_KEYS if k in d} if isinstance(d, dict) else {}
+        for k, v in out.items():
+            ok = (
+                isinstance(v, bool)
+                if k == "fan_only"
+                else not isinstance(v, bool)
+                and (isinstance(v, (int, float)) if k == "nms_iou" else isinstance(v, int) or v is None)
+            )
+            if not ok:
+                raise ModelError(f"{self.path}: defaults metadata {k}={v!r} is not a valid setting")
+        return out
 
 
 def default_model_path() -> Path:

@@ -26,6 +26,12 @@ def rewrite(tmp_path, full_scale=None, max_side=None):
     return path
 
 
+def test_a_defaults_value_of_the_wrong_kind_is_one_line_naming_the_file(tmp_path):
+    path = rewrite(tmp_path, max_side="768")  # a string where a number of pixels belongs
+    with pytest.raises(ModelError, match=r"m\.onnx: defaults metadata max_side='768' is not a valid setting"):
+        Engine(path).default_config()
+
+
 def test_bundled_models_take_raw_8_bit_values():
     for path in bundled_models().values():
         info = read_metadata(path)
