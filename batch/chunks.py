@@ -6,7 +6,10 @@ bag's earlier messages undecoded). A frame is proposed exactly as sonar-detect d
 engine, settings and :func:`~sonar_proposals.runtime.detect.coco_values`); a frame that
 cannot be read or used is a ``frames`` row with its error. Frames a chunk should have but its
 recording no longer yields (a bag that cannot be read further, a recording cut shorter since it was
-counted) are error rows too, so every frame of every chunk has exactly one row.
+counted) are error rows too, so every frame of every chunk has exactly one row. A model whose
+intensity normalisation takes a stream's statistics (runtime/normalize.py) gets the recording's: a
+chunk first proposes the frames before it that its stream's window holds, so its proposals are those
+of the recording read from its start, however it is cut into chunks.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import pyarrow as pa
 from ..runtime.detect import coco_values
 from ..runtime.engine import Engine
 from ..runtime.errors import ImageError, ModelError, SourceError
+from ..runtime.normalize import Stream
 from ..runtime.sources.frames import SourceFrame
 from ..runtime.stages import ProposalConfig
 from .inputs import Chunk, Recording, open_source, png_paths
@@ -141,13 +145,18 @@ class _Rows:
         return proposals, frames
 
 
-def _propose(engine: Engine, frame: SourceFrame, cfg: ProposalConfig, rows: _Rows, index: int) -> None:
+def _propose(
+    engine: Engine, frame: SourceFrame, cfg: ProposalConfig, rows: _Rows | None, index: int, stream: Stream
+) -> None:
+    """One frame's rows (``rows`` None: a frame before the chunk, proposed only to fill ``stream``)."""
     error = frame.error
     if frame.image is not None and error is None:
         try:
-            props = engine.propose(frame.image, cfg, frame.geometry)
+            props = engine.propose(frame.image, cfg, frame.geometry, stream=stream)
         except ImageError as exc:
             error = str(exc)
+    if rows is None:
+        return
     stamp = frame.stamp_ns or 0
     if error is not None or frame.image is None:
         rows.frame(index, frame.name, stamp, None, None, None, error or "no image")
@@ -171,10 +180,18 @@ def run_chunk(chunk: Chunk, s: WorkSettings) -> ChunkResult:
     rec = chunk.recording
     rows = _Rows(rec.name, engine.model_id)
     index, why = chunk.start, None
+    stream = engine.stream()  # the recording's intensity stream: as the frames before the chunk left it
+    first = max(0, chunk.start - (stream.frames - 1))
     try:
         source = open_source(rec, s.topic)
-        for frame in source.read_range(chunk.start, chunk.stop):
-            _propose(engine, frame, s.proposal, rows, index)
+        for i, frame in enumerate(source.read_range(first, chunk.stop), first):
+            if i < chunk.start:
+                _propose(engine, frame, s.proposal, None, i, stream)
+                if frame.fatal:
+                    why = frame.error
+                    break
+                continue
+            _propose(engine, frame, s.proposal, rows, index, stream)
             index += 1
             if frame.fatal:
                 why = frame.error

@@ -8,7 +8,9 @@ strengths, applied to the frame and its boxes, for several models in one run.
 For each model (a file or a bundled name; default ``fast``), change and strength: recall @10 / @50 / @100
 of the changed boxes at IoU 0.5 (trainer/eval/metrics.py, pooled over the frames' boxes, as sonar-eval),
 and the share of the best 10 and 50 proposals whose centre lies outside the changed frame's valid
-region (its fan). Each model runs at its own defaults (export-onnx --default-*); ``--fan-only`` adds
+region (its fan). Each model runs at its own defaults (export-onnx --default-*), the frames of one change and strength
+in order as one sonar's intensity stream (runtime/normalize.py; a model normalising by its stream's
+last frames sees a setting held over the stream, as at sea); ``--fan-only`` adds
 each model again with ``fan_only`` forced on (rows ``MODEL+fan-only``). The change ``range`` has two
 strengths: ``down`` (the frame flipped, given to the engine as it is) and ``flip-back`` (the same frame
 with ``range_down=True``: what the engine does when a frame's geometry puts its apex at the top).
@@ -115,6 +117,7 @@ def measure(engine: Engine, cfg, frames: list, change: str, strength) -> dict:
     fn = CHANGES[change][1]
     ranks, outside, n_frames = [], {k: [] for k in OUTSIDE_KS}, 0
     run_cfg = cfg if strength != "flip-back" else type(cfg)(**{**cfg.__dict__, "range_down": True})
+    stream = engine.stream()  # the frames under one change and strength: one sonar's stream, in order
     for i, s in enumerate(frames):
         valid = span_mask(s.image)
         extra = {"seed": i} if change == "speckle" else {}
@@ -122,7 +125,7 @@ def measure(engine: Engine, cfg, frames: list, change: str, strength) -> dict:
         if len(c.boxes) == 0:
             continue
         n_frames += 1
-        p = engine.propose(c.image, run_cfg)
+        p = engine.propose(c.image, run_cfg, stream=stream)
         ranks.append(first_hit(c.boxes, p.boxes, IOU))
         inside = centres_inside(p.boxes, c.valid)
         for k in OUTSIDE_KS:

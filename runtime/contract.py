@@ -89,10 +89,17 @@ DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side", "min_side"
 # is 0.000 / 0.001 / 0.016 / 0.011 / 0.012 of the spread; p50..p99 gives 0.000 / 0.000 / 0.011 / 0.007 /
 # 0.165 (its upper end saturates at x2), p25..p75 0.038 at x0.25 (coarse levels). x4 saturates more
 # than half of these fans (0.255): no statistic undoes that, it is left to augmentation.
+# Version 2 adds ``frames``: the median and range used are the medians, over a stream's last ``frames``
+# frames (this one included, frames without valid pixels left out), of each frame's own, so what one
+# frame's content does to its percentiles (a wall, a bright object: the tank's fans vary 2x in p90 - p10
+# frame to frame) does not move it, while a gain or scale held over the stream is undone; version 1 (no
+# ``frames``) is ``frames`` 1, the frame's own statistics. A caller without a stream gets version 1's.
 INTENSITY_KEY = "intensity"  # metadata key: JSON {"name", "version", "low", "high",
-# "center", "spread", "outside", "min_range"}
+# "center", "spread", "outside", "min_range", "frames" (version 2)}
 INTENSITY_NAME = "fan-median-range"
-INTENSITY_VERSION = 1
+INTENSITY_VERSION = 2  # this runtime reads 1 and 2
+INTENSITY_FRAMES = 16  # frames of a stream whose statistics' medians normalise a frame (version 2)
+INTENSITY_MAX_FRAMES = 4096  # a bound on ``frames`` (the stream keeps two floats a frame)
 INTENSITY_LOW = 10.0  # percentile of the valid pixels: the range's lower end
 INTENSITY_HIGH = 90.0  # ... its upper end
 INTENSITY_CENTER = 69.0  # the median is mapped to this (model units: the train frames' median median)

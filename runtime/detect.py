@@ -15,6 +15,9 @@ bearing_deg], ...]``, one pair per proposal (its box centre, FanGeometry.boxes_r
 frame that cannot be read gives ``{"image": "<name>", "error": "<reason>"}`` instead, a message on
 stderr, and exit code 1 at the end; a truncated or corrupt recording ends with such a line for the
 bad frame. Exit code 2: the model, the folder, the recording or the topic cannot be used at all.
+A model whose intensity normalisation takes its stream's statistics (runtime/normalize.py, version 2)
+sees the input as one sonar's stream, in the order above; with ``--threads N`` the frames take their
+turns in it in that order, so the lines are those of one engine.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import argparse
 import json
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +37,7 @@ from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .engine import Engine, ProposalConfig
 from .errors import ImageError, SonarRuntimeError, SourceError
 from .listfile import read_stems
+from .normalize import StreamTurn
 from .pool import EnginePool
 from .sources.frames import ArisFrames, BagFrames, FrameSource, PngFrames, SourceFrame
 
@@ -199,14 +204,18 @@ def proposals_json(stem: str, width: int, height: int, boxes, scores, geometry=N
     return json.dumps(rec)
 
 
-def detect_line(engine: Engine, frame: SourceFrame, pcfg: ProposalConfig) -> tuple[str, str | None]:
-    """One frame's JSON line, and its error (None if it was read and proposed)."""
+def detect_line(
+    engine: Engine, frame: SourceFrame, pcfg: ProposalConfig, turn: StreamTurn | None = None
+) -> tuple[str, str | None]:
+    """One frame's JSON line, and its error (None if it was read and proposed). ``turn``: the frame's
+    turn in its source's intensity stream (runtime/normalize.py), closed here either way."""
     error = frame.error
-    if frame.image is not None and error is None:
-        try:
-            props = engine.propose(frame.image, pcfg, frame.geometry)
-        except ImageError as exc:
-            error = str(exc)
+    with turn or nullcontext():
+        if frame.image is not None and error is None:
+            try:
+                props = engine.propose(frame.image, pcfg, frame.geometry, stream=turn)
+            except ImageError as exc:
+                error = str(exc)
     if error is not None or frame.image is None:
         error = error or "no image"
         return json.dumps({"image": frame.name, "error": error}), error
@@ -239,7 +248,9 @@ def run(cfg: DetectConfig) -> int:
         return 2
     frames, failed, t0 = 0, 0, time.perf_counter()
     try:
-        for line, error in pool.map(lambda e, f: detect_line(e, f, pcfg), source):
+        stream = engine.stream()  # the source is one sonar's stream: its frames' turns in order
+        turns = ((f, stream.turn()) for f in source)
+        for line, error in pool.map(lambda e, ft: detect_line(e, ft[0], pcfg, ft[1]), turns):
             frames += 1
             if error is not None:
                 failed += 1

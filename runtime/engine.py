@@ -38,6 +38,7 @@ from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
 from .loader import ModelInfo
 from .network import WINDOW_CACHE_BYTES, NetworkStage, check_image
+from .normalize import IntensityStream, Stream
 from .pixels import to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
@@ -115,6 +116,13 @@ class Engine:
                 kw[side] = None
         return ProposalConfig(**kw)
 
+    def stream(self) -> IntensityStream:
+        """A new intensity stream for one sonar or recording (runtime/normalize.py): give it with each
+        of that stream's frames, in order, to :meth:`propose`. A model whose normalisation takes a
+        frame's own statistics (version 1), or that has none, keeps nothing in it."""
+        norm = self.info.intensity
+        return IntensityStream(1 if norm is None or norm.version == 1 else norm.frames)
+
     def min_size(self) -> tuple[int, int]:
         """Smallest frame (H, W) for which every pyramid level holds at least one window."""
         return self.first.min_size()
@@ -128,20 +136,27 @@ class Engine:
         return working_factor(height, width, side, cfg.min_side, MAX_PIXELS)
 
     def working(
-        self, image: np.ndarray, config: ProposalConfig | None = None, region: np.ndarray | None = None
+        self,
+        image: np.ndarray,
+        config: ProposalConfig | None = None,
+        region: np.ndarray | None = None,
+        stream: Stream | None = None,
     ) -> tuple[np.ndarray, float]:
         """A validated frame's working frame (float32, model units; normalised when the model names an
         intensity normalisation, its statistics over ``region``, the frame's valid pixels, default
-        :func:`~.valid.span_mask`) and its factor (:meth:`factor`)."""
+        :func:`~.valid.span_mask`, and ``stream``'s, which takes this frame's: :meth:`stream`) and its
+        factor (:meth:`factor`)."""
         h, w = image.shape
         f = self.factor(h, w, config)
         norm = self.info.intensity
         if norm is not None and f == 1 and image.dtype == np.uint8 and self.info.full_scale == 255.0:
-            return norm.apply_uint8(image, self.regions.region(image) if region is None else region), f
+            return norm.apply_uint8(
+                image, self.regions.region(image) if region is None else region, stream
+            ), f
         x = working_frame(image, self.info.full_scale, f)
         if norm is not None:
             valid = self.regions.region(image) if region is None else region
-            x = norm.apply(x, block_mask(valid, f)[: x.shape[0], : x.shape[1]])
+            x = norm.apply(x, block_mask(valid, f)[: x.shape[0], : x.shape[1]], stream)
         return x, f
 
     def _run(self, image: np.ndarray, config: ProposalConfig | None = None):
@@ -176,10 +191,13 @@ class Engine:
         config: ProposalConfig | None = None,
         geometry: FanGeometry | None = None,
         region: np.ndarray | None = None,
+        stream: Stream | None = None,
     ) -> Proposals:
         """The frame's proposals, best first. ``geometry``: the frame's fan (its valid region is then
         the polar hull of its non-zero pixels, and its apex says which way range runs); ``region``: a
-        bool (H, W) valid region given outright (e.g. ``FanMap.mask``). With ``config.fan_only`` no
+        bool (H, W) valid region given outright (e.g. ``FanMap.mask``); ``stream``: the intensity
+        stream of the sonar or recording the frame belongs to (:meth:`stream`; None: the frame's own
+        statistics), fed the frames in order. With ``config.fan_only`` no
         proposal centred outside the valid region is returned: the windows centred outside are dropped
         before the ranking, so the best ``top_k`` inside come back; a frame without a valid pixel gives
         none. With ``config.range_down`` (None: as the geometry's apex says) the frame is flipped top
@@ -211,10 +229,11 @@ class Engine:
                 moved = None  # the same fan in the part's pixels (its polar window is the frame's)
                 if geometry is not None:
                     moved = replace(geometry, apex_x=geometry.apex_x - x0, apex_y=geometry.apex_y - y0)
-                p = self._propose(sub, cfg, moved, np.ascontiguousarray(valid[y0:y1, x0:x1]), window, down)
+                sub_valid = np.ascontiguousarray(valid[y0:y1, x0:x1])
+                p = self._propose(sub, cfg, moved, sub_valid, window, down, stream)
                 shift = np.array([x0, y0, x0, y0], np.float32)
                 return Proposals(np.ascontiguousarray(p.boxes + shift, np.float32), p.scores, down)
-        return self._propose(image, cfg, geometry, valid, window, down)
+        return self._propose(image, cfg, geometry, valid, window, down, stream)
 
     def _crop(self, valid: np.ndarray, cfg: ProposalConfig) -> tuple[int, int, int, int] | None:
         """``fan_crop`` of the valid region, aligned to the coarsest pyramid level's cells at the
@@ -238,12 +257,13 @@ class Engine:
         valid: np.ndarray | None,
         window,
         down: bool,
+        stream: Stream | None = None,
     ) -> Proposals:
         """:meth:`propose` once the valid region and the range direction are known."""
         h = image.shape[0]
         if down:
             image, valid = image[::-1], None if valid is None else valid[::-1]
-        x, f = self.working(image, cfg, valid)
+        x, f = self.working(image, cfg, valid, stream)
         boxes, scores = self.first.scored_windows(x)
         test = None
         if cfg.fan_only:

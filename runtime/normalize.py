@@ -4,8 +4,12 @@ A model whose metadata names an intensity normalisation (runtime/contract.py :da
 written by ``export-onnx --intensity``) is fed, per frame, the working frame mapped by
 :meth:`Intensity.apply`: ``center + spread * (x - median) / (p_high - p_low)`` on the valid pixels
 (runtime/valid.py: the fan), ``outside`` on the others, the statistics taken over the valid pixels
-only. The trainers call the same :meth:`Intensity.apply` on their numpy frames, so training and
-inference see the same numbers. A model without the key is fed the working frame as it is.
+only. Version 2 takes the median and range of a stream (:class:`IntensityStream`, one per sonar or
+recording, which the caller keeps): the medians of its last ``frames`` frames' own, this one's included,
+so a frame's content does not move them and a setting held over the stream is undone. Without a stream
+(or at version 1) a frame's own statistics are used. The trainers call the same :meth:`Intensity.apply`
+on their numpy frames, so training and inference see the same numbers. A model without the key is fed
+the working frame as it is.
 
 Percentiles are numpy's default ("linear": the order statistics interpolated at ``p / 100 * (n - 1)``),
 which commute with any increasing affine map, so ``apply(a * x + b) == apply(x)`` for ``a > 0`` up to
@@ -18,14 +22,19 @@ from __future__ import annotations
 
 import json
 import math
+import threading
+from collections import deque
 from dataclasses import asdict, dataclass
+from typing import Protocol
 
 import numpy as np
 
 from .contract import (
     INTENSITY_CENTER,
+    INTENSITY_FRAMES,
     INTENSITY_HIGH,
     INTENSITY_LOW,
+    INTENSITY_MAX_FRAMES,
     INTENSITY_MIN_RANGE,
     INTENSITY_NAME,
     INTENSITY_OUTSIDE,
@@ -34,9 +43,10 @@ from .contract import (
 )
 from .errors import ConfigError
 
-__all__ = ["Intensity", "percentiles"]
+__all__ = ["Intensity", "IntensityStream", "Stream", "StreamTurn", "percentiles"]
 
 _HIST_MAX = 1 << 16  # integer-valued frames up to this value use a histogram
+TURN_TIMEOUT_S = 600.0  # a turn waiting longer for an earlier one is a bug (a turn never closed)
 
 
 @dataclass(frozen=True)
@@ -51,12 +61,21 @@ class Intensity:
     min_range: float = INTENSITY_MIN_RANGE
     name: str = INTENSITY_NAME
     version: int = INTENSITY_VERSION
+    frames: int = INTENSITY_FRAMES  # a stream's frames whose statistics' medians are used (version 2)
 
     def __post_init__(self) -> None:
-        if self.name != INTENSITY_NAME or self.version != INTENSITY_VERSION:
+        if self.name != INTENSITY_NAME or self.version not in (1, INTENSITY_VERSION):
             raise ConfigError(
                 f"intensity normalisation {self.name!r} version {self.version!r} unknown "
-                f"(this runtime applies {INTENSITY_NAME!r} version {INTENSITY_VERSION})"
+                f"(this runtime applies {INTENSITY_NAME!r} versions 1 and {INTENSITY_VERSION})"
+            )
+        if type(self.frames) is not int or not 1 <= self.frames <= INTENSITY_MAX_FRAMES:
+            raise ConfigError(
+                f"intensity frames must be a whole number 1..{INTENSITY_MAX_FRAMES}, got {self.frames!r}"
+            )
+        if self.version == 1 and self.frames != 1:
+            raise ConfigError(
+                f"intensity version 1 has no frames (a frame's own statistics), got {self.frames}"
             )
         values = (self.low, self.high, self.center, self.spread, self.outside, self.min_range)
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
@@ -71,7 +90,10 @@ class Intensity:
             )
 
     def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=True)
+        d = asdict(self)
+        if self.version == 1:
+            del d["frames"]  # version 1 has none: a frame's own statistics
+        return json.dumps(d, sort_keys=True)
 
     @classmethod
     def from_json(cls, text: str) -> Intensity:
@@ -80,6 +102,8 @@ class Intensity:
             d = json.loads(text)
             if not isinstance(d, dict):
                 raise TypeError(f"a JSON {type(d).__name__}, not an object")
+            if d.get("version") == 1:
+                d.setdefault("frames", 1)  # version 1: a frame's own statistics
             return cls(**d)
         except (ValueError, TypeError) as exc:
             raise ConfigError(f"invalid intensity metadata ({exc})") from None
@@ -92,19 +116,32 @@ class Intensity:
         lo, med, hi = percentiles(v, (self.low, 50.0, self.high))
         return med, hi - lo
 
-    def apply(self, x: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    def stream(self) -> IntensityStream:
+        """A new stream (one per sonar or recording) of this normalisation's ``frames``."""
+        return IntensityStream(self.frames)
+
+    def apply(
+        self, x: np.ndarray, valid: np.ndarray | None = None, stream: Stream | None = None
+    ) -> np.ndarray:
         """``x`` (float32 (H, W), model units) normalised: a new float32 array. ``valid``: bool (H, W)
-        (None: every pixel). A frame without valid pixels becomes ``outside`` everywhere; a flat fan
+        (None: every pixel). ``stream``: the frame's stream, which takes its statistics (None: the
+        frame's own are used). A frame without valid pixels becomes ``outside`` everywhere; a flat fan
         (a range below ``min_range``, e.g. a fan saturated beyond its upper percentile) is divided by
         ``min_range`` instead."""
         x = np.asarray(x, np.float32)
-        return self._map(x.copy(), self.stats(x, valid), valid)
+        return self._map(x.copy(), self._stats(x, valid, stream), valid)
 
-    def apply_uint8(self, image: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """``apply(image.astype(np.float32), valid)`` for a uint8 frame (a 255-unit model's working
-        frame at its own size), bit for bit: the statistics from the valid bytes themselves (their
-        histogram, no float copy of them)."""
-        return self._map(image.astype(np.float32), self.stats(image, valid), valid)
+    def apply_uint8(self, image: np.ndarray, valid: np.ndarray, stream: Stream | None = None) -> np.ndarray:
+        """``apply(image.astype(np.float32), valid, stream)`` for a uint8 frame (a 255-unit model's
+        working frame at its own size), bit for bit: the statistics from the valid bytes themselves
+        (their histogram, no float copy of them)."""
+        return self._map(image.astype(np.float32), self._stats(image, valid, stream), valid)
+
+    def _stats(self, x: np.ndarray, valid: np.ndarray | None, stream: Stream | None) -> tuple[float, float]:
+        own = self.stats(x, valid)
+        if stream is None or self.version == 1 or (valid is not None and not valid.any()):
+            return own  # a frame without valid pixels leaves the stream as it was
+        return stream.add(own)
 
     def _map(self, out: np.ndarray, stats: tuple[float, float], valid: np.ndarray | None) -> np.ndarray:
         """``out`` (a float32 array of its own) mapped in place by the frame's (median, range)."""
@@ -115,6 +152,108 @@ class Intensity:
         if valid is not None:
             out[~valid] = np.float32(self.outside)
         return out
+
+
+class Stream(Protocol):
+    """What :meth:`Intensity.apply` feeds a frame's statistics to: an :class:`IntensityStream` or one
+    frame's :class:`StreamTurn` of it."""
+
+    def add(self, stats: tuple[float, float]) -> tuple[float, float]: ...
+
+
+class IntensityStream:
+    """The statistics of a stream's last ``frames`` frames (median, range each): :meth:`add` one frame's
+    and get the stream's, the medians over the window (this frame's included). Bounded: two floats a
+    frame. Thread-safe; frames proposed at once by several engines take :meth:`turn` s in frame order."""
+
+    def __init__(self, frames: int) -> None:
+        if type(frames) is not int or not 1 <= frames <= INTENSITY_MAX_FRAMES:
+            raise ConfigError(f"a stream of 1..{INTENSITY_MAX_FRAMES} frames, got {frames!r}")
+        self.frames = frames
+        self._medians: deque[float] = deque(maxlen=frames)
+        self._ranges: deque[float] = deque(maxlen=frames)
+        self._turns = threading.Condition()
+        self._issued = 0  # turns handed out
+        self._settled = 0  # every turn below this one has added its frame or closed
+        self._closed: set[int] = set()
+
+    def __len__(self) -> int:
+        return len(self._medians)
+
+    def add(self, stats: tuple[float, float]) -> tuple[float, float]:
+        """Add one frame's (median, range); the window's (median of medians, median of ranges)."""
+        with self._turns:
+            self._medians.append(float(stats[0]))
+            self._ranges.append(float(stats[1]))
+            return self._current()
+
+    def copy(self) -> IntensityStream:
+        """A stream of its own holding the same frames."""
+        out = IntensityStream(self.frames)
+        with self._turns:
+            out._medians.extend(self._medians)
+            out._ranges.extend(self._ranges)
+        return out
+
+    def current(self) -> tuple[float, float]:
+        """The window's (median of medians, median of ranges); (0, 0) before any frame."""
+        with self._turns:
+            return self._current()
+
+    def _current(self) -> tuple[float, float]:
+        if not self._medians:
+            return 0.0, 0.0
+        return float(np.median(self._medians)), float(np.median(self._ranges))
+
+    def turn(self) -> StreamTurn:
+        """The next frame's turn, taken in frame order (by the reader): its :meth:`StreamTurn.add`
+        waits until every earlier turn has added its frame or closed, so frames proposed at once see
+        the window they would see one after another."""
+        with self._turns:
+            self._issued += 1
+            return StreamTurn(self, self._issued - 1)
+
+    def _wait(self, ticket: int) -> None:
+        with self._turns:
+            if not self._turns.wait_for(lambda: self._settled == ticket, TURN_TIMEOUT_S):
+                raise RuntimeError(f"intensity stream: turn {ticket} still waiting for turn {self._settled}")
+
+    def _settle(self, ticket: int) -> None:
+        with self._turns:
+            self._closed.add(ticket)
+            while self._settled in self._closed:
+                self._closed.remove(self._settled)
+                self._settled += 1
+            self._turns.notify_all()
+
+
+class StreamTurn:
+    """One frame's place in an :class:`IntensityStream` (:meth:`IntensityStream.turn`): give it to the
+    engine as the frame's stream, then :meth:`close` it (a ``with`` block does) whether or not the
+    frame got that far, so the frames after it go on."""
+
+    def __init__(self, stream: IntensityStream, ticket: int) -> None:
+        self.stream, self.ticket, self._open = stream, ticket, True
+
+    def add(self, stats: tuple[float, float]) -> tuple[float, float]:
+        if not self._open:
+            raise RuntimeError(f"intensity stream: turn {self.ticket} used twice")
+        self.stream._wait(self.ticket)
+        try:
+            return self.stream.add(stats)
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self.stream._settle(self.ticket)
+
+    def __enter__(self) -> StreamTurn:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _from_counts(cum: np.ndarray, n: int, qs: tuple[float, ...]) -> tuple[float, ...]:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -19,6 +20,7 @@ from typing import Any, Protocol
 from ...protocol import MAX_PROPOSALS, MAX_STRING, DecodeError, ProposalSet, Status, sonar_id_from_key
 from ..engine import Engine
 from ..errors import ImageError
+from ..normalize import IntensityStream
 from .checks import frame_problem
 from .config import ServiceConfig
 from .logs import KindLimiter, log_event
@@ -29,6 +31,7 @@ from .slots import LatestSlots, PendingFrame, Stats
 logger = logging.getLogger(__name__)
 LOG_BURST = 10  # lines of one kind of warning logged per LOG_WINDOW_S; the rest are counted and summarised
 LOG_WINDOW_S = 10.0
+MAX_STREAMS = 64  # sonars whose intensity streams are kept (a stream: 16 frames' two floats)
 LOG_KINDS = {  # limiter kind -> (log event, what the summary line counts)
     "malformed": ("rejected", "malformed frames"),
     "unusable": ("rejected", "unusable frames (NaN/inf pixels, geometry)"),
@@ -87,6 +90,9 @@ class Service:
         self.publish_lock = threading.Lock()  # one answer published (and counted) at a time
         self.ros: Any = None  # the RosBridge under --ros2 (set by main.run): answers frames from ROS
         self.heartbeat = Heartbeat()  # the workers' liveness, for systemd's watchdog (notify.py)
+        # each sonar's intensity stream (runtime/normalize.py), the least recently seen forgotten
+        self.streams: OrderedDict[str, IntensityStream] = OrderedDict()
+        self.streams_lock = threading.Lock()
 
     # ------------------------------------------------------------------ zenoh side (callback threads)
 
@@ -197,7 +203,8 @@ class Service:
         f = item.frame
         t0 = time.monotonic_ns()
         try:
-            props = engine.propose(f.image, self.proposal_config, f.geometry)
+            stream = self.stream(f.sonar_id)
+            props = engine.propose(f.image, self.proposal_config, f.geometry, stream=stream)
             boxes, scores = props.boxes[:MAX_PROPOSALS], props.scores[:MAX_PROPOSALS]
             rng, bearing = f.geometry.boxes_range_bearing(boxes) if f.geometry is not None else (None, None)
             ns = time.monotonic_ns() - t0
@@ -206,6 +213,17 @@ class Service:
             return Failed(f"bad frame {f.sonar_id}#{f.seq}: {exc}", "unusable")
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the service
             return Failed(f"error processing {f.sonar_id}#{f.seq}: {exc!r}", "error", exc)
+
+    def stream(self, sonar: str) -> IntensityStream:
+        """``sonar``'s intensity stream: the frames of one sonar, in the order they are proposed (with
+        several workers a frame may count one proposed just before it; the window's medians care
+        little). At most MAX_STREAMS sonars are remembered, the least recently seen forgotten."""
+        with self.streams_lock:
+            s = self.streams.pop(sonar, None) or self.engine.stream()
+            self.streams[sonar] = s
+            while len(self.streams) > MAX_STREAMS:
+                self.streams.popitem(last=False)
+            return s
 
     def _settle(self, item: PendingFrame, outcome: ProposalSet | Failed, publisher: Publisher) -> int | None:
         """Publish and count the answer, or count the reject; returns the processed count once published."""

@@ -166,3 +166,22 @@ def test_val_frames_match_sonar_detect(data_root, tmp_path):
     assert sorted(f["name"] for f in frames) == sorted(names)
     for f in frames:
         assert_same_as_detect(props[(str(folder), f["frame"])], f, want[f["name"]])
+
+
+def test_a_stream_model_gives_sonar_detects_proposals_however_the_recording_is_cut(
+    aris_sample, stream_model, tmp_path
+):
+    """A model normalising by its stream's last 3 frames (tests/conftest.py): a chunk first proposes
+    the 2 frames before it, so chunks of 2, 3 and 12 frames all give sonar-detect's proposals for the
+    recording read from its start (12 frames: the sample twice)."""
+    model = stream_model(3)
+    rec = repeat_aris(aris_sample, tmp_path / "r.aris", 12)
+    line = sonar_detect(["--aris", str(rec), "--model", str(model)], tmp_path)
+    for chunk in ("2", "3", "12"):
+        out = tmp_path / f"out{chunk}"
+        argv = [str(rec), "--out", str(out), "--model", str(model), "--workers", "1", "--chunk", chunk]
+        assert cli.main(argv) == 0
+        frames, props = read(out, "frames"), by_frame(read(out, "proposals"))
+        assert [f["frame"] for f in frames] == list(range(12))
+        for f in frames:
+            assert_same_as_detect(props[(str(rec), f["frame"])], f, line[f"r#{f['frame']}"])

@@ -104,3 +104,31 @@ def test_int8_calibrates_on_the_normalised_frames_the_network_sees(tmp_path, che
     np.testing.assert_array_equal(raw, frame.astype(np.float32))
     assert main([str(out), "--int8", "--calibration-frames", "2"]) == 0
     assert (tmp_path / "n.int8.onnx").is_file()
+
+
+def test_a_stream_model_normalises_by_its_streams_last_frames(tmp_path, checkpoint):
+    """``--intensity '{"frames": 3}'``: the engine's working frame is the frame mapped by the medians of
+    the stream's last 3 frames' statistics, computed here by hand from Intensity.stats; a gain held over
+    the stream gives the proposals of the stream as recorded; without a stream the frame's own."""
+    out = tmp_path / "s.onnx"
+    assert main([str(checkpoint), "-o", str(out), "--no-check", "--intensity", '{"frames": 3}']) == 0
+    e = Engine(out, precision="fp32")
+    assert e.info.intensity == Intensity(frames=3) and e.stream().frames == 3
+    base = _frame()
+    fan = base > 0
+    scenes = [np.where(fan, np.clip(base.astype(int) + k * 5, 0, 255), 0).astype(np.uint8) for k in range(4)]
+    own = [e.info.intensity.stats(s, fan) for s in scenes]
+    s = e.stream()
+    for k, scene in enumerate(scenes):
+        window = own[max(0, k - 2) : k + 1]
+        med = float(np.median([m for m, _ in window]))
+        rng = float(np.median([r for _, r in window]))
+        want = np.where(fan, 69.0 + 85.0 * (scene.astype(np.float32) - med) / rng, 0.0)
+        np.testing.assert_allclose(e.working(scene, stream=s)[0], want, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(e.working(scenes[3])[0], e.info.intensity.apply(scenes[3], fan), atol=1e-6)
+    recorded, doubled = e.stream(), e.stream()
+    for scene in scenes:  # values 10..75: x2 never saturates, and the percentiles double exactly
+        ref = e.propose(scene, stream=recorded)
+        got = e.propose((scene * 2).astype(np.uint8), stream=doubled)
+        np.testing.assert_allclose(got.scores, ref.scores, atol=1e-5)
+        np.testing.assert_array_equal(got.boxes, ref.boxes)

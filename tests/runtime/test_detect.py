@@ -4,12 +4,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from sonar_proposals.protocol import FanGeometry
-from sonar_proposals.runtime.detect import main
+from sonar_proposals.runtime.detect import main, proposals_json
+from sonar_proposals.runtime.engine import Engine
 from sonar_proposals.runtime.png import write_png
 from sonar_proposals.runtime.ros2.messages import Header, encode_image
 from sonar_proposals.runtime.ros2.msgtypes import IMAGE, PROJECTED_SONAR_IMAGE
 from sonar_proposals.runtime.sources.aris import aris_fan, open_aris
 from sonar_proposals.runtime.sources.bag_write import STORAGES, aris_sonar_messages, write_bag
+from sonar_proposals.runtime.sources.frames import ArisFrames
 from sonar_proposals.runtime.synth import synth_frame
 
 
@@ -69,15 +71,6 @@ def test_two_threads_give_the_same_lines_in_the_same_order(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ ARIS recordings and ROS bags
-
-REF_ARIS = Path(__file__).resolve().parents[2].parent / "shared" / "ref" / "aris" / "sample.aris"
-
-
-@pytest.fixture(scope="module")
-def aris_sample() -> Path:
-    if not REF_ARIS.is_file():
-        pytest.skip(f"ARIS reference recording not found: {REF_ARIS}")
-    return REF_ARIS
 
 
 def _records(text: str) -> list[dict]:
@@ -270,3 +263,26 @@ def test_coco_values_round_as_pythons_round_does():
     g = FanGeometry(1000.0, 0.0, 0.0123)
     assert coco_proposals(boxes, scores, g) == _loop_reference(boxes, scores, g)
     assert coco_proposals(boxes[:0], scores[:0]) == ([], None)
+
+
+def test_a_stream_model_gives_the_same_lines_on_one_engine_or_two(aris_sample, stream_model, capsys):
+    """A model normalising by its stream's last frames (tests/conftest.py stream_model): each frame's
+    proposals depend on the frames before it; two engines with frames in flight take the frames'
+    turns in order, so --threads 2 writes the lines of --threads 1, which are the engine's own, frame
+    after frame in one stream, and differ from the frames proposed alone."""
+    model = stream_model(3)
+    lines = {}
+    for threads in ("1", "2"):
+        assert main(["--aris", str(aris_sample), "--model", str(model), "--threads", threads]) == 0
+        lines[threads] = capsys.readouterr().out
+    assert lines["1"] == lines["2"]
+    e = Engine(model)
+    cfg, stream = e.default_config(), e.stream()
+    alone = 0
+    for rec, frame in zip(_records(lines["1"]), ArisFrames(aris_sample)):
+        p = e.propose(frame.image, cfg, frame.geometry, stream=stream)
+        want = json.loads(proposals_json(frame.name, 146, 480, p.boxes, p.scores, frame.geometry))
+        assert rec == want
+        q = e.propose(frame.image, cfg, frame.geometry)
+        alone += not np.array_equal(q.boxes, p.boxes)
+    assert alone >= 3  # the stream's statistics are not each frame's own

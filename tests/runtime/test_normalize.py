@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sonar_proposals.runtime.contract import INTENSITY_CENTER, INTENSITY_SPREAD
+from sonar_proposals.runtime.contract import INTENSITY_CENTER, INTENSITY_FRAMES, INTENSITY_SPREAD
 from sonar_proposals.runtime.errors import ConfigError
-from sonar_proposals.runtime.normalize import Intensity, percentiles
+from sonar_proposals.runtime.normalize import Intensity, IntensityStream, percentiles
 
 
 def test_hand_computed_values():
@@ -93,9 +93,17 @@ def test_metadata_round_trip_and_bad_values():
     assert Intensity.from_json(n.to_json()) == n
     assert Intensity.from_json("{}") == Intensity()
     assert Intensity().spread == INTENSITY_SPREAD
+    # version 1 (the first any-sonar models' metadata) has no frames: a frame's own statistics
+    v1 = Intensity.from_json('{"version": 1, "low": 10.0}')
+    assert v1.version == 1 and v1.frames == 1 and Intensity.from_json(v1.to_json()) == v1
+    assert Intensity().version == 2 and Intensity().frames == INTENSITY_FRAMES
     for bad in (
         '{"name": "other"}',
-        '{"version": 2}',
+        '{"version": 3}',
+        '{"version": 1, "frames": 16}',
+        '{"frames": 0}',
+        '{"frames": 2.5}',
+        '{"frames": 100000}',
         '{"low": 60}',
         '{"spread": 0}',
         "[1]",
@@ -122,3 +130,75 @@ def test_uint8_path_is_the_float_path_bit_for_bit():
     gain = INTENSITY_SPREAD / 32.0
     np.testing.assert_allclose(out[0, :5], INTENSITY_CENTER + (img[0, :5] - 30.0) * gain, rtol=1e-6)
     assert out[0, 5] == 0.0
+
+
+def test_a_stream_takes_the_medians_of_its_last_frames_by_hand():
+    s = IntensityStream(3)
+    assert s.current() == (0.0, 0.0) and len(s) == 0
+    assert s.add((10.0, 40.0)) == (10.0, 40.0)  # one frame: its own
+    assert s.add((30.0, 20.0)) == (20.0, 30.0)  # two: the means of the middle pair
+    assert s.add((20.0, 90.0)) == (20.0, 40.0)  # medians of (10, 30, 20) and (40, 20, 90)
+    assert s.add((50.0, 60.0)) == (30.0, 60.0)  # the first frame has left: (30, 20, 50), (20, 90, 60)
+    c = s.copy()
+    assert c.add((0.0, 0.0)) == (20.0, 60.0) and s.current() == (30.0, 60.0)  # a copy is its own
+    for bad in (0, 2.0, 5000):
+        with pytest.raises(ConfigError, match="a stream of 1..4096 frames"):
+            IntensityStream(bad)
+
+
+def test_a_stream_normalises_by_its_statistics_not_the_frames_own():
+    """Frame 1: valid values 0..10 (median 5, p90 - p10 9 - 1 = 8); frame 2: the same and a bright
+    object, 0..10 and 40 (median 5.5, p10 at 1.1 of 11 steps: 1.1, p90 at 9.9: 9.9, range 8.8),
+    normalised by the medians of both frames' (5.25, 8.4)."""
+    n = Intensity(frames=2)
+    a = np.arange(11, dtype=np.float32)[None, :]
+    b = np.concatenate([a, [[40.0]]], axis=1)
+    s = n.stream()
+    np.testing.assert_allclose(n.apply(a, None, s), n.apply(a))  # the first frame: its own statistics
+    med_b, rng_b = n.stats(b)
+    assert (med_b, rng_b) == pytest.approx((5.5, 8.8))
+    got = n.apply(b, None, s)
+    want = 69.0 + 85.0 * (b - 5.25) / 8.4
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    # version 1 ignores the stream; a frame without valid pixels leaves the stream alone
+    v1 = Intensity(version=1, frames=1)
+    np.testing.assert_array_equal(v1.apply(b, None, v1.stream()), v1.apply(b))
+    before = s.current()
+    n.apply(b, np.zeros(b.shape, bool), s)
+    assert s.current() == before and len(s) == 2
+
+
+@pytest.mark.parametrize("scale,offset", [(0.25, 0.0), (0.5, -10.0), (2.0, 32.0), (4.0, -32.0)])
+def test_a_setting_held_over_the_stream_is_undone(scale, offset):
+    """Every frame of a stream under a x and + held (unclipped): the normalised frames are the stream's
+    as recorded, frame by frame, though each frame's own statistics differ."""
+    n = Intensity()
+    ref, got = n.stream(), n.stream()
+    for seed in range(5):
+        x, valid = _fan(seed=seed)
+        a = n.apply(x, valid, ref)
+        b = n.apply(x * np.float32(scale) + np.float32(offset), valid, got)
+        np.testing.assert_allclose(b[valid], a[valid], rtol=0, atol=2e-3)
+
+
+def test_turns_add_in_frame_order_whatever_order_they_come():
+    """Three frames' turns taken in order; frame 2 arrives first and waits, frame 1 never gets as far
+    as its statistics (closed), frame 0 adds: frame 2 then sees the window of frames 0 and 2."""
+    import threading
+
+    s = IntensityStream(3)
+    t0, t1, t2 = s.turn(), s.turn(), s.turn()
+    got = {}
+    late = threading.Thread(target=lambda: got.setdefault(2, t2.add((30.0, 90.0))))
+    late.start()
+    late.join(0.2)
+    assert late.is_alive() and len(s) == 0  # waiting for turns 0 and 1
+    assert t0.add((10.0, 10.0)) == (10.0, 10.0)
+    t1.close()
+    late.join(5.0)
+    assert not late.is_alive() and got[2] == (20.0, 50.0)
+    with pytest.raises(RuntimeError, match="turn 0 used twice"):
+        t0.add((1.0, 1.0))
+    with s.turn() as t3:  # a with block closes a turn that never added
+        pass
+    assert s.turn().add((50.0, 50.0)) == (30.0, 50.0) and t3.ticket == 3

@@ -169,15 +169,6 @@ def test_bad_zenoh_flags_exit_2(tmp_path, capsys):
 
 # ------------------------------------------------------------------ ARIS recordings and ROS bags
 
-REF_ARIS = Path(__file__).resolve().parents[2].parent / "shared" / "ref" / "aris" / "sample.aris"
-
-
-@pytest.fixture(scope="module")
-def aris_sample() -> Path:
-    if not REF_ARIS.is_file():
-        pytest.skip(f"ARIS reference recording not found: {REF_ARIS}")
-    return REF_ARIS
-
 
 def _aris_fans(path: Path):
     with open_aris(path) as f:

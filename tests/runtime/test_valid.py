@@ -203,17 +203,18 @@ def test_inside_cache_of_a_mask_is_centres_inside():
 
 def test_the_any_sonar_candidate_keeps_to_the_fan_of_the_aris_sample_by_default():
     """models/any-sonar/fast.onnx carries fan_only in its defaults: at its own settings none of the best
-    100 of each frame of the ARIS 1200 sample lies outside the fan's bearings and ranges."""
+    100 of each frame of the ARIS 1200 sample lies outside the fan's bearings and ranges (the frames
+    one stream, as sonar-detect reads them)."""
     from sonar_proposals.runtime.sources.frames import ArisFrames
 
     engine = Engine(Path(__file__).resolve().parents[2] / "models" / "any-sonar" / "fast.onnx")
-    cfg = engine.default_config()
+    cfg, stream = engine.default_config(), engine.stream()
     assert cfg.fan_only and engine.info.intensity is not None
     with open_aris(REF_ARIS) as f:
         h = f.first_header
     edge = float(np.abs(cell_edges(np.sort(aris_bearings_deg(h)), "bearings")).max())
     for f in ArisFrames(REF_ARIS):
-        p = engine.propose(f.image, cfg, f.geometry)
+        p = engine.propose(f.image, cfg, f.geometry, stream=stream)
         assert len(p) == cfg.top_k == 100
         rng, bearing = f.geometry.boxes_range_bearing(p.boxes)
         assert (

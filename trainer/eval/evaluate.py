@@ -87,9 +87,10 @@ class _ModelMethod:
         p = self.proposal
         rescore = p.rescore if self.engine.second is not None else 0
         self.settings = f"NMS {p.nms_iou}, pre-NMS {p.pre_nms}, rescore {rescore}"
+        self.stream = self.engine.stream()  # the split's frames, in its order, as one sonar's stream
 
     def __call__(self, image):
-        p = self.engine.propose(image, self.proposal)
+        p = self.engine.propose(image, self.proposal, stream=self.stream)
         return p.boxes, p.scores
 
 

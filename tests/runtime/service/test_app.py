@@ -24,7 +24,12 @@ class _StubEngine:
 
         return ProposalConfig(**{k: v for k, v in overrides.items() if v is not None})
 
-    def propose(self, image, config, geometry=None):
+    def stream(self):
+        from sonar_proposals.runtime.normalize import IntensityStream
+
+        return IntensityStream(1)
+
+    def propose(self, image, config, geometry=None, stream=None):
         if isinstance(self.outcome, Exception):
             raise self.outcome
         return self.outcome
@@ -137,7 +142,7 @@ class _GatedEngine(_StubEngine):
         super().__init__(Proposals(np.array([[0, 0, 4, 4]], np.float32), np.array([0.9], np.float32)))
         self.gates, self.finished = gates, finished
 
-    def propose(self, image, config, geometry=None):
+    def propose(self, image, config, geometry=None, stream=None):
         seq = int(image[0, 0])
         if seq in self.gates:
             assert self.gates[seq].wait(10)
@@ -224,3 +229,36 @@ def test_max_frames_with_two_workers_publishes_exactly_that_many():
         w.join(5)
         assert not w.is_alive()
     assert len(out) == 1 and svc.stats.processed == 1 and svc.stats.dropped == 1 and svc.stop.is_set()
+
+
+def test_each_sonar_has_its_own_intensity_stream(aris_sample, stream_model):
+    """A model normalising by its stream's last 3 frames: frames of two sonars interleaved (s1 the
+    sample's frames in order, s2 the same frames backwards) are each proposed in their own sonar's
+    stream, as an engine given each sonar's frames alone in one stream proposes them; at most
+    MAX_STREAMS sonars are kept, the least recently seen forgotten."""
+    from sonar_proposals.runtime.engine import Engine
+    from sonar_proposals.runtime.service.app import MAX_STREAMS
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    engine = Engine(stream_model(3))
+    svc, out = Service(ServiceConfig(service_id="t"), engine), _ListPublisher()
+    ref = Engine(stream_model(3))
+    frames = list(ArisFrames(aris_sample))
+    order = {"s1": frames, "s2": frames[::-1]}
+    streams = {sonar: ref.stream() for sonar in order}
+    for i in range(len(frames)):
+        for sonar, fs in order.items():
+            f = fs[i]
+            svc.slots.put(
+                sonar, PendingFrame(Frame(i, 1, sonar, f.image, f.geometry), f"sonar/{sonar}/frame", 0)
+            )
+            svc.process(svc.slots.take(0), out)
+            want = ref.propose(f.image, svc.proposal_config, f.geometry, stream=streams[sonar])
+            np.testing.assert_allclose(out[-1].boxes, want.boxes, atol=1e-4)
+            np.testing.assert_allclose(out[-1].scores, want.scores, atol=1e-6)
+    assert svc.stats.processed == 2 * len(frames) and set(svc.streams) == {"s1", "s2"}
+    first = svc.stream("s1")
+    assert svc.stream("s1") is first and len(first) == 3
+    for k in range(MAX_STREAMS):
+        svc.stream(f"x{k}")
+    assert len(svc.streams) == MAX_STREAMS and "s1" not in svc.streams and svc.stream("s1") is not first
