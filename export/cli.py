@@ -134,12 +134,16 @@ def intensity_json(text: str) -> str:
 
 
 def intensity_metadata(cfg: ExportConfig, blob: dict | None = None) -> str | None:
-    """The ``intensity`` metadata value --intensity asks for, else the contract's where checkpoint
-    ``blob`` was trained on normalised frames (``sonar-train --intensity``); None: neither."""
+    """The ``intensity`` metadata value --intensity asks for, else the one checkpoint ``blob`` was
+    trained on (``sonar-train --intensity`` records it; one trained before it recorded any took each
+    frame's own statistics: version 1); None: neither."""
     if cfg.intensity is not None:
         return intensity_json(cfg.intensity)
-    trained = ((blob or {}).get("training") or {}).get("config") or {}
-    return Intensity().to_json() if trained.get("intensity") else None
+    training = (blob or {}).get("training") or {}
+    if not (training.get("config") or {}).get("intensity"):
+        return None
+    recorded = training.get("intensity")
+    return Intensity.from_json(recorded).to_json() if recorded else Intensity(version=1, frames=1).to_json()
 
 
 def run(cfg: ExportConfig) -> int:

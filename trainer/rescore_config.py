@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass
 from ..runtime.errors import ConfigError
 from ..runtime.loader import LAYOUTS
 from .copypaste import check_paste
-from .sonars import check_sonars
+from .sonars import CHANGES, check_changes, check_sonars
 
 DESCRIPTION = "train the rescoring stage on a proposal model's own proposals"
 
@@ -43,6 +43,7 @@ class RescoreTrainConfig:
     jitter: int = 0  # jittered copies of each box per training frame, for the deltas only
     paste: int = 0  # training frames: paste 0..N made objects into each first (trainer/copypaste.py)
     sonars: float = 0.0  # training frames: this share shown as another sonar or setting (trainer/sonars.py)
+    sonar_changes: tuple[str, ...] = CHANGES  # the changes --sonars draws (trainer/sonars.py)
     seed: int = 0
     threads: int = 1
     out: str = "runs/rescore"
@@ -51,6 +52,7 @@ class RescoreTrainConfig:
     def __post_init__(self):
         check_paste(self.paste)
         check_sonars(self.sonars)
+        check_changes(self.sonar_changes)
 
 
 def parse_args(argv=None) -> RescoreTrainConfig:
@@ -66,6 +68,8 @@ def parse_args(argv=None) -> RescoreTrainConfig:
             p.add_argument("--no-size-cue", dest="size_cue", action="store_false")
         elif name == "channels":
             p.add_argument(flag, type=lambda s: tuple(int(x) for x in s.split(",")), default=v)
+        elif name == "sonar_changes":
+            p.add_argument(flag, type=lambda s: tuple(x for x in s.split(",") if x), default=v)
         elif name == "layout":
             p.add_argument(
                 flag, choices=LAYOUTS, default=v, help="the proposal model's kernels (auto: a trial)"

@@ -21,7 +21,7 @@ from ..runtime.engine import ProposalConfig
 from .copypaste import paste
 from .patches import flip_lr
 from .rescore_config import RescoreTrainConfig
-from .sonars import change
+from .sonars import Reference, apply, draw
 
 JITTER_CENTRE = 0.1  # sd of a jittered box's centre shift, as a fraction of its side
 JITTER_LOG_SIDE = 0.2  # sd of the log of a jittered box's side scale
@@ -57,28 +57,43 @@ def jittered(gt: np.ndarray, copies: int, shape: tuple[int, ...], rng) -> np.nda
     return b[ok].astype(np.float32)
 
 
-def proposal_crops(engine, frames, cfg: RescoreTrainConfig, flip: bool, progress=None, rng=None) -> CropSet:
+def proposal_crops(
+    engine,
+    frames,
+    cfg: RescoreTrainConfig,
+    flip: bool,
+    progress=None,
+    rng=None,
+    reference: Reference | None = None,
+    stream_rng=None,
+) -> CropSet:
     """The examples of ``frames`` [(image, boxes)] (and their mirrors with ``flip``); with ``rng`` and
     ``cfg.jitter``, jittered boxes follow each frame's proposals (their extras take the score of the
     proposal that overlaps them most); with ``rng`` and ``cfg.paste``, made objects are pasted into
-    each frame before its mirror is made."""
+    each frame before its mirror is made. ``reference`` (trainer/sonars.py :class:`~.sonars.Reference`):
+    each view normalised in a stream of its own, drawn from ``stream_rng`` (default ``rng``), as the
+    first stage was trained."""
+    srng = stream_rng if stream_rng is not None else rng
     pcfg = ProposalConfig(top_k=cfg.per_frame, nms_iou=cfg.nms, pre_nms=cfg.pre_nms)
     crops, extras, ious, deltas, index, props, gts = [], [], [], [], [], [], []
     for image, boxes in frames:
         if rng is not None and cfg.paste > 0:
             img, boxes = paste(image.astype(np.float32), boxes, cfg.paste, rng)
             image = np.clip(np.rint(img), 0, 255).astype(np.uint8)  # the engine reads float32 as 0..1
-        if rng is not None and cfg.sonars > 0:
-            image, boxes = change(image, boxes, rng, cfg.sonars)
+        ops = draw(rng, cfg.sonars, cfg.sonar_changes) if rng is not None else ()
+        image, boxes = apply(image, boxes, ops)
         views = [(image, boxes)]
         if flip:
             views.append(flip_lr(image, boxes))
         for im, gt in views:
             im = np.ascontiguousarray(im)
-            p = engine.propose(im, pcfg)
+            stream = reference.stream(ops, srng) if reference is not None and srng is not None else None
+            again = None if stream is None else stream.copy()
+            p = engine.propose(im, pcfg, stream=stream)
             # the proposals' crops and the jittered boxes' crops: from the frame the engine's second
-            # stage sees (normalised where the proposal model names an intensity normalisation)
-            imf = engine.working(im, replace(pcfg, max_side=None))[0]
+            # stage sees (normalised where the proposal model names an intensity normalisation, in
+            # the same stream: its statistics as propose found them)
+            imf = engine.working(im, replace(pcfg, max_side=None), stream=again)[0]
             crops.append(crop_boxes(imf, p.boxes, cfg.size, cfg.context).astype(np.float16))
             extras.append(rescore_extras(p.boxes, p.scores))
             if gt.shape[0] and len(p):

@@ -43,6 +43,7 @@ from .errors import CheckpointError, DataError
 from .eval.metrics import first_hit, recall_at_k
 from .rescore_config import RescoreTrainConfig, parse_args
 from .rescore_crops import proposal_crops
+from .sonars import Reference
 
 __all__ = ["RescoreTrainConfig", "main", "parse_args", "rerank_recall", "train_rescorer"]
 
@@ -81,8 +82,12 @@ def train_rescorer(cfg: RescoreTrainConfig) -> dict:
         cfg.data, cfg.train_split, cfg.val_split, cfg.synthetic, cfg.seed, cfg.max_frames
     )
     with tqdm(total=len(train_frames) + len(val_frames), desc="proposals", disable=None) as bar:
-        t = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng)
-        v = proposal_crops(engine, val_frames, cfg, False, bar)
+        norm = engine.info.intensity
+        ref = Reference(train_frames, norm, seed=cfg.seed) if norm is not None and norm.version > 1 else None
+        t = proposal_crops(engine, train_frames, cfg, cfg.flip, bar, rng, ref)
+        v = proposal_crops(
+            engine, val_frames, cfg, False, bar, None, ref, np.random.default_rng(cfg.seed + 1)
+        )
     tc, te, ty, td = t.crops, t.extras, t.iou, t.deltas
     vc, ve, vy, vi, vp, vg = v.crops, v.extras, v.iou, v.index, v.proposals, v.boxes
     if len(ty) == 0:

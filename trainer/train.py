@@ -30,7 +30,7 @@ from .copypaste import check_paste, current_settings
 from .data import training_frames
 from .errors import CheckpointError, DataError
 from .patches import build_patches
-from .sonars import check_sonars, normalise
+from .sonars import Reference, check_changes, check_sonars, intensity_of, normalise
 from .targets import sample_cells
 from .train_config import TrainConfig, parse_args
 from .train_steps import Fit, epoch_crops, epoch_frames, evaluate
@@ -155,13 +155,20 @@ def train(cfg: TrainConfig) -> dict:
         raise ConfigError("--paste goes with --input frames on the watertank data")
     check_paste(cfg.paste)
     check_sonars(cfg.sonars)
+    check_changes(cfg.sonar_changes)
     if (cfg.sonars or cfg.intensity) and cfg.input != "frames":
         raise ConfigError("--sonars and --intensity go with --input frames")
     if cfg.paste:
         print(f"copy-paste: 0-{cfg.paste} made objects pasted per training frame", file=sys.stderr)
     norm = normalization(train_frames)
-    if cfg.intensity:  # the validation frames as the runtime will feed them (trainer/sonars.py)
-        val_frames = [(normalise(im), b) for im, b in val_frames]
+    try:
+        intensity = intensity_of(cfg.intensity_frames)
+    except ConfigError as exc:
+        raise ConfigError(f"--intensity-frames {cfg.intensity_frames}: {exc}") from None
+    reference = Reference(train_frames, intensity, seed=cfg.seed) if cfg.intensity else None
+    if reference is not None:  # the validation frames as the runtime will feed them (trainer/sonars.py)
+        vrng = np.random.default_rng(cfg.seed + 1)
+        val_frames = [(normalise(im, reference.stream((), vrng), intensity), b) for im, b in val_frames]
     val, n_val = validation_set(cfg, wcfg, val_frames)
     model = build_model(mcfg)
     last = out / "last.pt"
@@ -169,7 +176,7 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.init and not resuming:
         model.load_state_dict(init_state(cfg.init, mcfg))  # warm start, fresh optimiser
         print(f"initialised from {cfg.init}", file=sys.stderr)
-    fit = Fit(cfg, wcfg, model, torch.optim.Adam(list(model.parameters()), lr=cfg.lr), norm, rng)
+    fit = Fit(cfg, wcfg, model, torch.optim.Adam(list(model.parameters()), lr=cfg.lr), norm, rng, reference)
     progress = resume(fit, last) if resuming else Progress()
     params = count_parameters(model)
     print(
@@ -185,7 +192,11 @@ def train(cfg: TrainConfig) -> dict:
         model_cfg=mcfg,
         window_cfg=wcfg,
         normalization=norm,
-        training={**desc, "config": dataclasses.asdict(cfg)},
+        training={
+            **desc,
+            "config": dataclasses.asdict(cfg),
+            **({"intensity": reference.norm.to_json()} if reference is not None else {}),
+        },
         model_id=cfg.model_id or f"{mcfg.arch}-{wcfg.num_shapes}w-s{cfg.seed}",
     )
     for epoch in range(start, cfg.epochs):

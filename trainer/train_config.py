@@ -7,8 +7,9 @@ import argparse
 from dataclasses import dataclass
 
 from ..runtime.argtypes import positive_int
+from ..runtime.contract import INTENSITY_FRAMES
 from .copypaste import add_paste_arguments
-from .sonars import add_sonar_arguments
+from .sonars import CHANGES, add_sonar_arguments
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,11 @@ class TrainConfig:
     exclude_classes: tuple[str, ...] = ()  # boxes of these classes are removed from training frames
     paste: int = 0  # frames input: paste 0..N made objects into each (trainer/copypaste.py)
     sonars: float = 0.0  # frames input: this share of training frames as another sonar (trainer/sonars.py)
+    sonar_changes: tuple[str, ...] = CHANGES  # the changes --sonars draws (trainer/sonars.py)
     intensity: bool = False  # frames input: normalise every frame as the runtime does (trainer/sonars.py)
+    intensity_frames: int = (
+        INTENSITY_FRAMES  # --intensity: a stream of this many frames (1: each frame's own)
+    )
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1

@@ -14,7 +14,7 @@ from ..runtime.windows import WindowConfig, padded_levels
 from .copypaste import paste
 from .hard import hard_cells, target_maps
 from .patches import augment, build_patches
-from .sonars import change, normalise, to_uint8
+from .sonars import Reference, apply, draw, normalise, to_uint8
 from .targets import frame_ious, sample_cells
 from .train_config import TrainConfig
 
@@ -30,6 +30,7 @@ class Fit:
     opt: Any
     norm: dict
     rng: np.random.Generator
+    reference: Reference | None = None  # --intensity: a training frame's stream (trainer/sonars.py)
 
 
 def batches(fit: Fit, ps, shuffle: bool):
@@ -108,8 +109,10 @@ def epoch_frames(fit: Fit, frames, bar) -> tuple[float, int]:
         if cfg.paste:
             img, boxes = paste(img, boxes, cfg.paste, rng)
         if cfg.sonars or cfg.intensity:
-            u8, boxes = change(to_uint8(img), boxes, rng, cfg.sonars)
-            img = normalise(u8) if cfg.intensity else u8.astype(np.float32)
+            ops = draw(rng, cfg.sonars, cfg.sonar_changes)
+            u8, boxes = apply(to_uint8(img), boxes, ops)
+            ref = fit.reference
+            img = normalise(u8, ref.stream(ops, rng), ref.norm) if ref is not None else u8.astype(np.float32)
         h, w = img.shape
         ious = frame_ious(boxes, h, w, fit.wcfg)
         cells = sample_cells(boxes, h, w, fit.wcfg, rng, cfg.num_negatives, cfg.max_positives, per_level=ious)

@@ -4,9 +4,18 @@ training, and what export-onnx makes of a checkpoint trained with them."""
 import numpy as np
 import pytest
 from sonar_proposals.runtime.errors import ConfigError
+from sonar_proposals.runtime.normalize import Intensity
 from sonar_proposals.runtime.valid import span_mask
 from sonar_proposals.trainer import sonars
-from sonar_proposals.trainer.sonars import change, check_sonars, normalise
+from sonar_proposals.trainer.sonars import (
+    Reference,
+    apply,
+    change,
+    check_changes,
+    check_sonars,
+    draw,
+    normalise,
+)
 
 
 def _fan(h=120, w=160, seed=0):
@@ -81,7 +90,6 @@ pytest.importorskip("onnx")
 from sonar_proposals.export.cli import main as export_main  # noqa: E402
 from sonar_proposals.runtime.contract import INTENSITY_KEY  # noqa: E402
 from sonar_proposals.runtime.engine import Engine  # noqa: E402
-from sonar_proposals.runtime.normalize import Intensity  # noqa: E402
 from sonar_proposals.trainer.rescore_train import main as rescore_main  # noqa: E402
 from sonar_proposals.trainer.train import main as train_main  # noqa: E402
 
@@ -98,6 +106,7 @@ def trained(tmp_path_factory):
 def test_checkpoint_records_it_and_export_stores_the_normalisation(trained, tmp_path):
     blob = torch.load(trained, weights_only=False)
     assert blob["training"]["config"]["intensity"] is True and blob["training"]["config"]["sonars"] == 1.0
+    assert blob["training"]["intensity"] == Intensity().to_json()  # version 2: the stream's statistics
     assert export_main([str(trained), "-o", str(tmp_path / "m.onnx"), "--no-check"]) == 0
     e = Engine(tmp_path / "m.onnx")
     assert e.info.metadata[INTENSITY_KEY] == Intensity().to_json() and e.info.intensity == Intensity()
@@ -128,3 +137,62 @@ def test_a_rescorer_of_raw_crops_is_refused_beside_a_normalised_model(trained, t
     assert not (tmp_path / "m.onnx").exists()
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "rescorer trained on raw crops, but this model's frames are normalised" in err
+
+
+def test_a_training_frames_stream_takes_its_changes_of_values():
+    """The other frames of a changed frame's stream are training frames under the same changes of
+    values (trainer/sonars.py Reference): x0.5 halves the stream's median and range (up to 8-bit
+    rounding), an aperture leaves them alone, no change gives the frames' statistics as recorded."""
+    frames = [_fan(seed=s) for s in range(20)]
+    ref = Reference(frames, pool=8, seed=0)
+    assert len(ref.images) == 8 and ref.images[0].shape == (60, 80)  # every second pixel each way
+    recorded = ref.stream((), np.random.default_rng(1))
+    assert len(recorded) == 8  # min(frames - 1 = 15, the pool's 8)
+    med, rng_ = recorded.current()
+    assert med == pytest.approx(np.median([m for m, _ in ref.recorded]))
+    half = ref.stream((("scale", 0.5),), np.random.default_rng(1)).current()
+    assert half == pytest.approx((med / 2, rng_ / 2), abs=0.6)
+    turned = ref.stream((("aperture", 30.0),), np.random.default_rng(1)).current()
+    assert turned == (med, rng_)
+    # the same draws, the same stream; at version 1 a stream holds nothing
+    again = ref.stream((("scale", 0.5),), np.random.default_rng(1)).current()
+    assert again == half
+    assert len(Reference(frames, Intensity(version=1, frames=1)).stream((), np.random.default_rng(1))) == 0
+
+
+def test_sonar_changes_keep_the_named_changes_of_the_same_draws():
+    kept = 0
+    for seed in range(30):
+        every = draw(np.random.default_rng(seed), 1.0)
+        some = draw(np.random.default_rng(seed), 1.0, ("gamma", "speckle"))
+        assert some == tuple(op for op in every if op[0] in ("gamma", "speckle"))
+        kept += len(some)
+    assert kept > 10
+    check_changes(("scale",))
+    for bad in (("scale", "blur"), ()):
+        with pytest.raises(ConfigError, match="--sonar-changes .*: names among aperture,resolution"):
+            check_changes(bad)
+
+
+def test_draw_then_apply_is_change():
+    img, boxes = _fan()
+    for seed in range(10):
+        a, ba = change(img, boxes, np.random.default_rng(seed), 1.0)
+        ops = draw(np.random.default_rng(seed), 1.0)
+        b, bb = apply(img, boxes, ops)
+        np.testing.assert_array_equal(a, b), np.testing.assert_array_equal(ba, bb)
+    assert draw(np.random.default_rng(0), 0.0) == ()
+
+
+def test_intensity_frames_1_trains_and_exports_each_frames_own_statistics(tmp_path):
+    """``--intensity-frames 1``: version 1 (a frame's own statistics, as tiny-any-v1 was trained),
+    recorded in the checkpoint and written by export-onnx; 0 is refused."""
+    out = tmp_path / "v1"
+    args = ["--synthetic", "4", "--epochs", "1", "--intensity", "--intensity-frames", "1", "--out", str(out)]
+    assert train_main(args) == 0
+    blob = torch.load(out / "best.pt", weights_only=False)
+    assert blob["training"]["intensity"] == Intensity(version=1, frames=1).to_json()
+    assert export_main([str(out / "best.pt"), "-o", str(tmp_path / "m.onnx"), "--no-check"]) == 0
+    assert Engine(tmp_path / "m.onnx").info.intensity == Intensity(version=1, frames=1)
+    bad = ["--synthetic", "4", "--intensity", "--intensity-frames", "0", "--out", str(tmp_path / "b")]
+    assert train_main(bad) == 2
