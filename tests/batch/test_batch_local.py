@@ -169,11 +169,16 @@ def test_val_frames_match_sonar_detect(data_root, tmp_path):
 
 
 def test_a_stream_model_gives_sonar_detects_proposals_however_the_recording_is_cut(
-    aris_sample, stream_model, tmp_path
+    aris_sample, stream_model, tmp_path, monkeypatch
 ):
     """A model normalising by its stream's last 3 frames (tests/conftest.py): a chunk first proposes
     the 2 frames before it, so chunks of 2, 3 and 12 frames all give sonar-detect's proposals for the
-    recording read from its start (12 frames: the sample twice)."""
+    recording read from its start (12 frames: the sample twice). Both load with the blocked kernels
+    (the timed trial pinned; the other kernels round differently in the last bit, and sonar-detect's
+    0.01 px rounding can show it)."""
+    from sonar_proposals.runtime import loader
+
+    monkeypatch.setattr(loader, "_trial_ms", lambda session, *args, **kwargs: 1.0)  # the first: blocked
     model = stream_model(3)
     rec = repeat_aris(aris_sample, tmp_path / "r.aris", 12)
     line = sonar_detect(["--aris", str(rec), "--model", str(model)], tmp_path)

@@ -265,11 +265,17 @@ def test_coco_values_round_as_pythons_round_does():
     assert coco_proposals(boxes[:0], scores[:0]) == ([], None)
 
 
-def test_a_stream_model_gives_the_same_lines_on_one_engine_or_two(aris_sample, stream_model, capsys):
+def test_a_stream_model_gives_the_same_lines_on_one_engine_or_two(
+    aris_sample, stream_model, capsys, monkeypatch
+):
     """A model normalising by its stream's last frames (tests/conftest.py stream_model): each frame's
     proposals depend on the frames before it; two engines with frames in flight take the frames'
     turns in order, so --threads 2 writes the lines of --threads 1, which are the engine's own, frame
     after frame in one stream, and differ from the frames proposed alone."""
+    from sonar_proposals.runtime import loader
+
+    # every load on the blocked kernels: a timed trial picks per load, and the others round differently
+    monkeypatch.setattr(loader, "_trial_ms", lambda session, *args, **kwargs: 1.0)
     model = stream_model(3)
     lines = {}
     for threads in ("1", "2"):

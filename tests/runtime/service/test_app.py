@@ -231,15 +231,18 @@ def test_max_frames_with_two_workers_publishes_exactly_that_many():
     assert len(out) == 1 and svc.stats.processed == 1 and svc.stats.dropped == 1 and svc.stop.is_set()
 
 
-def test_each_sonar_has_its_own_intensity_stream(aris_sample, stream_model):
+def test_each_sonar_has_its_own_intensity_stream(aris_sample, stream_model, monkeypatch):
     """A model normalising by its stream's last 3 frames: frames of two sonars interleaved (s1 the
     sample's frames in order, s2 the same frames backwards) are each proposed in their own sonar's
     stream, as an engine given each sonar's frames alone in one stream proposes them; at most
     MAX_STREAMS sonars are kept, the least recently seen forgotten."""
+    from sonar_proposals.runtime import loader
     from sonar_proposals.runtime.engine import Engine
     from sonar_proposals.runtime.service.app import MAX_STREAMS
     from sonar_proposals.runtime.sources.frames import ArisFrames
 
+    # both engines on the blocked kernels: a timed trial picks per load, the others round differently
+    monkeypatch.setattr(loader, "_trial_ms", lambda session, *args, **kwargs: 1.0)
     engine = Engine(stream_model(3))
     svc, out = Service(ServiceConfig(service_id="t"), engine), _ListPublisher()
     ref = Engine(stream_model(3))
