@@ -21,8 +21,17 @@ FRAMES = 120
 
 
 def _batch(*args: str) -> subprocess.Popen:
+    """sonar-batch as a user starts it from a terminal: SIGINT at its default even where these tests
+    run with it ignored (a job started in the background by a shell without job control inherits
+    SIG_IGN, and Python then installs no KeyboardInterrupt handler)."""
     cmd = [sys.executable, "-m", "sonar_proposals.batch.cli", *args]
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
 
 
 def _chunk_files(out: Path) -> list[Path]:
