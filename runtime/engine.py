@@ -121,7 +121,7 @@ class Engine:
         of that stream's frames, in order, to :meth:`propose`. A model whose normalisation takes a
         frame's own statistics (version 1), or that has none, keeps nothing in it."""
         norm = self.info.intensity
-        return IntensityStream(1 if norm is None or norm.version == 1 else norm.frames)
+        return IntensityStream(1) if norm is None else norm.stream()
 
     def min_size(self) -> tuple[int, int]:
         """Smallest frame (H, W) for which every pyramid level holds at least one window."""

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import threading
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -139,7 +140,9 @@ class Intensity:
 
     def _stats(self, x: np.ndarray, valid: np.ndarray | None, stream: Stream | None) -> tuple[float, float]:
         own = self.stats(x, valid)
-        if stream is None or self.version == 1 or (valid is not None and not valid.any()):
+        if stream is None or self.version == 1:
+            return own
+        if own == (0.0, 0.0) and valid is not None and not valid.any():
             return own  # a frame without valid pixels leaves the stream as it was
         return stream.add(own)
 
@@ -203,7 +206,7 @@ class IntensityStream:
     def _current(self) -> tuple[float, float]:
         if not self._medians:
             return 0.0, 0.0
-        return float(np.median(self._medians)), float(np.median(self._ranges))
+        return float(statistics.median(self._medians)), float(statistics.median(self._ranges))
 
     def turn(self) -> StreamTurn:
         """The next frame's turn, taken in frame order (by the reader): its :meth:`StreamTurn.add`

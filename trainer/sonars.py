@@ -165,7 +165,7 @@ class Reference:
     def stream(self, ops: tuple[tuple, ...], rng) -> IntensityStream:
         """A stream holding ``frames - 1`` frames drawn from ``rng`` under ``ops``' changes of values."""
         s = self.norm.stream()
-        n = min(s.frames - 1, len(self.images)) if self.norm.version > 1 else 0
+        n = min(s.frames - 1, len(self.images))  # version 1: a stream of 1 frame, none else
         changes = any(op[0] in _VALUES for op in ops)
         for i in rng.choice(len(self.images), size=n, replace=False) if n else []:
             if not changes:

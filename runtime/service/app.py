@@ -219,10 +219,12 @@ class Service:
         several workers a frame may count one proposed just before it; the window's medians care
         little). At most MAX_STREAMS sonars are remembered, the least recently seen forgotten."""
         with self.streams_lock:
-            s = self.streams.pop(sonar, None) or self.engine.stream()
-            self.streams[sonar] = s
-            while len(self.streams) > MAX_STREAMS:
-                self.streams.popitem(last=False)
+            s = self.streams.get(sonar)
+            if s is None:
+                s = self.streams[sonar] = self.engine.stream()
+                if len(self.streams) > MAX_STREAMS:
+                    self.streams.popitem(last=False)
+            self.streams.move_to_end(sonar)
             return s
 
     def _settle(self, item: PendingFrame, outcome: ProposalSet | Failed, publisher: Publisher) -> int | None:
