@@ -8,8 +8,9 @@ cannot be read or used is a ``frames`` row with its error. Frames a chunk should
 recording no longer yields (a bag that cannot be read further, a recording cut shorter since it was
 counted) are error rows too, so every frame of every chunk has exactly one row. A model whose
 intensity normalisation takes a stream's statistics (runtime/normalize.py) gets the recording's: a
-chunk first proposes the frames before it that its stream's window holds, so its proposals are those
-of the recording read from its start, however it is cut into chunks.
+chunk first reads the frames before it that its stream's window holds and gives the stream their
+statistics (``Engine.observe``: what proposing them would give it, without the network), so its
+proposals are those of the recording read from its start, however it is cut into chunks.
 """
 
 from __future__ import annotations
@@ -148,10 +149,14 @@ class _Rows:
 def _propose(
     engine: Engine, frame: SourceFrame, cfg: ProposalConfig, rows: _Rows | None, index: int, stream: Stream
 ) -> None:
-    """One frame's rows (``rows`` None: a frame before the chunk, proposed only to fill ``stream``)."""
+    """One frame's rows (``rows`` None: a frame before the chunk, only its statistics given to
+    ``stream``, as proposing it would give them: ``Engine.observe``)."""
     error = frame.error
     if frame.image is not None and error is None:
         try:
+            if rows is None:
+                engine.observe(frame.image, cfg, frame.geometry, stream=stream)
+                return
             props = engine.propose(frame.image, cfg, frame.geometry, stream=stream)
         except ImageError as exc:
             error = str(exc)

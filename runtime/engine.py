@@ -33,16 +33,15 @@ from dataclasses import replace
 import numpy as np
 
 from ..protocol.messages import MAX_PIXELS, FanGeometry
-from .boxes import nms
 from .contract import DEFAULT_NMS, DEFAULT_TOP_K
 from .errors import ImageError
 from .loader import ModelInfo
 from .network import WINDOW_CACHE_BYTES, NetworkStage, check_image
 from .normalize import IntensityStream, Stream
-from .pixels import to_frame, to_units, working_factor, working_frame
+from .pixels import bilinear, to_frame, to_units, working_factor, working_frame
 from .rescore import load_second_stage
 from .stages import FirstStage, ProposalConfig, Proposals, SecondStage
-from .suppress import Suppressor
+from .suppress import Suppressor, _suppress, _widen, candidates, select
 from .valid import (
     FanTest,
     InsideCache,
@@ -54,18 +53,8 @@ from .valid import (
     span_mask,
 )
 
-__all__ = [
-    "DEFAULT_NMS",
-    "DEFAULT_TOP_K",
-    "WINDOW_CACHE_BYTES",
-    "Engine",
-    "NetworkStage",
-    "ProposalConfig",
-    "Proposals",
-    "candidates",
-    "check_image",
-    "select",
-]
+__all__ = ["DEFAULT_NMS", "DEFAULT_TOP_K", "WINDOW_CACHE_BYTES", "Engine", "NetworkStage", "ProposalConfig"]
+__all__ += ["Proposals", "candidates", "check_image", "select"]
 
 CROP_MARGIN = 32  # px of a canvas around the fan's bounding box the network still sees (fan_crop)
 
@@ -146,18 +135,26 @@ class Engine:
         intensity normalisation, its statistics over ``region``, the frame's valid pixels, default
         :func:`~.valid.span_mask`, and ``stream``'s, which takes this frame's: :meth:`stream`) and its
         factor (:meth:`factor`)."""
+        x, valid, f = self._units(image, config, region)
+        norm = self.info.intensity
+        if norm is None:
+            return x, f
+        return (
+            norm.apply_uint8(x, valid, stream) if x.dtype == np.uint8 else norm.apply(x, valid, stream)
+        ), f
+
+    def _units(self, image: np.ndarray, config: ProposalConfig | None, region: np.ndarray | None):
+        """What the normalisation takes: the working frame in model units (a uint8 frame of a 255-unit
+        model at its own size as it is), its valid pixels (None without a normalisation) and factor."""
         h, w = image.shape
         f = self.factor(h, w, config)
-        norm = self.info.intensity
-        if norm is not None and f == 1 and image.dtype == np.uint8 and self.info.full_scale == 255.0:
-            return norm.apply_uint8(
-                image, self.regions.region(image) if region is None else region, stream
-            ), f
+        if self.info.intensity is None:
+            return working_frame(image, self.info.full_scale, f), None, f
+        valid = self.regions.region(image) if region is None else region
+        if f == 1 and image.dtype == np.uint8 and self.info.full_scale == 255.0:
+            return image, valid, f
         x = working_frame(image, self.info.full_scale, f)
-        if norm is not None:
-            valid = self.regions.region(image) if region is None else region
-            x = norm.apply(x, block_mask(valid, f)[: x.shape[0], : x.shape[1]], stream)
-        return x, f
+        return x, block_mask(valid, f)[: x.shape[0], : x.shape[1]], f
 
     def _run(self, image: np.ndarray, config: ProposalConfig | None = None):
         """The first stage's network run alone, on the working frame (for timing, benchmarks/speed.py)."""
@@ -207,33 +204,65 @@ class Engine:
         frame, its boxes moved back: a black canvas around the fan neither lowers the working
         resolution nor adds windows."""
         cfg = config or self.default_config()
-        image = check_image(image)
-        h = image.shape[0]
-        down = range_runs_down(cfg.range_down, geometry, h)
+        part = self._prepare(check_image(image), cfg, geometry, region)
+        if part is None:  # fan only, and not a valid pixel
+            down = range_runs_down(cfg.range_down, geometry, image.shape[0])
+            return Proposals(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), down)
+        sub, moved, valid, window, down, (x0, y0) = part
+        p = self._propose(sub, cfg, moved, valid, window, down, stream)
+        shift = np.array([x0, y0, x0, y0], np.float32)
+        return Proposals(np.ascontiguousarray(p.boxes + shift, np.float32), p.scores, down)
+
+    def observe(
+        self,
+        image: np.ndarray,
+        config: ProposalConfig | None = None,
+        geometry: FanGeometry | None = None,
+        region: np.ndarray | None = None,
+        stream: Stream | None = None,
+    ) -> None:
+        """Give ``stream`` this frame's statistics as :meth:`propose` with the same arguments would,
+        without proposing: a stream's earlier frames whose proposals are not wanted (sonar-batch's
+        chunks start so). Nothing to do without a normalisation or a stream."""
+        norm = self.info.intensity
+        if norm is None or stream is None:
+            return
+        cfg = config or self.default_config()
+        part = self._prepare(check_image(image), cfg, geometry, region)
+        if part is not None:
+            sub, _, valid, _, down, _ = part
+            if down:
+                sub, valid = sub[::-1], valid[::-1]
+            x, v, _ = self._units(sub, cfg, valid)
+            norm.observe(x, v, stream)
+
+    def _prepare(self, image: np.ndarray, cfg: ProposalConfig, geometry: FanGeometry | None, region):
+        """The part of the frame the network sees and what goes with it: ``(part, its geometry, its
+        valid region (None where not needed), polar window, range down, (x0, y0) of the part)``;
+        None for a fan-only frame without a valid pixel."""
+        down = range_runs_down(cfg.range_down, geometry, image.shape[0])
         valid, window = None, None
-        if cfg.fan_only or self.info.intensity is not None:
-            if region is not None:
-                valid = region
-            elif geometry is not None:
-                valid, window = self.regions.hull(image, geometry)
-            else:
-                valid = span_mask(image)
-            if valid.shape != image.shape:
-                raise ImageError(f"valid region of shape {valid.shape} for a frame of shape {image.shape}")
-            if cfg.fan_only and not valid.any():
-                return Proposals(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), down)
-            crop = self._crop(valid, cfg)
-            if crop is not None:
-                y0, y1, x0, x1 = crop
-                sub = np.ascontiguousarray(image[y0:y1, x0:x1])
-                moved = None  # the same fan in the part's pixels (its polar window is the frame's)
-                if geometry is not None:
-                    moved = replace(geometry, apex_x=geometry.apex_x - x0, apex_y=geometry.apex_y - y0)
-                sub_valid = np.ascontiguousarray(valid[y0:y1, x0:x1])
-                p = self._propose(sub, cfg, moved, sub_valid, window, down, stream)
-                shift = np.array([x0, y0, x0, y0], np.float32)
-                return Proposals(np.ascontiguousarray(p.boxes + shift, np.float32), p.scores, down)
-        return self._propose(image, cfg, geometry, valid, window, down, stream)
+        if not (cfg.fan_only or self.info.intensity is not None):
+            return image, geometry, valid, window, down, (0, 0)
+        if region is not None:
+            valid = region
+        elif geometry is not None:
+            valid, window = self.regions.hull(image, geometry)
+        else:
+            valid = span_mask(image)
+        if valid.shape != image.shape:
+            raise ImageError(f"valid region of shape {valid.shape} for a frame of shape {image.shape}")
+        if cfg.fan_only and not valid.any():
+            return None
+        crop = self._crop(valid, cfg)
+        if crop is None:
+            return image, geometry, valid, window, down, (0, 0)
+        y0, y1, x0, x1 = crop
+        moved = None  # the same fan in the part's pixels (its polar window is the frame's)
+        if geometry is not None:
+            moved = replace(geometry, apex_x=geometry.apex_x - x0, apex_y=geometry.apex_y - y0)
+        sub, sub_valid = (np.ascontiguousarray(a[y0:y1, x0:x1]) for a in (image, valid))
+        return sub, moved, sub_valid, window, down, (x0, y0)
 
     def _crop(self, valid: np.ndarray, cfg: ProposalConfig) -> tuple[int, int, int, int] | None:
         """``fan_crop`` of the valid region, aligned to the coarsest pyramid level's cells at the
@@ -315,44 +344,5 @@ class Engine:
                 continue
             ys = to_frame(w_cfg.centres(best.shape[0], lv), f)
             xs = to_frame(w_cfg.centres(best.shape[1], lv), f)
-            out = np.maximum(out, _bilinear(best, ys, xs, h, w))
+            out = np.maximum(out, bilinear(best, ys, xs, h, w))
         return out
-
-
-def _widen(top_k: int | None, r: int) -> int | None:
-    return None if top_k is None else max(top_k, r)
-
-
-def candidates(scores: np.ndarray, cfg: ProposalConfig) -> np.ndarray:
-    """Indices of the windows that enter NMS: the best ``pre_nms`` (ranking) or objectness >= T_o."""
-    if cfg.threshold is not None:
-        return np.flatnonzero(scores >= cfg.threshold)
-    total = scores.shape[0]
-    n = min(cfg.pre_nms, total)
-    return np.argpartition(scores, total - n)[total - n :] if 0 < n < total else np.arange(total)
-
-
-def _suppress(b: np.ndarray, s: np.ndarray, cfg: ProposalConfig, nms_fn=nms) -> Proposals:
-    keep = nms_fn(b, s, cfg.nms_iou, max_output=cfg.top_k)
-    return Proposals(np.ascontiguousarray(b[keep]), np.ascontiguousarray(s[keep]))
-
-
-def select(boxes: np.ndarray, scores: np.ndarray, cfg: ProposalConfig, nms_fn=nms) -> Proposals:
-    """Ranking (top k of the best ``pre_nms``) or thresholding (objectness >= T_o), then NMS
-    (``nms_fn``: runtime/boxes.py :func:`~.boxes.nms`, or the engine's :class:`~.suppress.Suppressor`)."""
-    idx = candidates(scores, cfg)
-    return _suppress(boxes[idx], scores[idx], cfg, nms_fn)
-
-
-def _bilinear(grid: np.ndarray, ys: np.ndarray, xs: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Sample ``grid`` (defined at pixel coordinates ys x xs) at every pixel centre of an (h, w) frame."""
-    py = np.arange(h, dtype=np.float32) + 0.5
-    px = np.arange(w, dtype=np.float32) + 0.5
-    fy = np.clip(np.interp(py, ys, np.arange(len(ys), dtype=np.float32)), 0, len(ys) - 1)
-    fx = np.clip(np.interp(px, xs, np.arange(len(xs), dtype=np.float32)), 0, len(xs) - 1)
-    y0, x0 = np.floor(fy).astype(int), np.floor(fx).astype(int)
-    y1, x1 = np.minimum(y0 + 1, len(ys) - 1), np.minimum(x0 + 1, len(xs) - 1)
-    wy, wx = (fy - y0)[:, None], (fx - x0)[None, :]
-    top = grid[y0][:, x0] * (1 - wx) + grid[y0][:, x1] * wx  # (h, w)
-    bot = grid[y1][:, x0] * (1 - wx) + grid[y1][:, x1] * wx
-    return (top * (1 - wy) + bot * wy).astype(np.float32)

@@ -138,6 +138,11 @@ class Intensity:
         (their histogram, no float copy of them)."""
         return self._map(image.astype(np.float32), self._stats(image, valid, stream), valid)
 
+    def observe(self, x: np.ndarray, valid: np.ndarray | None, stream: Stream) -> None:
+        """Give ``stream`` the frame's statistics as :meth:`apply` would (``x`` float32 model units, or
+        a uint8 frame as :meth:`apply_uint8` takes it), without mapping the frame."""
+        self._stats(x, valid, stream)
+
     def _stats(self, x: np.ndarray, valid: np.ndarray | None, stream: Stream | None) -> tuple[float, float]:
         own = self.stats(x, valid)
         if stream is None or self.version == 1:

@@ -110,3 +110,17 @@ def to_frame(boxes: np.ndarray, factor: float) -> np.ndarray:
     if factor < 1:
         return np.ascontiguousarray(boxes / np.float32(upsampling(factor)), dtype=np.float32)
     return np.ascontiguousarray(boxes * np.float32(factor), dtype=np.float32)
+
+
+def bilinear(grid: np.ndarray, ys: np.ndarray, xs: np.ndarray, h: int, w: int) -> np.ndarray:
+    """Sample ``grid`` (defined at pixel coordinates ys x xs) at every pixel centre of an (h, w) frame."""
+    py = np.arange(h, dtype=np.float32) + 0.5
+    px = np.arange(w, dtype=np.float32) + 0.5
+    fy = np.clip(np.interp(py, ys, np.arange(len(ys), dtype=np.float32)), 0, len(ys) - 1)
+    fx = np.clip(np.interp(px, xs, np.arange(len(xs), dtype=np.float32)), 0, len(xs) - 1)
+    y0, x0 = np.floor(fy).astype(int), np.floor(fx).astype(int)
+    y1, x1 = np.minimum(y0 + 1, len(ys) - 1), np.minimum(x0 + 1, len(xs) - 1)
+    wy, wx = (fy - y0)[:, None], (fx - x0)[None, :]
+    top = grid[y0][:, x0] * (1 - wx) + grid[y0][:, x1] * wx  # (h, w)
+    bot = grid[y1][:, x0] * (1 - wx) + grid[y1][:, x1] * wx
+    return (top * (1 - wy) + bot * wy).astype(np.float32)

@@ -6,6 +6,7 @@ checked against a loop in tests/runtime/test_suppress.py): indices of the kept b
 by lower index, a box suppressed when its IoU with a kept better box is strictly greater than ``iou``,
 at most ``max_output``. It is 4x faster than the numpy blocks for 100 kept boxes of 20000 candidates
 and 3x for 300 (docs/EXPERIMENTS.md, issue 15), which is what keeps top-k 300 near the top-k 100 time.
+:func:`candidates` and :func:`select` are the engine's choice of the windows that enter it.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .boxes import nms_inputs
+from .boxes import nms, nms_inputs
 from .errors import ModelError
 from .loader import new_session
+from .stages import ProposalConfig, Proposals
 
 NMS_FILE = Path(__file__).with_name("kernels") / "nms.onnx"
 NMS_INPUTS = ("boxes", "scores", "max_output", "iou")
@@ -45,3 +47,28 @@ class Suppressor:
         }
         selected = self.session.run([NMS_OUTPUT], feeds)[0]  # (M, 3): batch, class, index
         return np.ascontiguousarray(selected[:, 2], dtype=np.int64)
+
+
+def _widen(top_k: int | None, r: int) -> int | None:
+    return None if top_k is None else max(top_k, r)
+
+
+def candidates(scores: np.ndarray, cfg: ProposalConfig) -> np.ndarray:
+    """Indices of the windows that enter NMS: the best ``pre_nms`` (ranking) or objectness >= T_o."""
+    if cfg.threshold is not None:
+        return np.flatnonzero(scores >= cfg.threshold)
+    total = scores.shape[0]
+    n = min(cfg.pre_nms, total)
+    return np.argpartition(scores, total - n)[total - n :] if 0 < n < total else np.arange(total)
+
+
+def _suppress(b: np.ndarray, s: np.ndarray, cfg: ProposalConfig, nms_fn=nms) -> Proposals:
+    keep = nms_fn(b, s, cfg.nms_iou, max_output=cfg.top_k)
+    return Proposals(np.ascontiguousarray(b[keep]), np.ascontiguousarray(s[keep]))
+
+
+def select(boxes: np.ndarray, scores: np.ndarray, cfg: ProposalConfig, nms_fn=nms) -> Proposals:
+    """Ranking (top k of the best ``pre_nms``) or thresholding (objectness >= T_o), then NMS
+    (``nms_fn``: runtime/boxes.py :func:`~.boxes.nms`, or the engine's :class:`~.suppress.Suppressor`)."""
+    idx = candidates(scores, cfg)
+    return _suppress(boxes[idx], scores[idx], cfg, nms_fn)

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from sonar_proposals.protocol import FanGeometry
 from sonar_proposals.runtime.boxes import box_iou
 from sonar_proposals.runtime.engine import Engine, ProposalConfig, check_image, select
 from sonar_proposals.runtime.errors import ConfigError, ImageError, ModelError
@@ -100,3 +101,47 @@ def test_foreign_onnx_model(tmp_path):
     onnx.save(helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)]), tmp_path / "relu.onnx")
     with pytest.raises(ModelError, match="not a sonar-proposals model"):
         Engine(tmp_path / "relu.onnx")
+
+
+def test_observe_gives_a_stream_what_propose_gives_it(stream_model, aris_sample, monkeypatch):
+    """``Engine.observe`` (sonar-batch's frames before a chunk) leaves a stream as ``propose`` with the
+    same arguments does, frame after frame: a fan in a wider canvas (cropped), a frame over max_side with
+    an odd height flipped for range down (block averaging after the flip), the ARIS sample's frames with
+    their geometry (the polar hull, upsampled to min_side) fan only, and a frame without a valid pixel
+    (which adds nothing); then the next frame's proposals are the same."""
+    from sonar_proposals.runtime import loader
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    monkeypatch.setattr(loader, "_trial_ms", lambda session, *args, **kwargs: 1.0)
+    engine = Engine(stream_model(4), precision="fp32")
+    rng = np.random.default_rng(5)
+    big = rng.integers(1, 200, (1001, 700)).astype(np.uint8)  # 1001 rows: an odd row left at factor 2
+    big[:200] = 0
+    wide = np.pad(synth_frame(3).image, ((0, 0), (400, 400)))
+    aris = list(ArisFrames(aris_sample))[:3]
+    fan_only, down = (
+        engine.default_config(fan_only=True, min_side=320),
+        engine.default_config(range_down=True),
+    )
+    cases = [(wide, None, None), (big, down, None), (np.zeros((480, 320), np.uint8), None, None)]
+    cases += [(f.image, fan_only, f.geometry) for f in aris[:2]] + [(synth_frame(4).image, None, None)]
+    g = aris[2].geometry  # at half resolution (73 x 240): upsampled to min_side
+    small = np.ascontiguousarray(aris[2].image[::2, ::2])
+    cases.insert(-1, (small, fan_only, FanGeometry(g.apex_x / 2, g.apex_y / 2, g.metres_per_pixel * 2)))
+    assert engine.factor(*big.shape, down) == 2 and engine.factor(*small.shape, fan_only) == 1 / 2
+    proposed, observed = engine.stream(), engine.stream()
+    lengths = []
+    for image, cfg, geometry in cases:
+        engine.propose(image, cfg, geometry, stream=proposed)
+        engine.observe(image, cfg, geometry, stream=observed)
+        assert observed.current() == proposed.current()
+        lengths.append(len(observed))
+    assert lengths == [1, 2, 2, 3, 4, 4, 4]  # the empty frame added nothing; the window holds 4
+    last = synth_frame(6).image
+    a, b = engine.propose(last, stream=proposed), engine.propose(last, stream=observed)
+    np.testing.assert_array_equal(a.boxes, b.boxes)
+    np.testing.assert_array_equal(a.scores, b.scores)
+    plain = Engine(precision="fp32")  # no normalisation: nothing to observe, the stream stays empty
+    s = plain.stream()
+    plain.observe(last, stream=s)
+    assert len(s) == 0

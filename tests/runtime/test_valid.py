@@ -250,8 +250,8 @@ def _twice_as_many(engine, image, cfg, geometry=None):
     """Fan only with a second stage as first defined: the second stage on twice the best NMS survivors,
     those refined out of the fan dropped, then the best top_k (range runs up in these frames)."""
 
-    from sonar_proposals.runtime.engine import _suppress, _widen, candidates
     from sonar_proposals.runtime.pixels import to_frame
+    from sonar_proposals.runtime.suppress import _suppress, _widen, candidates
     from sonar_proposals.runtime.valid import FanTest
 
     valid, window = engine.regions.hull(image, geometry) if geometry is not None else (span_mask(image), None)
