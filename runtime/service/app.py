@@ -81,7 +81,8 @@ class Service:
             fan_only=cfg.fan_only,
         )
         self.stats = Stats()
-        self.slots = LatestSlots()
+        streaming = engine.stream().frames > 1  # a stream normalisation: a frame takes its turn as taken
+        self.slots = LatestSlots(on_take=self._stream_turn if streaming else None)
         self.logs_limited = KindLimiter(LOG_BURST, LOG_WINDOW_S)
         self.sharing = Sharing(self.service_id) if cfg.share else None
         self.stop = threading.Event()
@@ -203,7 +204,7 @@ class Service:
         f = item.frame
         t0 = time.monotonic_ns()
         try:
-            stream = self.stream(f.sonar_id)
+            stream = item.stream_turn or self.stream(f.sonar_id)
             props = engine.propose(f.image, self.proposal_config, f.geometry, stream=stream)
             boxes, scores = props.boxes[:MAX_PROPOSALS], props.scores[:MAX_PROPOSALS]
             rng, bearing = f.geometry.boxes_range_bearing(boxes) if f.geometry is not None else (None, None)
@@ -213,11 +214,19 @@ class Service:
             return Failed(f"bad frame {f.sonar_id}#{f.seq}: {exc}", "unusable")
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the service
             return Failed(f"error processing {f.sonar_id}#{f.seq}: {exc!r}", "error", exc)
+        finally:
+            if item.stream_turn is not None:
+                item.stream_turn.close()  # the sonar's later frames go on, whatever became of this one
+
+    def _stream_turn(self, item: PendingFrame) -> None:
+        """LatestSlots' ``on_take``: the frame's turn in its sonar's stream, in the order of taking."""
+        item.stream_turn = self.stream(item.frame.sonar_id).turn()
 
     def stream(self, sonar: str) -> IntensityStream:
-        """``sonar``'s intensity stream: the frames of one sonar, in the order they are proposed (with
-        several workers a frame may count one proposed just before it; the window's medians care
-        little). At most MAX_STREAMS sonars are remembered, the least recently seen forgotten."""
+        """``sonar``'s intensity stream: the frames of one sonar, in the order they are taken (each
+        takes its turn as it is taken, so with several workers a frame's window holds exactly the
+        frames taken before it). At most MAX_STREAMS sonars are remembered, the least recently seen
+        forgotten."""
         with self.streams_lock:
             s = self.streams.get(sonar)
             if s is None:

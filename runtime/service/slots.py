@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import threading
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ...protocol import Frame
+from ..normalize import StreamTurn
 
 MAX_PENDING_SONARS = 16  # distinct sonars with a frame waiting; beyond that new sonars' frames are dropped
 LATENCY_WINDOW = 1000  # latency percentiles over the last this many processed frames
@@ -23,6 +24,8 @@ class PendingFrame:
     key: str
     received_ns: int  # time.monotonic_ns() at receipt
     turn: int | None = field(default=None, kw_only=True)  # set by LatestSlots.take (InHand.enter)
+    # its place in its sonar's intensity stream, taken in the order of taking (LatestSlots' on_take)
+    stream_turn: StreamTurn | None = field(default=None, kw_only=True)
 
 
 class InHand:
@@ -96,10 +99,14 @@ class LatestSlots:
     ``take`` serves sonars in the order their pending frame first arrived, so one fast sonar cannot
     starve the others, and puts the frame in :attr:`in_hand` with its turn: with several workers a
     sonar's next frame can be taken while its previous one is still in hand, and its answer waits for
-    that one.
+    that one. ``on_take`` is called with each frame taken, under the same lock (so in the order of
+    taking): the service gives the frame its turn in its sonar's intensity stream there.
     """
 
-    def __init__(self, max_sonars: int = MAX_PENDING_SONARS):
+    def __init__(
+        self, max_sonars: int = MAX_PENDING_SONARS, on_take: Callable[[PendingFrame], None] | None = None
+    ):
+        self._on_take = on_take
         self._cond = threading.Condition()
         self._pending: dict[str, PendingFrame] = {}
         self._max = max_sonars
@@ -126,6 +133,8 @@ class LatestSlots:
                 return None
             item = self._pending.pop(next(iter(self._pending)))
             item.turn = self.in_hand.enter(item.frame.sonar_id)
+            if self._on_take is not None:
+                self._on_take(item)
             return item
 
     @property

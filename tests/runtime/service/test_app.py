@@ -265,3 +265,50 @@ def test_each_sonar_has_its_own_intensity_stream(aris_sample, stream_model, monk
     for k in range(MAX_STREAMS):
         svc.stream(f"x{k}")
     assert len(svc.streams) == MAX_STREAMS and "s1" not in svc.streams and svc.stream("s1") is not first
+
+
+def test_two_workers_give_a_sonars_frames_the_stream_of_one(aris_sample, stream_model, monkeypatch):
+    """Frames of one sonar in hand at once (--threads 2): the later frame's worker starts first, and
+    still its frame is normalised by the window holding the earlier one (its turn was taken when it
+    was taken), so the answers are those of one engine given the frames in order; a frame that fails
+    (here one with NaN pixels after its turn) closes its turn, and the next one goes on."""
+    import threading
+    import time
+
+    from sonar_proposals.runtime import loader
+    from sonar_proposals.runtime.engine import Engine
+    from sonar_proposals.runtime.sources.frames import ArisFrames
+
+    monkeypatch.setattr(loader, "_trial_ms", lambda session, *args, **kwargs: 1.0)
+    engines = [Engine(stream_model(3)), Engine(stream_model(3))]
+    svc, out = Service(ServiceConfig(service_id="t"), engines), _ListPublisher()
+    ref = Engine(stream_model(3))
+    frames = list(ArisFrames(aris_sample))
+    stream = ref.stream()
+    want = [ref.propose(f.image, svc.proposal_config, f.geometry, stream=stream) for f in frames]
+
+    def taken(i):
+        f = frames[i]
+        svc.slots.put("s1", PendingFrame(Frame(i, 1, "s1", f.image, f.geometry), "sonar/s1/frame", 0))
+        return svc.slots.take(0)
+
+    for i in range(0, len(frames), 2):
+        first, second = taken(i), taken(i + 1)
+        later = threading.Thread(target=svc.process, args=(second, out, engines[1]))
+        later.start()
+        time.sleep(0.3)  # the later frame's worker is well under way (a proposal takes ~10 ms)
+        svc.process(first, out, engines[0])
+        later.join(10)
+        assert not later.is_alive()
+    assert [p.seq for p in out] == list(range(len(frames)))
+    for got, w in zip(out, want):
+        np.testing.assert_allclose(got.boxes, w.boxes, atol=1e-4)
+        np.testing.assert_allclose(got.scores, w.scores, atol=1e-6)
+    bad = taken(0)
+    bad.frame = Frame(9, 1, "s1", np.full((8, 8), np.nan, np.float32), None)
+    nxt = taken(1)
+    after = threading.Thread(target=svc.process, args=(nxt, out, engines[1]))
+    after.start()
+    svc.process(bad, out, engines[0])
+    after.join(10)
+    assert not after.is_alive() and svc.stats.rejected == 1 and out[-1].seq == 1
