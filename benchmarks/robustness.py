@@ -139,13 +139,17 @@ def measure(engine: Engine, cfg, frames: list, change: str, strength) -> dict:
     return row
 
 
-def plot(rows: list[dict], path: Path) -> None:
+def plot(rows: list[dict], path: Path) -> bool:
+    """The PNG: recall @10 / @50 against strength, one panel per change, each model's as-recorded
+    recall @10 dotted; False (nothing written) when the rows hold no change but as recorded."""
+    changes = [c for c in CHANGES if c != "none" and any(r["change"] == c for r in rows)]
+    if not changes:
+        return False
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    changes = [c for c in CHANGES if c != "none" and any(r["change"] == c for r in rows)]
     models = list(dict.fromkeys(r["model"] for r in rows))
     cols = min(4, max(1, len(changes)))
     nrows = max(1, -(-len(changes) // cols))
@@ -155,7 +159,10 @@ def plot(rows: list[dict], path: Path) -> None:
             sel = [r for r in rows if r["model"] == m and r["change"] == change]
             xs = [str(r["strength"]) for r in sel]
             for k, style in ((10, "-o"), (50, "--s")):
-                ax.plot(xs, [r[f"recall@{k}"] for r in sel], style, label=f"{m} @{k}")
+                line = ax.plot(xs, [r[f"recall@{k}"] for r in sel], style, label=f"{m} @{k}")[0]
+                for r in rows:
+                    if r["model"] == m and r["change"] == "none" and k == 10:
+                        ax.axhline(r["recall@10"], color=line.get_color(), linestyle=":", linewidth=1)
         ax.set_title(change)
         ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
@@ -166,6 +173,7 @@ def plot(rows: list[dict], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+    return True
 
 
 def goal_summary(rows: list[dict]) -> list[str]:
@@ -224,8 +232,10 @@ def main(argv=None) -> int:
         w = csv.DictWriter(f, fieldnames=FIELDS)
         w.writeheader()
         w.writerows(rows)
-    plot(rows, out / "robustness.png")
-    print(f"wrote {out / 'robustness.csv'} and {out / 'robustness.png'}")
+    if plot(rows, out / "robustness.png"):
+        print(f"wrote {out / 'robustness.csv'} and {out / 'robustness.png'}")
+    else:
+        print(f"wrote {out / 'robustness.csv'} (no plot: no change but as recorded)")
     return 0
 
 

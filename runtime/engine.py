@@ -204,7 +204,8 @@ class Engine:
         frame, its boxes moved back: a black canvas around the fan neither lowers the working
         resolution nor adds windows."""
         cfg = config or self.default_config()
-        part = self._prepare(check_image(image), cfg, geometry, region)
+        image = check_image(image)
+        part = self._prepare(image, cfg, geometry, region)
         if part is None:  # fan only, and not a valid pixel
             down = range_runs_down(cfg.range_down, geometry, image.shape[0])
             return Proposals(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), down)
