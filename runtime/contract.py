@@ -94,11 +94,18 @@ DEFAULT_KEYS = ("top_k", "nms_iou", "pre_nms", "rescore", "max_side", "min_side"
 # frame's content does to its percentiles (a wall, a bright object: the tank's fans vary 2x in p90 - p10
 # frame to frame) does not move it, while a gain or scale held over the stream is undone; version 1 (no
 # ``frames``) is ``frames`` 1, the frame's own statistics. A caller without a stream gets version 1's.
+# Version 3 adds ``tail``: a saturated pixel (at the input's full scale, ``top`` model units) is not
+# mapped where the map puts full scale but ``tail`` above it, at the mean a clipped value has: above a
+# threshold c of 130..190 normalised units (where a stream at x2..x1.3 clips) the train frames' values
+# exceed c by 23..28 on average (an exponential tail), so a fan clipped by a high gain shows its
+# echoes about as bright as they would be, not as a flat plateau where the clip falls. A frame with
+# no saturated pixel is mapped as at version 2.
 INTENSITY_KEY = "intensity"  # metadata key: JSON {"name", "version", "low", "high",
-# "center", "spread", "outside", "min_range", "frames" (version 2)}
+# "center", "spread", "outside", "min_range", "frames" (versions 2, 3), "tail", "top" (version 3)}
 INTENSITY_NAME = "fan-median-range"
-INTENSITY_VERSION = 2  # this runtime reads 1 and 2
-INTENSITY_FRAMES = 16  # frames of a stream whose statistics' medians normalise a frame (version 2)
+INTENSITY_VERSION = 3  # this runtime reads 1, 2 and 3
+INTENSITY_TAIL = 27.0  # model units above the map of full scale at which a saturated pixel is shown
+INTENSITY_FRAMES = 16  # frames of a stream whose statistics' medians normalise a frame (versions 2, 3)
 INTENSITY_MAX_FRAMES = 4096  # a bound on ``frames`` (the stream keeps two floats a frame)
 INTENSITY_LOW = 10.0  # percentile of the valid pixels: the range's lower end
 INTENSITY_HIGH = 90.0  # ... its upper end

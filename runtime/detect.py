@@ -15,7 +15,7 @@ bearing_deg], ...]``, one pair per proposal (its box centre, FanGeometry.boxes_r
 frame that cannot be read gives ``{"image": "<name>", "error": "<reason>"}`` instead, a message on
 stderr, and exit code 1 at the end; a truncated or corrupt recording ends with such a line for the
 bad frame. Exit code 2: the model, the folder, the recording or the topic cannot be used at all.
-A model whose intensity normalisation takes its stream's statistics (runtime/normalize.py, version 2)
+A model whose intensity normalisation takes its stream's statistics (runtime/normalize.py, versions 2, 3)
 sees the input as one sonar's stream, in the order above; with ``--threads N`` the frames take their
 turns in it in that order, so the lines are those of one engine.
 """

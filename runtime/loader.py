@@ -171,14 +171,18 @@ def parse_full_scale(path: Path, meta: dict) -> float:
 
 
 def parse_intensity(path: Path, meta: dict) -> Intensity | None:
-    """The optional ``intensity`` metadata (runtime/normalize.py); None when the model has none."""
+    """The optional ``intensity`` metadata (runtime/normalize.py); None when the model has none. Its
+    ``top`` (version 3: where a pixel counts as saturated) must be the input's full scale."""
     text = meta.get(INTENSITY_KEY)
     if text is None:
         return None
     try:
-        return Intensity.from_json(text)
+        norm = Intensity.from_json(text)
     except ConfigError as exc:
         raise ModelError(f"{path}: {exc}") from None
+    if norm.version >= 3 and norm.top != (full := parse_full_scale(path, meta)):
+        raise ModelError(f"{path}: intensity top {norm.top} is not the input's full scale {full}")
+    return norm
 
 
 def parse_rescorer(path: Path, meta: dict) -> Path | None:

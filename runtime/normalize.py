@@ -7,7 +7,10 @@ written by ``export-onnx --intensity``) is fed, per frame, the working frame map
 only. Version 2 takes the median and range of a stream (:class:`IntensityStream`, one per sonar or
 recording, which the caller keeps): the medians of its last ``frames`` frames' own, this one's included,
 so a frame's content does not move them and a setting held over the stream is undone. Without a stream
-(or at version 1) a frame's own statistics are used. The trainers call the same :meth:`Intensity.apply`
+(or at version 1) a frame's own statistics are used. Version 3 shows a saturated pixel (at ``top``,
+the input's full scale) ``tail`` above where the map puts full scale, at the value a clipped echo
+has on average (runtime/contract.py), so a gain that clips the fan does not flatten its echoes onto
+the clip. The trainers call the same :meth:`Intensity.apply`
 on their numpy frames, so training and inference see the same numbers. A model without the key is fed
 the working frame as it is.
 
@@ -40,7 +43,9 @@ from .contract import (
     INTENSITY_NAME,
     INTENSITY_OUTSIDE,
     INTENSITY_SPREAD,
+    INTENSITY_TAIL,
     INTENSITY_VERSION,
+    MODEL_FULL_SCALE,
 )
 from .errors import ConfigError
 
@@ -62,14 +67,21 @@ class Intensity:
     min_range: float = INTENSITY_MIN_RANGE
     name: str = INTENSITY_NAME
     version: int = INTENSITY_VERSION
-    frames: int = INTENSITY_FRAMES  # a stream's frames whose statistics' medians are used (version 2)
+    frames: int = INTENSITY_FRAMES  # a stream's frames whose statistics' medians are used (versions 2, 3)
+    # version 3: a pixel at ``top`` (the input's full scale) is shown ``tail`` above the map of ``top``
+    tail: float | None = None  # None: INTENSITY_TAIL at version 3, 0 (none) before
+    top: float = MODEL_FULL_SCALE
 
     def __post_init__(self) -> None:
-        if self.name != INTENSITY_NAME or self.version not in (1, INTENSITY_VERSION):
+        if self.name != INTENSITY_NAME or self.version not in (1, 2, INTENSITY_VERSION):
             raise ConfigError(
                 f"intensity normalisation {self.name!r} version {self.version!r} unknown "
-                f"(this runtime applies {INTENSITY_NAME!r} versions 1 and {INTENSITY_VERSION})"
+                f"(this runtime applies {INTENSITY_NAME!r} versions 1 to {INTENSITY_VERSION})"
             )
+        if self.tail is None:
+            object.__setattr__(self, "tail", INTENSITY_TAIL if self.version >= 3 else 0.0)
+        if self.version < 3 and (self.tail != 0 or self.top != MODEL_FULL_SCALE):
+            raise ConfigError(f"intensity version {self.version} has no tail (version 3), got {self.tail}")
         if type(self.frames) is not int or not 1 <= self.frames <= INTENSITY_MAX_FRAMES:
             raise ConfigError(
                 f"intensity frames must be a whole number 1..{INTENSITY_MAX_FRAMES}, got {self.frames!r}"
@@ -78,9 +90,20 @@ class Intensity:
             raise ConfigError(
                 f"intensity version 1 has no frames (a frame's own statistics), got {self.frames}"
             )
-        values = (self.low, self.high, self.center, self.spread, self.outside, self.min_range)
+        values = (
+            self.low,
+            self.high,
+            self.center,
+            self.spread,
+            self.outside,
+            self.min_range,
+            self.tail,
+            self.top,
+        )
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in values):
             raise ConfigError(f"intensity parameters must be finite numbers, got {values}")
+        if self._tail < 0 or self.top <= 0:
+            raise ConfigError(f"intensity tail must be >= 0 and top > 0, got {self.tail}, {self.top}")
         if not 0.0 <= self.low <= 50.0 <= self.high <= 100.0 or self.low == self.high:
             raise ConfigError(
                 f"intensity percentiles need 0 <= low <= 50 <= high <= 100, low < high, got {self.low}, {self.high}"
@@ -90,10 +113,16 @@ class Intensity:
                 f"intensity spread and min_range must be > 0, got {self.spread}, {self.min_range}"
             )
 
+    @property
+    def _tail(self) -> float:
+        return float(self.tail or 0.0)
+
     def to_json(self) -> str:
         d = asdict(self)
         if self.version == 1:
             del d["frames"]  # version 1 has none: a frame's own statistics
+        if self.version < 3:
+            del d["tail"], d["top"]  # nor before version 3: the files of versions 1 and 2 as written
         return json.dumps(d, sort_keys=True)
 
     @classmethod
@@ -154,9 +183,13 @@ class Intensity:
     def _map(self, out: np.ndarray, stats: tuple[float, float], valid: np.ndarray | None) -> np.ndarray:
         """``out`` (a float32 array of its own) mapped in place by the frame's (median, range)."""
         med, rng = stats
+        gain = self.spread / max(rng, self.min_range)
+        saturated = out >= np.float32(self.top) if self._tail > 0 else None
         out -= np.float32(med)
-        out *= np.float32(self.spread / max(rng, self.min_range))
+        out *= np.float32(gain)
         out += np.float32(self.center)
+        if saturated is not None:
+            out[saturated] = np.float32(self.center + gain * (self.top - med) + self._tail)
         if valid is not None:
             out[~valid] = np.float32(self.outside)
         return out

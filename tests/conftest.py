@@ -30,7 +30,7 @@ def aris_sample() -> Path:
 @pytest.fixture(scope="session")
 def stream_model(tmp_path_factory):
     """``stream_model(frames)``: the bundled ``fast`` with an intensity normalisation over a stream of
-    ``frames`` frames (runtime/normalize.py, version 2) written into its metadata, its rescorer beside
+    ``frames`` frames (runtime/normalize.py, version 3) written into its metadata, its rescorer beside
     it: a model whose proposals depend on the frames before each one."""
     return lambda frames: _stream_model(tmp_path_factory.mktemp("stream"), frames)
 

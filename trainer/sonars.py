@@ -22,7 +22,7 @@ augmented either: the bundled models hold it unaugmented (docs/RESULTS.md, robus
 :func:`normalise` maps a frame as the engine does for a model with the ``intensity`` metadata key
 (runtime/normalize.py over runtime/valid.py's :func:`span_mask`, the valid region of a frame without
 geometry), so training and inference see the same numbers; ``export-onnx`` writes that key for a
-checkpoint trained with ``--intensity`` (the checkpoint records it). At the contract's version 2 a
+checkpoint trained with ``--intensity`` (the checkpoint records it). From the contract's version 2 a
 frame is normalised in a stream: :class:`Reference` gives it the other frames of one, training frames
 under the same changes of values (one sonar at one setting), as the engine's stream at sea holds the
 last frames of one sonar.
@@ -35,7 +35,7 @@ import math
 import numpy as np
 
 from ..runtime import perturb
-from ..runtime.contract import INTENSITY_FRAMES
+from ..runtime.contract import INTENSITY_FRAMES, INTENSITY_TAIL
 from ..runtime.errors import ConfigError
 from ..runtime.normalize import Intensity, IntensityStream
 from ..runtime.valid import span_mask
@@ -149,7 +149,7 @@ def _kept(before: perturb.Changed, after: perturb.Changed) -> perturb.Changed:
 
 
 class Reference:
-    """The other frames of a training frame's stream (runtime/normalize.py, version 2): a stream is one
+    """The other frames of a training frame's stream (runtime/normalize.py, versions 2 and 3): a stream is one
     sonar at one setting, so its other ``frames - 1`` frames are training frames drawn at random from a
     pool of ``pool`` (every second pixel each way) under the same changes of pixel values; their
     statistics and the frame's own give the stream's, as the engine's stream does at sea."""
@@ -186,10 +186,14 @@ def normalise(
     return norm.apply(np.asarray(image, np.float32), span_mask(image), stream)
 
 
-def intensity_of(frames: int) -> Intensity:
-    """``--intensity-frames``' normalisation: the contract's over a stream of ``frames`` frames; 1: a
-    frame's own statistics (version 1, as ``tiny-any-v1`` was trained)."""
-    return Intensity(version=1, frames=1) if frames == 1 else Intensity(frames=frames)
+def intensity_of(frames: int, tail: float = INTENSITY_TAIL) -> Intensity:
+    """``--intensity-frames`` / ``--intensity-tail``'s normalisation: the contract's over a stream of
+    ``frames`` frames, a saturated pixel shown ``tail`` above the map of full scale (version 3); tail 0:
+    none, version 2 (``fast-any-v2``), or with frames 1 a frame's own statistics (version 1, as
+    ``tiny-any-v1`` was trained)."""
+    if tail == 0:
+        return Intensity(version=1, frames=1) if frames == 1 else Intensity(version=2, frames=frames)
+    return Intensity(frames=frames, tail=tail)
 
 
 def add_sonar_arguments(p, share: float, where: str = "", intensity: bool = True) -> None:
@@ -217,7 +221,16 @@ def add_sonar_arguments(p, share: float, where: str = "", intensity: bool = True
             default=INTENSITY_FRAMES,
             metavar="N",
             help=f"{where}with --intensity: normalise by the statistics of a stream of N frames "
-            f"(runtime/normalize.py version 2; default {INTENSITY_FRAMES}); 1: each frame's own (version 1)",
+            f"(runtime/normalize.py; default {INTENSITY_FRAMES}); 1: each frame's own",
+        )
+        p.add_argument(
+            "--intensity-tail",
+            type=float,
+            default=INTENSITY_TAIL,
+            metavar="T",
+            help=f"{where}with --intensity: show a saturated pixel T model units above the map of full "
+            f"scale (version 3; default {INTENSITY_TAIL}); 0: as the map puts it (version 2; with "
+            "--intensity-frames 1 version 1)",
         )
         p.add_argument(
             "--intensity",

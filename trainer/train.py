@@ -162,9 +162,10 @@ def train(cfg: TrainConfig) -> dict:
         print(f"copy-paste: 0-{cfg.paste} made objects pasted per training frame", file=sys.stderr)
     norm = normalization(train_frames)
     try:
-        intensity = intensity_of(cfg.intensity_frames)
+        intensity = intensity_of(cfg.intensity_frames, cfg.intensity_tail)
     except ConfigError as exc:
-        raise ConfigError(f"--intensity-frames {cfg.intensity_frames}: {exc}") from None
+        flags = f"--intensity-frames {cfg.intensity_frames} --intensity-tail {cfg.intensity_tail}"
+        raise ConfigError(f"{flags}: {exc}") from None
     reference = Reference(train_frames, intensity, seed=cfg.seed) if cfg.intensity else None
     if reference is not None:  # the validation frames as the runtime will feed them (trainer/sonars.py)
         vrng = np.random.default_rng(cfg.seed + 1)

@@ -7,7 +7,7 @@ import argparse
 from dataclasses import dataclass
 
 from ..runtime.argtypes import positive_int
-from ..runtime.contract import INTENSITY_FRAMES
+from ..runtime.contract import INTENSITY_FRAMES, INTENSITY_TAIL
 from .copypaste import add_paste_arguments
 from .sonars import CHANGES, add_sonar_arguments
 
@@ -46,6 +46,7 @@ class TrainConfig:
     intensity_frames: int = (
         INTENSITY_FRAMES  # --intensity: a stream of this many frames (1: each frame's own)
     )
+    intensity_tail: float = INTENSITY_TAIL  # --intensity: a saturated pixel this far up (0: version 1 or 2)
     max_frames: int = 0  # >0: use only the first N training frames (quick runs)
     seed: int = 0
     threads: int = 1

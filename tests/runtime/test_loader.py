@@ -10,10 +10,13 @@ from sonar_proposals.runtime.loader import bundled_models, read_metadata
 onnx = pytest.importorskip("onnx")
 
 
-def rewrite(tmp_path, full_scale=None, max_side=None):
-    """The bundled fast model without its rescorer, its ``input`` full_scale / ``max_side`` default set."""
+def rewrite(tmp_path, full_scale=None, max_side=None, intensity=None):
+    """The bundled fast model without its rescorer, its ``input`` full_scale / ``max_side`` default /
+    ``intensity`` set."""
     proto = onnx.load(str(bundled_models()["fast"]))
     props = {p.key: p.value for p in proto.metadata_props if p.key != "rescorer"}
+    if intensity is not None:
+        props["intensity"] = intensity
     if full_scale is not None:
         props["input"] = json.dumps({**json.loads(props["input"]), "full_scale": full_scale})
     if max_side is not None:
@@ -53,6 +56,21 @@ def test_full_scale_and_max_side_from_the_metadata(tmp_path):
 def test_bad_full_scale(tmp_path, value):
     with pytest.raises(ModelError, match=r"m\.onnx: (input full_scale must be finite and > 0|invalid input)"):
         read_metadata(rewrite(tmp_path, full_scale=value))
+
+
+def test_a_saturation_tail_needs_the_inputs_full_scale(tmp_path):
+    """Version 3's ``top`` is where a pixel counts as saturated: the model's full scale, or one line."""
+    from sonar_proposals.runtime.normalize import Intensity
+
+    v3 = Intensity().to_json()
+    assert read_metadata(rewrite(tmp_path, intensity=v3)).intensity == Intensity()
+    with pytest.raises(
+        ModelError, match=r"m\.onnx: intensity top 255.0 is not the input's full scale 65535.0"
+    ):
+        read_metadata(rewrite(tmp_path, full_scale=65535, intensity=v3))
+    top = Intensity(top=65535.0).to_json()
+    assert read_metadata(rewrite(tmp_path, full_scale=65535, intensity=top)).intensity.top == 65535.0
+    assert read_metadata(rewrite(tmp_path, full_scale=65535, intensity=Intensity(version=2).to_json()))
 
 
 def test_precision_int8_variant_beside_the_model(tmp_path, caplog):

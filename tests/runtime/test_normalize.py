@@ -3,9 +3,16 @@ issue 30's ranges, statistics over the valid pixels only, a frame without valid 
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
-from sonar_proposals.runtime.contract import INTENSITY_CENTER, INTENSITY_FRAMES, INTENSITY_SPREAD
+from sonar_proposals.runtime.contract import (
+    INTENSITY_CENTER,
+    INTENSITY_FRAMES,
+    INTENSITY_SPREAD,
+    INTENSITY_TAIL,
+)
 from sonar_proposals.runtime.errors import ConfigError
 from sonar_proposals.runtime.normalize import Intensity, IntensityStream, percentiles
 
@@ -18,6 +25,28 @@ def test_hand_computed_values():
     # 69 + 85 * (x - 5) / 8
     np.testing.assert_allclose(y[0, [1, 5, 9, 0]], [26.5, 69.0, 111.5, 15.875])
     assert percentiles(np.array([0, 10, 20, 30], np.uint8), (10.0, 50.0)) == pytest.approx((3.0, 15.0))
+
+
+def test_a_saturated_pixel_is_shown_the_tail_above_the_map_of_full_scale():
+    """Version 3 by hand: 0..10 with full scale 10 (p10 1, median 5, p90 9): 10 is saturated and shown
+    at 69 + 85 * (10 - 5) / 8 + 27 = 149.125 instead of 122.125; the others as at version 2. A fan
+    clipped by x2: its clipped pixels at the same value whichever path (uint8 or float)."""
+    x = np.arange(11, dtype=np.float32)[None, :]
+    y = Intensity(top=10.0).apply(x)
+    np.testing.assert_allclose(y[0, [1, 5, 9, 0, 10]], [26.5, 69.0, 111.5, 15.875, 149.125])
+    assert Intensity(version=2).apply(x)[0, 10] == np.float32(122.125)
+    fan, valid = _fan()
+    clipped = np.clip(np.round(fan) * 2 + 40, 0, 255).astype(np.uint8)
+    sat = valid & (clipped == 255)
+    assert 0 < sat.sum() < valid.sum() // 4
+    n = Intensity()
+    med, rng = n.stats(clipped, valid)
+    out = n.apply_uint8(clipped, valid)
+    want = np.float32(INTENSITY_CENTER + INTENSITY_SPREAD * (255 - med) / rng + INTENSITY_TAIL)
+    assert (out[sat] == want).all() and (out[~valid] == 0).all()
+    np.testing.assert_array_equal(out, n.apply(clipped.astype(np.float32), valid))
+    plain = Intensity(version=2).apply_uint8(clipped, valid)
+    np.testing.assert_array_equal(out[valid & ~sat], plain[valid & ~sat])
 
 
 def test_histogram_percentiles_equal_numpys():
@@ -42,9 +71,10 @@ def _fan(h=60, w=50, seed=1):
 @pytest.mark.parametrize("offset", [-32.0, -10.0, 0.0, 10.0, 32.0])
 def test_offset_and_scale_do_not_change_the_valid_pixels(scale, offset):
     """f(a x + b) == f(x) on the valid pixels, a in x0.25..x4, b in +-32 levels (+-10 dB of ARIS's 0-80 dB in
-    255 levels), for unclipped values: percentiles commute with an increasing affine map."""
+    255 levels), for unclipped values: percentiles commute with an increasing affine map (``top`` far
+    above them: no pixel counts as saturated)."""
     x, valid = _fan()
-    n = Intensity()
+    n = Intensity(top=4096.0)
     ref = n.apply(x, valid)
     got = n.apply(x * np.float32(scale) + np.float32(offset), valid)
     np.testing.assert_allclose(got[valid], ref[valid], rtol=0, atol=1e-3)
@@ -96,10 +126,20 @@ def test_metadata_round_trip_and_bad_values():
     # version 1 (the first any-sonar models' metadata) has no frames: a frame's own statistics
     v1 = Intensity.from_json('{"version": 1, "low": 10.0}')
     assert v1.version == 1 and v1.frames == 1 and Intensity.from_json(v1.to_json()) == v1
-    assert Intensity().version == 2 and Intensity().frames == INTENSITY_FRAMES
+    assert Intensity().version == 3 and Intensity().frames == INTENSITY_FRAMES
+    assert Intensity().tail == INTENSITY_TAIL and Intensity().top == 255.0
+    # version 2 (fast-any-v2's metadata) has no tail: its JSON as written, read back without one
+    v2 = Intensity.from_json('{"version": 2, "frames": 16}')
+    assert v2.tail == 0.0 and "tail" not in v2.to_json() and "top" not in v2.to_json()
+    assert Intensity.from_json(v2.to_json()) == v2 and Intensity(version=2) == v2
+    assert json.loads(Intensity(tail=5.0).to_json())["tail"] == 5.0
     for bad in (
         '{"name": "other"}',
-        '{"version": 3}',
+        '{"version": 4}',
+        '{"version": 2, "tail": 5}',
+        '{"tail": -1}',
+        '{"top": 0}',
+        '{"tail": NaN}',
         '{"version": 1, "frames": 16}',
         '{"frames": 0}',
         '{"frames": 2.5}',
@@ -171,8 +211,9 @@ def test_a_stream_normalises_by_its_statistics_not_the_frames_own():
 @pytest.mark.parametrize("scale,offset", [(0.25, 0.0), (0.5, -10.0), (2.0, 32.0), (4.0, -32.0)])
 def test_a_setting_held_over_the_stream_is_undone(scale, offset):
     """Every frame of a stream under a x and + held (unclipped): the normalised frames are the stream's
-    as recorded, frame by frame, though each frame's own statistics differ."""
-    n = Intensity()
+    as recorded, frame by frame, though each frame's own statistics differ (unclipped floats: ``top``
+    far above them)."""
+    n = Intensity(top=4096.0)
     ref, got = n.stream(), n.stream()
     for seed in range(5):
         x, valid = _fan(seed=seed)

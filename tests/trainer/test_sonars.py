@@ -106,7 +106,7 @@ def trained(tmp_path_factory):
 def test_checkpoint_records_it_and_export_stores_the_normalisation(trained, tmp_path):
     blob = torch.load(trained, weights_only=False)
     assert blob["training"]["config"]["intensity"] is True and blob["training"]["config"]["sonars"] == 1.0
-    assert blob["training"]["intensity"] == Intensity().to_json()  # version 2: the stream's statistics
+    assert blob["training"]["intensity"] == Intensity().to_json()  # version 3: the stream's, the tail
     assert export_main([str(trained), "-o", str(tmp_path / "m.onnx"), "--no-check"]) == 0
     e = Engine(tmp_path / "m.onnx")
     assert e.info.metadata[INTENSITY_KEY] == Intensity().to_json() and e.info.intensity == Intensity()
@@ -184,15 +184,25 @@ def test_draw_then_apply_is_change():
     assert draw(np.random.default_rng(0), 0.0) == ()
 
 
-def test_intensity_frames_1_trains_and_exports_each_frames_own_statistics(tmp_path):
-    """``--intensity-frames 1``: version 1 (a frame's own statistics, as tiny-any-v1 was trained),
-    recorded in the checkpoint and written by export-onnx; 0 is refused."""
-    out = tmp_path / "v1"
-    args = ["--synthetic", "4", "--epochs", "1", "--intensity", "--intensity-frames", "1", "--out", str(out)]
+@pytest.mark.parametrize(
+    "flags,want",
+    [
+        (["--intensity-frames", "1", "--intensity-tail", "0"], Intensity(version=1, frames=1)),
+        (["--intensity-tail", "0"], Intensity(version=2)),
+        (["--intensity-frames", "4", "--intensity-tail", "12.5"], Intensity(frames=4, tail=12.5)),
+    ],
+)
+def test_intensity_flags_train_and_export_each_version(tmp_path, flags, want):
+    """``--intensity-tail 0``: version 2 (no tail, as fast-any-v2 was trained), with
+    ``--intensity-frames 1`` version 1 (a frame's own statistics, as tiny-any-v1 was); otherwise
+    version 3 with the tail given; recorded in the checkpoint and written by export-onnx. A stream of
+    0 frames or a negative tail is refused."""
+    out = tmp_path / "m"
+    args = ["--synthetic", "4", "--epochs", "1", "--intensity", *flags, "--out", str(out)]
     assert train_main(args) == 0
     blob = torch.load(out / "best.pt", weights_only=False)
-    assert blob["training"]["intensity"] == Intensity(version=1, frames=1).to_json()
+    assert blob["training"]["intensity"] == want.to_json()
     assert export_main([str(out / "best.pt"), "-o", str(tmp_path / "m.onnx"), "--no-check"]) == 0
-    assert Engine(tmp_path / "m.onnx").info.intensity == Intensity(version=1, frames=1)
-    bad = ["--synthetic", "4", "--intensity", "--intensity-frames", "0", "--out", str(tmp_path / "b")]
-    assert train_main(bad) == 2
+    assert Engine(tmp_path / "m.onnx").info.intensity == want
+    for bad in (["--intensity-frames", "0"], ["--intensity-tail", "-1"]):
+        assert train_main(["--synthetic", "4", "--intensity", *bad, "--out", str(tmp_path / "b")]) == 2
