@@ -224,7 +224,10 @@ def test_the_any_sonar_candidate_keeps_to_the_fan_of_the_aris_sample_by_default(
 
 def test_a_coarser_sonar_upsampled_keeps_to_its_fan():
     """The ARIS sample at half resolution (2 x 2 blocks averaged, its geometry halved: 73 x 240) is
-    worked with its pixels repeated at min_side 320; the best 100 stay inside its bearings and ranges."""
+    worked with its pixels repeated at min_side 320; the best 100 stay inside its ranges and inside the
+    bearings of the frame's own fan, its polar hull (the valid region with a geometry): at half
+    resolution a block across the fan's edge is non-zero, so that hull reaches 7.744 degrees where the
+    sonar's beams end at 7.487 (a quarter of a degree: less than the block at the fan's near end)."""
     from sonar_proposals.runtime.pixels import working_frame
     from sonar_proposals.runtime.sources.frames import ArisFrames
 
@@ -241,9 +244,10 @@ def test_a_coarser_sonar_upsampled_keeps_to_its_fan():
         p = engine.propose(small, cfg, half)
         assert len(p) == cfg.top_k == 100
         rng, bearing = half.boxes_range_bearing(p.boxes)
-        assert (
-            (np.abs(bearing) <= edge).all() and (rng >= h.range_start).all() and (rng <= h.range_stop).all()
-        )
+        _, window = RegionCache().hull(small, half)
+        assert edge < window[3] < edge + 0.3 and window[2] == -window[3]
+        assert (bearing >= window[2] - 1e-4).all() and (bearing <= window[3] + 1e-4).all()
+        assert (rng >= h.range_start).all() and (rng <= h.range_stop).all()
 
 
 def _twice_as_many(engine, image, cfg, geometry=None):
