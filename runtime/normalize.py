@@ -81,7 +81,9 @@ class Intensity:
         if self.tail is None:
             object.__setattr__(self, "tail", INTENSITY_TAIL if self.version >= 3 else 0.0)
         if self.version < 3 and (self.tail != 0 or self.top != MODEL_FULL_SCALE):
-            raise ConfigError(f"intensity version {self.version} has no tail (version 3), got {self.tail}")
+            raise ConfigError(
+                f"intensity version {self.version} has no tail or top (version 3), got {self.tail}, {self.top}"
+            )
         if type(self.frames) is not int or not 1 <= self.frames <= INTENSITY_MAX_FRAMES:
             raise ConfigError(
                 f"intensity frames must be a whole number 1..{INTENSITY_MAX_FRAMES}, got {self.frames!r}"
