@@ -146,22 +146,26 @@ class _Rows:
         return proposals, frames
 
 
+def _observe(engine: Engine, frame: SourceFrame, cfg: ProposalConfig, stream: Stream) -> None:
+    """A frame before the chunk: its statistics given to ``stream`` as proposing it would give them
+    (``Engine.observe``); one that cannot be used gives none, as it would when proposed."""
+    if frame.image is not None and frame.error is None:
+        try:
+            engine.observe(frame.image, cfg, frame.geometry, stream=stream)
+        except ImageError:
+            pass  # its row, with the error, is the chunk's that holds it
+
+
 def _propose(
-    engine: Engine, frame: SourceFrame, cfg: ProposalConfig, rows: _Rows | None, index: int, stream: Stream
+    engine: Engine, frame: SourceFrame, cfg: ProposalConfig, rows: _Rows, index: int, stream: Stream
 ) -> None:
-    """One frame's rows (``rows`` None: a frame before the chunk, only its statistics given to
-    ``stream``, as proposing it would give them: ``Engine.observe``)."""
+    """One frame's rows."""
     error = frame.error
     if frame.image is not None and error is None:
         try:
-            if rows is None:
-                engine.observe(frame.image, cfg, frame.geometry, stream=stream)
-                return
             props = engine.propose(frame.image, cfg, frame.geometry, stream=stream)
         except ImageError as exc:
             error = str(exc)
-    if rows is None:
-        return
     stamp = frame.stamp_ns or 0
     if error is not None or frame.image is None:
         rows.frame(index, frame.name, stamp, None, None, None, error or "no image")
@@ -191,7 +195,7 @@ def run_chunk(chunk: Chunk, s: WorkSettings) -> ChunkResult:
         source = open_source(rec, s.topic)
         for i, frame in enumerate(source.read_range(first, chunk.stop), first):
             if i < chunk.start:
-                _propose(engine, frame, s.proposal, None, i, stream)
+                _observe(engine, frame, s.proposal, stream)
                 if frame.fatal:
                     why = frame.error
                     break

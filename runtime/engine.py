@@ -211,8 +211,10 @@ class Engine:
             return Proposals(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), down)
         sub, moved, valid, window, down, (x0, y0) = part
         p = self._propose(sub, cfg, moved, valid, window, down, stream)
+        if x0 == y0 == 0:  # not cropped, or only at the bottom and right: the boxes as they are
+            return p
         shift = np.array([x0, y0, x0, y0], np.float32)
-        return Proposals(np.ascontiguousarray(p.boxes + shift, np.float32), p.scores, down)
+        return Proposals(np.ascontiguousarray(p.boxes + shift), p.scores, down)
 
     def observe(
         self,
