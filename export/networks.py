@@ -23,6 +23,7 @@ from torch import nn
 from ..runtime.contract import MODEL_STRIDE
 from ..runtime.errors import ConfigError
 from .errors import CheckpointError
+from .smooth import MAX_SMOOTH, SmoothedConv
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,9 @@ class ModelConfig:
     # the first 2x downsampling by the first convolution instead of a pooling, so the 1x1 convolution
     # and the pooling of full-resolution maps are gone (a quarter of the first stage's time, issue 15)
     stem: str = "pool"
+    # tiny, fast: the input smoothed first by a fixed Gaussian of this sigma (pixels of each pyramid
+    # level; 0: none), export/smooth.py: multiplicative speckle averaged before the first convolution
+    smooth: float = 0.0
 
     def __post_init__(self) -> None:
         if self.arch not in ("tiny", "lenet", "fast"):
@@ -53,6 +57,10 @@ class ModelConfig:
             raise ConfigError(f"rank {self.rank} goes with a separable head only")
         if self.stem not in ("pool", "stride") or (self.stem == "stride" and self.arch != "fast"):
             raise ConfigError(f"stem {self.stem!r}: pool, or stride with --arch fast")
+        if not (isinstance(self.smooth, (int, float)) and 0.0 <= self.smooth <= MAX_SMOOTH):
+            raise ConfigError(f"smooth must be a sigma of 0..{MAX_SMOOTH} pixels, got {self.smooth!r}")
+        if self.smooth and self.arch == "lenet":
+            raise ConfigError("smooth goes with --arch tiny or fast")
         want = 2 if self.arch == "lenet" else 4
         if len(self.channels) != want or min(self.channels) <= 0:
             raise ConfigError(f"{self.arch} needs {want} positive channel counts, got {self.channels}")
@@ -75,6 +83,8 @@ class ModelConfig:
             del d["head"], d["rank"]
         if self.stem == "pool":
             del d["stem"]
+        if not self.smooth:  # nor before smoothing
+            del d["smooth"]
         return d
 
     @classmethod
@@ -94,7 +104,7 @@ class TinyObjectness(nn.Module):
         c0, c1, c2, c3 = cfg.channels
         self.cfg = cfg
         self.features = nn.Sequential(
-            nn.Conv2d(1, c0, 3, padding=1),
+            SmoothedConv(1, c0, cfg.smooth) if cfg.smooth else nn.Conv2d(1, c0, 3, padding=1),
             nn.ReLU(inplace=True),
             nn.Conv2d(c0, c1, 1),
             nn.ReLU(inplace=True),
@@ -163,13 +173,19 @@ class StrideConv(nn.Conv2d):
         return super().forward(nn.functional.pad(x, (1, 0, 1, 0)))
 
 
-def _tiny_features(c0: int, c1: int, c2: int, c3: int, stem: str = "pool") -> nn.Sequential:
+def _tiny_features(
+    c0: int, c1: int, c2: int, c3: int, stem: str = "pool", smooth: float = 0.0
+) -> nn.Sequential:
     """The tiny backbone; with ``stem="stride"`` the first convolution has stride 2
     (:class:`StrideConv`) and the first pooling is an identity (same layer indices, so ``pool``
-    weights load into it)."""
+    weights load into it); with ``smooth`` its input smoothed first (export/smooth.py)."""
     stride = stem == "stride"
+    if smooth:
+        first: nn.Module = SmoothedConv(1, c0, smooth, stride=2 if stride else 1)
+    else:
+        first = StrideConv(1, c0) if stride else nn.Conv2d(1, c0, 3, padding=1)
     return nn.Sequential(
-        StrideConv(1, c0) if stride else nn.Conv2d(1, c0, 3, padding=1),
+        first,
         nn.ReLU(),
         nn.Conv2d(c0, c1, 1),
         nn.ReLU(),
@@ -193,7 +209,7 @@ class FastObjectness(nn.Module):
         super().__init__()
         self.cfg = cfg
         c3, f, hid, k = cfg.channels[-1], cfg.feature_size, cfg.fc_hidden, cfg.num_outputs
-        self.features = _tiny_features(*cfg.channels, stem=cfg.stem)
+        self.features = _tiny_features(*cfg.channels, stem=cfg.stem, smooth=cfg.smooth)
         if cfg.head == "separable":
             self.vertical = nn.Conv2d(c3, cfg.rank, (f, 1), bias=False)
             self.hidden = nn.Conv2d(cfg.rank, hid, (1, f))

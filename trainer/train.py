@@ -62,6 +62,8 @@ def model_config(cfg: TrainConfig) -> tuple[ModelConfig, WindowConfig]:
         mcfg = dataclasses.replace(
             mcfg, fc_hidden=cfg.hidden or mcfg.fc_hidden, head=cfg.head, rank=cfg.rank, stem=cfg.stem
         )
+    if cfg.smooth:
+        mcfg = dataclasses.replace(mcfg, smooth=cfg.smooth)
     if cfg.hard_cells and (cfg.input != "frames" or cfg.arch != "fast"):
         raise ConfigError("--hard-cells goes with --input frames --arch fast")
     mcfg = ModelConfig.from_dict(mcfg.to_dict())

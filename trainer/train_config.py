@@ -26,6 +26,7 @@ class TrainConfig:
     head: str = "full"  # fast: "full" Conv(H, 24x24) or "separable" Conv(rank, 24x1) Conv(H, 1x24)
     rank: int = 0  # separable head: channels of the vertical pass
     stem: str = "pool"  # fast: "pool" (Conv 3x3, Conv 1x1, MaxPool) or "stride" (Conv 3x3 stride 2, Conv 1x1)
+    smooth: float = 0.0  # tiny, fast: the input smoothed by a fixed Gaussian of this sigma (export/smooth.py)
     hard_cells: int = 0  # frames, arch fast: also train the N cells with the largest error (trainer/hard.py)
     init: str | None = None  # start from this checkpoint's weights (a warm start with a fresh optimiser)
     keep_epochs: bool = False  # also save every epoch's weights as epoch<N>.pt
@@ -78,6 +79,14 @@ def parse_args(argv=None) -> TrainConfig:
         choices=("pool", "stride"),
         default=d.stem,
         help="fast: first downsampling by a 2x max pooling, or by a stride-2 first convolution",
+    )
+    p.add_argument(
+        "--smooth",
+        type=float,
+        default=d.smooth,
+        metavar="SIGMA",
+        help="tiny, fast: smooth the input by a fixed Gaussian of SIGMA pixels before the first "
+        "convolution (0: none; export/smooth.py)",
     )
     p.add_argument(
         "--hard-cells", type=int, default=d.hard_cells, help="frames: also train the N worst cells per frame"

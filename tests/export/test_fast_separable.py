@@ -2,6 +2,7 @@
 and the SVD / narrowing warm starts (export/networks.py) do what they say."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -98,11 +99,12 @@ def test_narrowed_backbone_keeps_the_strongest_channels():
         narrowed_backbone(state, (6, 6, 8, 2))
 
 
-@pytest.mark.parametrize("stem", ["pool", "stride"])
-def test_export_is_exact(tmp_path, capsys, stem):
-    """Also for the stride-2 stem (tests/export/test_fast_stem.py), at odd and small frame sizes."""
+@pytest.mark.parametrize("stem, smooth", [("pool", 0.0), ("stride", 0.0), ("pool", 0.7), ("stride", 0.7)])
+def test_export_is_exact(tmp_path, capsys, stem, smooth):
+    """Also for the stride-2 stem (tests/export/test_fast_stem.py) and a smoothed input
+    (tests/export/test_smooth.py), at odd and small frame sizes."""
     torch.manual_seed(0)
-    cfg = dataclasses.replace(SEP, stem=stem)
+    cfg = dataclasses.replace(SEP, stem=stem, smooth=smooth)
     model = build_model(cfg)
     path = tmp_path / "sep.pt"
     save_checkpoint(path, model, cfg, WIN, {"mean": 40.0, "std": 25.0}, {}, {}, "test-sep")
@@ -115,6 +117,7 @@ def test_export_is_exact(tmp_path, capsys, stem):
     ]
     assert len(diffs) == 2 and max(diffs) < 1e-5
     engine = Engine(tmp_path / "s.onnx")
+    assert json.loads(engine.info.metadata["model_config"]).get("smooth", 0.0) == smooth  # the file says so
     for shape in ((241, 203), (97, 131), (193, 195)):  # odd and small frames keep the window geometry
         p = engine.propose(np.zeros(shape, np.uint8))
         assert len(p) > 0 and np.all(p.boxes[:, 2] <= shape[1]) and np.all(p.boxes[:, 3] <= shape[0])

@@ -115,6 +115,27 @@ def test_separable_head_warm_started_from_a_full_head(tmp_path, capsys):
         parse_args(["--arch", "fast", "--head", "separable"])  # no --rank
 
 
+def test_smooth_trains_from_unsmoothed_weights_and_is_recorded(tmp_path, capsys):
+    """``--smooth SIGMA --init plain.pt``: the same weights (smoothing stores none), the first
+    validation loss that of the smoothed model, the checkpoint's configuration saying so; a sigma out
+    of range is one line."""
+    base = ["--arch", "fast", "--synthetic", "4", "--epochs", "1", "--hidden", "8", "--channels", "6,6,8,4"]
+    plain = train(parse_args(base + ["--out", str(tmp_path / "plain")]))
+    again = train(
+        parse_args(base + ["--init", str(tmp_path / "plain" / "best.pt"), "--out", str(tmp_path / "p")])
+    )
+    init = ["--smooth", "0.7", "--init", str(tmp_path / "plain" / "best.pt"), "--out", str(tmp_path / "s")]
+    smooth = train(parse_args(base + init))
+    assert again["initial_val_loss"] == pytest.approx(plain["best_val_loss"])  # the weights as they were
+    assert smooth["initial_val_loss"] != pytest.approx(plain["best_val_loss"], rel=1e-4)  # seeing it smoothed
+    _, mcfg, _, blob = load_checkpoint(tmp_path / "s" / "last.pt")
+    assert mcfg.smooth == 0.7 and blob["model_config"]["smooth"] == 0.7
+    capsys.readouterr()
+    assert main(base + ["--smooth", "5", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "smooth must be a sigma of 0..3.0 pixels" in err
+
+
 def test_paste_needs_real_frames(tmp_path, capsys):
     assert main(["--arch", "fast", "--synthetic", "4", "--paste", "2", "--out", str(tmp_path / "o")]) == 2
     assert "--paste goes with --input frames on the watertank data" in capsys.readouterr().err
