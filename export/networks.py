@@ -57,7 +57,8 @@ class ModelConfig:
             raise ConfigError(f"rank {self.rank} goes with a separable head only")
         if self.stem not in ("pool", "stride") or (self.stem == "stride" and self.arch != "fast"):
             raise ConfigError(f"stem {self.stem!r}: pool, or stride with --arch fast")
-        if not (isinstance(self.smooth, (int, float)) and 0.0 <= self.smooth <= MAX_SMOOTH):
+        ok = isinstance(self.smooth, (int, float)) and not isinstance(self.smooth, bool)
+        if not (ok and 0.0 <= self.smooth <= MAX_SMOOTH):
             raise ConfigError(f"smooth must be a sigma of 0..{MAX_SMOOTH} pixels, got {self.smooth!r}")
         if self.smooth and self.arch == "lenet":
             raise ConfigError("smooth goes with --arch tiny or fast")

@@ -75,7 +75,7 @@ def test_same_weights_config_round_trip_and_errors():
         assert b.features[0](noisy).std() < a.features[0](noisy).std()  # the speckle averaged
     tiny = ModelConfig(arch="tiny", num_outputs=3, channels=(4, 4, 4, 2), smooth=0.5)
     assert isinstance(build_model(tiny).features[0], SmoothedConv)
-    for bad in (-0.1, 3.5, float("nan")):
+    for bad in (-0.1, 3.5, float("nan"), True):
         with pytest.raises(ConfigError, match="smooth"):
             dataclasses.replace(FAST, smooth=bad)
     with pytest.raises(ConfigError, match="smooth"):
