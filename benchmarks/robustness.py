@@ -18,7 +18,9 @@ Writes ``robustness.csv`` (one row per model, change and strength) and ``robustn
 and @50 against strength, one panel per change; matplotlib, the ``eval`` extra) under ``--out``, and
 prints the table and, per model, where issue 30's goal (@10 >= 0.90 and @50 >= 0.95 at offsets of
 +-10 dB, scales x0.5-x2, gamma 0.5-2, speckle up to 0.3, resolutions x0.5-x2, range drawn downward
-with ``--range-down`` and apertures of 14-130 degrees) is met and where not. Frames: the first
+with ``--range-down`` and apertures of 14-130 degrees) is met and where not. ``speckle_grain``
+(speckle of relative std 0.3 whose factor is drawn per S x S pixel cell, as a sonar's resolution
+cell spans several pixels) is reported, outside the goal, whose speckle has a factor a pixel. Frames: the first
 ``--frames`` of ``splits/val.txt`` (bench_data.py), or of ``--split`` (another split or a list file,
 e.g. the training frames held out for choices).
 """
@@ -50,6 +52,8 @@ CHANGES: dict[str, tuple[tuple, Callable]] = {
     "scale": ((0.25, 0.5, 2.0, 4.0), perturb.scale),
     "gamma": ((0.4, 0.5, 2.0, 2.5), perturb.gamma),
     "speckle": ((0.1, 0.3, 0.5), perturb.speckle),
+    # speckle of relative std 0.3 (the goal's edge) whose factor is drawn per S x S pixel cell
+    "speckle_grain": ((2.0, 3.0), lambda i, b, v, s, seed=0: perturb.speckle(i, b, v, 0.3, seed, int(s))),
     "resolution": ((0.5, 0.75, 1.5, 2.0), perturb.resolution),
     "range": (("down", "flip-back"), lambda i, b, v, s: perturb.range_down(i, b, v)),
     "aperture_deg": ((14.0, 20.0, 60.0, 130.0), perturb.aperture),
@@ -63,6 +67,7 @@ GOAL_RANGE: dict[str, Callable[[object], bool]] = {
     "scale": lambda s: 0.5 <= float(s) <= 2.0,
     "gamma": lambda s: 0.5 <= float(s) <= 2.0,
     "speckle": lambda s: float(s) <= 0.3,
+    "speckle_grain": lambda s: False,  # reported: the goal's speckle is a factor a pixel
     "resolution": lambda s: 0.5 <= float(s) <= 2.0,
     "range": lambda s: s == "flip-back",
     "aperture_deg": lambda s: 14.0 <= float(s) <= 130.0,
@@ -83,9 +88,12 @@ def parse_change(text: str) -> tuple[str, tuple]:
             raise argparse.ArgumentTypeError("range strengths are down and flip-back")
         return name, got
     try:
-        return name, tuple(float(v) for v in values.split(","))
+        got = tuple(float(v) for v in values.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: strengths must be numbers, comma-separated") from None
+    if name == "speckle_grain" and not all(g >= 1 and g == int(g) for g in got):
+        raise argparse.ArgumentTypeError(f"{text!r}: a speckle grain is a whole number of pixels >= 1")
+    return name, got
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -120,7 +128,7 @@ def measure(engine: Engine, cfg, frames: list, change: str, strength) -> dict:
     stream = engine.stream()  # the frames under one change and strength: one sonar's stream, in order
     for i, s in enumerate(frames):
         valid = span_mask(s.image)
-        extra = {"seed": i} if change == "speckle" else {}
+        extra = {"seed": i} if change.startswith("speckle") else {}
         c = fn(s.image, s.boxes, valid, strength, **extra)
         if len(c.boxes) == 0:
             continue

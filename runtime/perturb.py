@@ -14,7 +14,8 @@ sensor does:
 - :func:`gamma`: another display curve, ``255 * (x / 255) ** g``;
 - :func:`speckle`: multiplicative noise of mean 1 and relative std ``s``, Rayleigh-shaped
   (``1 + (R - 1) * s / 0.5227`` with ``R`` Rayleigh of mean 1, whose relative std is 0.5227:
-  fully developed speckle at ``s = 0.5227``);
+  fully developed speckle at ``s = 0.5227``), one factor a pixel or, with ``grain`` g, one a g x g
+  cell of the frame (a sonar's speckle spans its resolution cell, several pixels of a fan image);
 - :func:`resolution`: the frame resampled by a factor (bilinear), boxes scaled with it;
 - :func:`range_down`: range drawn downward (flipped top to bottom);
 - :func:`aperture`: a fan of another aperture: below the frame's own, the frame cut to a narrower
@@ -77,11 +78,17 @@ def gamma(image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, g: float) -> 
 
 
 def speckle(
-    image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, rel_std: float, seed: int = 0
+    image: np.ndarray, boxes: np.ndarray, valid: np.ndarray, rel_std: float, seed: int = 0, grain: int = 1
 ) -> Changed:
+    if type(grain) is not int or grain < 1:
+        raise ValueError(f"speckle grain must be a whole number of pixels >= 1, got {grain!r}")
     rng = np.random.default_rng(seed)
-    n = int(valid.sum())
-    r = rng.rayleigh(1.0 / math.sqrt(math.pi / 2.0), n)  # mean 1
+    if grain == 1:
+        r = rng.rayleigh(1.0 / math.sqrt(math.pi / 2.0), int(valid.sum()))  # mean 1
+    else:  # one factor a grain x grain cell, the cells' factors repeated over their pixels
+        h, w = image.shape
+        cells = rng.rayleigh(1.0 / math.sqrt(math.pi / 2.0), (-(-h // grain), -(-w // grain)))
+        r = np.repeat(np.repeat(cells, grain, axis=0), grain, axis=1)[:h, :w][valid]
     noise = np.maximum(1.0 + (r - 1.0) * (rel_std / RAYLEIGH_REL_STD), 0.0)
     return Changed(_values(image, valid, image[valid] * noise), boxes, valid)
 

@@ -41,6 +41,26 @@ def test_speckle_has_mean_one_and_the_relative_std_asked():
     assert perturb.RAYLEIGH_REL_STD == pytest.approx(0.5227, abs=1e-4)
 
 
+def test_speckle_of_a_grain_is_one_factor_a_cell():
+    """``grain`` g: one factor per g x g cell of the frame (cells aligned to the frame's corner, the
+    last ones cut by its edge), mean 1 and the relative std asked as at a pixel's grain."""
+    valid = np.ones((90, 91), bool)
+    image = np.full((90, 91), 100, np.uint8)
+    c = perturb.speckle(image, BOX, valid, 0.3, seed=1, grain=3)
+    f = c.image.astype(np.float64) / 100
+    cells = f[:, :90].reshape(30, 3, 30, 3)
+    assert (cells == cells[:, :1, :, :1]).all()  # constant within each 3 x 3 cell
+    last = f[:, 90].reshape(30, 3)  # column 90: cells of columns 90-92 cut by the frame's edge
+    assert (last == last[:, :1]).all() and not (last[:, 0] == cells[:, 0, :, 0][:, -1]).all()
+    assert abs(f.mean() - 1) < 0.03 and abs(f.std() - 0.3) < 0.03
+    one = perturb.speckle(image, BOX, valid, 0.3, seed=1)  # grain 1: a factor a pixel, as before
+    np.testing.assert_array_equal(one.image, perturb.speckle(image, BOX, valid, 0.3, seed=1, grain=1).image)
+    assert not (one.image[:, :3] == one.image[:1, :1]).all()
+    for bad in (0, 2.5):
+        with pytest.raises(ValueError, match="grain"):
+            perturb.speckle(image, BOX, valid, 0.3, grain=bad)
+
+
 def test_geometry_changes_move_the_boxes():
     image, valid = _fan()
     down = perturb.range_down(image, BOX, valid)
