@@ -11,16 +11,13 @@ drawn over the ranges that benchmark spans, applied in this order:
 - a gain offset of -20..+20 dB of ARIS's log samples: 1/2;
 - a factor on the values (x0.25..x4, log-uniform, saturating at 255): 1/2;
 - another display curve (gamma 0.4..2.5, log-uniform): 1/2;
-- multiplicative speckle of relative std 0.1..0.5: 1/3; with ``speckle_grain`` among the changes, its
-  factor drawn per g x g pixel cell, g of 1..3 (:data:`GRAIN`) from the speckle's own seed, so the
-  other draws are those without it.
+- multiplicative speckle of relative std 0.1..0.5: 1/3.
 
 Range direction is not augmented: the tools know it (a frame's geometry, or ``--range-down``) and the
 engine turns such frames before the network sees them (runtime/engine.py). Blur across beams is not
 augmented either: the bundled models hold it unaugmented (docs/RESULTS.md, robustness).
 
-``--sonar-changes`` names the changes drawn (default all six, ``speckle_grain`` not among them); the
-others are drawn and dropped.
+``--sonar-changes`` names the changes drawn (default all six); the others are drawn and dropped.
 
 :func:`normalise` maps a frame as the engine does for a model with the ``intensity`` metadata key
 (runtime/normalize.py over runtime/valid.py's :func:`span_mask`, the valid region of a frame without
@@ -64,8 +61,6 @@ SPECKLE = (0.1, 0.5)  # relative std
 P_APERTURE, P_RESOLUTION, P_OFFSET, P_SCALE, P_GAMMA, P_SPECKLE = 1 / 3, 1 / 4, 1 / 2, 1 / 2, 1 / 2, 1 / 3
 MIN_VALID = 64  # pixels: a change that leaves fewer valid pixels is not applied
 CHANGES = ("aperture", "resolution", "offset_db", "scale", "gamma", "speckle")  # --sonar-changes
-GRAIN = 3  # speckle_grain: the speckle's cell, 1..GRAIN pixels a side
-OPTIONS = ("speckle_grain",)  # --sonar-changes that alter a change rather than add one
 REF_POOL = 64  # training frames a training frame's stream draws its other frames from (Reference)
 _VALUES = {
     "offset_db": perturb.offset_db,
@@ -110,18 +105,14 @@ def draw(rng, p: float, changes: tuple[str, ...] = CHANGES) -> tuple[tuple, ...]
         ops.append(("gamma", _log_uniform(rng, *GAMMA)))
     if rng.random() < P_SPECKLE:
         ops.append(("speckle", rng.uniform(*SPECKLE), int(rng.integers(2**31))))
-    if "speckle_grain" in changes:  # the grain from the speckle's seed: no draw of its own
-        ops = [(*op, 1 + op[2] % GRAIN) if op[0] == "speckle" else op for op in ops]
     return tuple(op for op in ops if op[0] in changes)
 
 
 def check_changes(changes: tuple[str, ...]) -> None:
     """ConfigError unless every name is one of :data:`CHANGES`."""
-    bad = [c for c in changes if c not in CHANGES + OPTIONS]
+    bad = [c for c in changes if c not in CHANGES]
     if bad or not changes:
-        raise ConfigError(f"--sonar-changes {','.join(changes)}: names among {','.join(CHANGES + OPTIONS)}")
-    if "speckle_grain" in changes and "speckle" not in changes:
-        raise ConfigError(f"--sonar-changes {','.join(changes)}: speckle_grain goes with speckle")
+        raise ConfigError(f"--sonar-changes {','.join(changes)}: names among {','.join(CHANGES)}")
 
 
 def apply(image: np.ndarray, boxes: np.ndarray, ops: tuple[tuple, ...], values_only: bool = False):
@@ -180,9 +171,7 @@ class Reference:
             if not changes:
                 s.add(self.recorded[i])
                 continue
-            moved = tuple(
-                (*op[:2], int(rng.integers(2**31)), *op[3:]) if op[0] == "speckle" else op for op in ops
-            )
+            moved = tuple((*op[:2], int(rng.integers(2**31))) if op[0] == "speckle" else op for op in ops)
             im, _ = apply(self.images[i], np.zeros((0, 4), np.float32), moved, values_only=True)
             s.add(self.norm.stats(im, self.valid[i]))
         return s
@@ -223,8 +212,7 @@ def add_sonar_arguments(p, share: float, where: str = "", intensity: bool = True
         type=lambda t: tuple(x for x in t.split(",") if x),
         default=CHANGES,
         metavar="NAMES",
-        help=f"{where}the changes --sonars draws, comma-separated (default: all, {','.join(CHANGES)}; "
-        f"speckle_grain also: the speckle's factor per cell of 1..{GRAIN} px)",
+        help=f"{where}the changes --sonars draws, comma-separated (default: all, {','.join(CHANGES)})",
     )
     if intensity:
         p.add_argument(

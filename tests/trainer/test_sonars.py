@@ -174,28 +174,6 @@ def test_sonar_changes_keep_the_named_changes_of_the_same_draws():
             check_changes(bad)
 
 
-def test_speckle_grain_gives_the_speckle_a_cell_of_its_own_seed():
-    """``speckle_grain`` among the changes: the same draws, each speckle's grain 1 + seed % 3 (no
-    draw of its own), applied per cell; without ``speckle`` it is refused."""
-    grained, seen = 0, set()
-    for seed in range(40):
-        plain = draw(np.random.default_rng(seed), 1.0, ("scale", "speckle"))
-        more = draw(np.random.default_rng(seed), 1.0, ("scale", "speckle", "speckle_grain"))
-        assert len(more) == len(plain)
-        for a, b in zip(plain, more):
-            assert b == (a if a[0] != "speckle" else (*a, 1 + a[2] % sonars.GRAIN))
-            if a[0] == "speckle":
-                grained, seen = grained + 1, seen | {b[3]}
-    assert grained > 5 and seen == {1, 2, 3}
-    img = np.full((60, 60), 100, np.uint8)
-    out, _ = apply(img, np.zeros((0, 4), np.float32), (("speckle", 0.3, 7, 3),))
-    cells = out.reshape(20, 3, 20, 3)
-    assert (cells == cells[:, :1, :, :1]).all() and out.std() > 10
-    check_changes(("speckle", "speckle_grain"))
-    with pytest.raises(ConfigError, match="speckle_grain goes with speckle"):
-        check_changes(("scale", "speckle_grain"))
-
-
 def test_draw_then_apply_is_change():
     img, boxes = _fan()
     for seed in range(10):
