@@ -58,6 +58,7 @@ CHANGES: dict[str, tuple[tuple, Callable]] = {
     "range": (("down", "flip-back"), lambda i, b, v, s: perturb.range_down(i, b, v)),
     "aperture_deg": ((14.0, 20.0, 60.0, 130.0), perturb.aperture),
 }
+SEEDED = ("speckle", "speckle_grain")  # changes drawn at random: frame i's draw seeded by i
 # issue 30's goal: @10 >= 0.90 and @50 >= 0.95 under each change within these strengths (range: the frame
 # drawn downward and given with --range-down, as a frame's geometry gives it; "down" alone is reported)
 GOAL = (0.90, 0.95)
@@ -128,7 +129,7 @@ def measure(engine: Engine, cfg, frames: list, change: str, strength) -> dict:
     stream = engine.stream()  # the frames under one change and strength: one sonar's stream, in order
     for i, s in enumerate(frames):
         valid = span_mask(s.image)
-        extra = {"seed": i} if change.startswith("speckle") else {}
+        extra = {"seed": i} if change in SEEDED else {}
         c = fn(s.image, s.boxes, valid, strength, **extra)
         if len(c.boxes) == 0:
             continue

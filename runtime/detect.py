@@ -249,8 +249,7 @@ def run(cfg: DetectConfig) -> int:
     frames, failed, t0 = 0, 0, time.perf_counter()
     try:
         stream = engine.stream()  # the source is one sonar's stream: its frames' turns in order
-        streaming = stream.frames > 1  # a model that keeps no stream takes no turns
-        turns = ((f, stream.turn() if streaming else None) for f in source)
+        turns = ((f, stream.turn() if stream.ordered else None) for f in source)  # none kept: no turns
         for line, error in pool.map(lambda e, ft: detect_line(e, ft[0], pcfg, ft[1]), turns):
             frames += 1
             if error is not None:

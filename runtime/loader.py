@@ -170,9 +170,10 @@ def parse_full_scale(path: Path, meta: dict) -> float:
     return value
 
 
-def parse_intensity(path: Path, meta: dict) -> Intensity | None:
+def parse_intensity(path: Path, meta: dict, full_scale: float) -> Intensity | None:
     """The optional ``intensity`` metadata (runtime/normalize.py); None when the model has none. Its
-    ``top`` (version 3: where a pixel counts as saturated) must be the input's full scale."""
+    ``top`` (version 3: where a pixel counts as saturated) must be the input's ``full_scale``
+    (:func:`parse_full_scale`)."""
     text = meta.get(INTENSITY_KEY)
     if text is None:
         return None
@@ -180,8 +181,8 @@ def parse_intensity(path: Path, meta: dict) -> Intensity | None:
         norm = Intensity.from_json(text)
     except ConfigError as exc:
         raise ModelError(f"{path}: {exc}") from None
-    if norm.version >= 3 and norm.top != (full := parse_full_scale(path, meta)):
-        raise ModelError(f"{path}: intensity top {norm.top} is not the input's full scale {full}")
+    if norm.version >= 3 and norm.top != full_scale:
+        raise ModelError(f"{path}: intensity top {norm.top} is not the input's full scale {full_scale}")
     return norm
 
 
@@ -317,6 +318,7 @@ def load_model(
             f"{p}: graph inputs/outputs {[i.name for i in inputs]}/{list(have)} do not match metadata "
             f"({[FRAME_INPUT]}/{list(outputs)})"
         )
+    full_scale = parse_full_scale(p, meta)
     info = ModelInfo(
         p,
         model_id,
@@ -325,10 +327,10 @@ def load_model(
         outputs,
         meta,
         parse_rescorer(p, meta),
-        parse_full_scale(p, meta),
+        full_scale,
         prec,
         lay,
-        parse_intensity(p, meta),
+        parse_intensity(p, meta, full_scale),
     )
     log.info("model %s: %s %s %s (%s)", model_id, prec, lay, p, why)
     return sess, info

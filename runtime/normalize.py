@@ -223,6 +223,12 @@ class IntensityStream:
     def __len__(self) -> int:
         return len(self._medians)
 
+    @property
+    def ordered(self) -> bool:
+        """Whether the order of its frames matters (a window of more than one frame): only then do
+        frames proposed at once need :meth:`turn` s."""
+        return self.frames > 1
+
     def add(self, stats: tuple[float, float]) -> tuple[float, float]:
         """Add one frame's (median, range); the window's (median of medians, median of ranges)."""
         with self._turns:

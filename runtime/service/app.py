@@ -81,8 +81,8 @@ class Service:
             fan_only=cfg.fan_only,
         )
         self.stats = Stats()
-        streaming = engine.stream().frames > 1  # a stream normalisation: a frame takes its turn as taken
-        self.slots = LatestSlots(on_take=self._stream_turn if streaming else None)
+        ordered = engine.stream().ordered  # a stream normalisation: a frame takes its turn as taken
+        self.slots = LatestSlots(on_take=self._stream_turn if ordered else None)
         self.logs_limited = KindLimiter(LOG_BURST, LOG_WINDOW_S)
         self.sharing = Sharing(self.service_id) if cfg.share else None
         self.stop = threading.Event()
